@@ -1,0 +1,99 @@
+"""The plugin contract: the ``Generator`` and ``NavPolicy`` protocols (contract version 1).
+
+A generator plugin is a ``torch.nn.Module`` that provides the attributes and methods of
+:class:`Generator`; a policy plugin provides :class:`NavPolicy`. Subclassing the protocols is
+optional (structural typing) but recommended: it documents intent and lets jsonargparse accept the
+bare class name. Check a plugin with :mod:`navpose_core.testing` (``check_generator``,
+``check_policy``) or ``navpose plugins check NAME``.
+
+Convention: images exchanged through the contract are float tensors (B, 3, H, W), RGB, values in
+[-1, 1], square (H = W = ``image_size``). A generator that works in another colour order or range
+converts at its boundary and documents it. States follow :mod:`navpose_core.state`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+from torch import Tensor
+
+from navpose_core.state import NavState, StatePrior
+
+CONTRACT_VERSION = 1
+"""Bumped on any incompatible change of the protocols below."""
+
+
+@runtime_checkable
+class Generator(Protocol):
+    """A fixed, differentiable, pose-aware generator: the simulator.
+
+    Attributes a generator declares:
+
+    * ``latent_dim`` (int): size D of z.
+    * ``image_size`` (int): side of the square images it renders.
+    * ``category`` (str): the object category it models (``"mug"``, ``"car"``, ...).
+
+    ``render`` must be differentiable with respect to the state's rotation, translation and latent,
+    batch-agnostic and follow the module's device.
+    """
+
+    latent_dim: int
+    image_size: int
+    category: str
+
+    def prior(self) -> StatePrior:
+        """The category's navigation space: state limits, target ranges, mean initial pose."""
+        ...
+
+    def render(self, state: NavState) -> Tensor:
+        """Images (B, 3, image_size, image_size), RGB in [-1, 1], of the states."""
+        ...
+
+
+@runtime_checkable
+class LatentEncoder(Protocol):
+    """Optional generator capability: a deterministic estimate of z from an image (used for z0)."""
+
+    def encode(self, image: Tensor) -> Tensor:
+        """(B, 3, H, W) RGB in [-1, 1] -> (B, latent_dim)."""
+        ...
+
+
+@runtime_checkable
+class PointRenderer(Protocol):
+    """Optional generator capability: render only some pixels (patch sampling for ray-based models).
+
+    Convention: ``points`` (B, N, 2) are (x, y) in normalised image coordinates [-1, 1]
+    (x right, y down, ``align_corners=True``), on the final (warped) image; returns (B, 3, N).
+    """
+
+    def render_points(self, state: NavState, points: Tensor) -> Tensor:
+        ...
+
+
+@dataclass(frozen=True)
+class Observation:
+    """What a policy sees at one step.
+
+    Convention: ``target`` and ``rendering`` are (B, 3, H, W) RGB in [-1, 1]; ``rendering`` is the
+    generator's image of ``state``; ``step`` counts from 0 within an episode.
+    """
+
+    target: Tensor
+    rendering: Tensor
+    state: NavState
+    step: int
+
+
+@runtime_checkable
+class NavPolicy(Protocol):
+    """A navigation strategy: maps an observation to an action (a state increment).
+
+    ``generator`` is passed so that strategies that differentiate through it (gradient descent)
+    can; learned policies may ignore it. Trainable policies are LightningModules that also
+    implement this protocol (see :mod:`navpose_core.policies`).
+    """
+
+    def act(self, observation: Observation, generator: Generator) -> NavState:
+        ...
