@@ -1,0 +1,1 @@
+"""Evaluation metrics: the NOCS pose protocol (numpy, reference-exact) and torchmetrics metrics."""
