@@ -1,0 +1,119 @@
+"""Reading and writing GRAF checkpoints: the original GAN_stability layout and navpose's own.
+
+Convention (original, ``GAN_stability/gan_training/checkpoints.py``): one ``torch.save`` dict with module
+state dicts ``generator`` (NeRF), ``generator_test`` (its EMA, used for rendering), optionally
+``discriminator``, ``g_optimizer``, ``d_optimizer`` and scalars ``it``, ``epoch_idx``, ``fid_best``,
+``kid_best``; no config (the architecture is read from the weights, the scene from a preset).
+navpose's layout adds ``format = "navpose-graf"``, ``version``, ``config`` (a :class:`GrafConfig` dict),
+and optionally ``encoder`` + ``encoder_config`` (the z encoder) and the training state.
+Files are written atomically (temporary file in the same folder, then ``os.replace``).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from navpose_core.errors import CheckpointError
+from navpose_graf.config import ARCHITECTURE_FIELDS, SCENE_FIELDS, GrafConfig, preset
+from navpose_graf.nerf import infer_architecture
+
+FORMAT = "navpose-graf"
+VERSION = 1
+
+
+@dataclass
+class ParsedCheckpoint:
+    """What a generator needs from a checkpoint file."""
+
+    config: GrafConfig
+    nerf_state: dict[str, Tensor]
+    layout: str  # "original" or "navpose"
+    encoder_state: dict[str, Tensor] | None = None
+    encoder_config: dict[str, Any] | None = None
+
+
+def atomic_save(obj: Any, path: str | os.PathLike[str]) -> None:
+    """``torch.save`` to a temporary file beside ``path``, then rename over it (never a half-written file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def read_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """Load a checkpoint dict with ``weights_only=True``; clear errors for missing or broken files."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"GRAF checkpoint {str(path)!r} does not exist; give the path of a .pt file "
+                              "written by navpose-graf-train or by the original GRAF code")
+    try:
+        data = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - re-raised with context
+        raise CheckpointError(f"cannot read GRAF checkpoint {str(path)!r}: {exc}; the file is truncated, not a "
+                              "torch file, or holds objects other than tensors and plain containers") from exc
+    if not isinstance(data, dict):
+        raise CheckpointError(f"GRAF checkpoint {str(path)!r} holds a {type(data).__name__}, expected a dict")
+    return data
+
+
+def _is_nerf_state(sd: Any) -> bool:
+    return isinstance(sd, dict) and "pts_linears.0.weight" in sd
+
+
+def parse_checkpoint(data: dict[str, Any], requested: GrafConfig | None = None, use_ema: bool = True,
+                     source: str = "checkpoint") -> ParsedCheckpoint:
+    """Pick the weights and the configuration out of a checkpoint dict.
+
+    ``requested``: a configuration the caller insists on; its architecture and scene fields must equal the
+    stored ones (render fields such as ``image_size`` are free), else :class:`CheckpointError` lists them.
+    ``use_ema``: take ``generator_test`` (the EMA weights GRAF's eval.py renders with) rather than ``generator``.
+    """
+    key = "generator_test" if use_ema else "generator"
+    other = "generator" if use_ema else "generator_test"
+    if not (_is_nerf_state(data.get(key)) or _is_nerf_state(data.get(other))):
+        raise CheckpointError(
+            f"{source} is not a GRAF checkpoint: found keys {sorted(data)[:12]}; expected 'generator_test' and/or "
+            "'generator' holding a NeRF state dict (keys 'pts_linears.0.weight', ...)"
+        )
+    if not _is_nerf_state(data.get(key)):
+        raise CheckpointError(f"{source} has no '{key}' weights (it has '{other}'); pass use_ema={not use_ema} to use them")
+    state = data[key]
+    if data.get("format") == FORMAT:
+        if int(data.get("version", -1)) > VERSION:
+            raise CheckpointError(f"{source} is navpose-graf format version {data.get('version')}; this plugin reads "
+                                  f"up to {VERSION}: upgrade navpose-generator-graf")
+        try:
+            stored = GrafConfig.from_dict(data["config"])
+        except Exception as exc:  # noqa: BLE001
+            raise CheckpointError(f"{source} embeds an invalid GRAF config: {exc}") from exc
+        layout = "navpose"
+    else:
+        arch = infer_architecture(state)
+        base = requested or preset("carla")
+        stored = replace(base, **arch)  # type: ignore[arg-type]
+        layout = "original"
+    if requested is not None:
+        bad = stored.mismatches(requested, ARCHITECTURE_FIELDS + (SCENE_FIELDS if layout == "navpose" else ()))
+        if bad:
+            raise CheckpointError(f"{source} does not match the requested GRAF config: " + "; ".join(bad)
+                                  + ". Load it without a config (the stored one is used) or retrain.")
+    enc_state = data.get("encoder") if isinstance(data.get("encoder"), dict) else None
+    enc_cfg = data.get("encoder_config") if enc_state is not None else None
+    return ParsedCheckpoint(config=stored, nerf_state=state, layout=layout, encoder_state=enc_state,
+                            encoder_config=enc_cfg)

@@ -1,0 +1,23 @@
+"""Shared helpers of the GRAF plugin tests (small configs so the suite stays fast on a CPU)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from navpose_graf.config import GrafConfig
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture
+def tiny_config() -> GrafConfig:
+    """A tiny field: 3 x 32 MLP, 8 samples, 8 x 8 images, z = 4 + 4."""
+    return GrafConfig(netdepth=3, netwidth=32, skips=(1,), multires=3, multires_views=2, dim_shape=4, dim_appearance=4,
+                      image_size=8, n_samples=8, chunk=32)
