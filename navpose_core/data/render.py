@@ -1,0 +1,175 @@
+"""Headless CPU rendering of procedural instances with pybullet's TinyRenderer.
+
+Why this renderer: pybullet ``ER_TINY_RENDERER`` in ``p.DIRECT`` mode needs no GL context or
+display, is a pip wheel already required by navpose, renders a mesh with RGB and a segmentation
+mask in one call at ~400 img/s at 64x64 on this CPU (``reference/cpu_facts.md``), and is
+deterministic (same inputs -> same pixels). pyrender/EGL is ~2x slower and breaks under numpy 2;
+moderngl is faster but not installed and needs hand-written shaders; mitsuba is 6-50x slower.
+TinyRenderer has no anti-aliasing, so images are rendered ``supersample`` times larger and
+area-averaged down (the mask becomes a coverage alpha).
+
+Convention: the pybullet world frame IS the OpenCV camera frame (x right, y down, z forward); the
+view matrix flips it to OpenGL's eye frame (diag(1, -1, -1)); the projection is built from
+:class:`~navpose_core.data.camera.Intrinsics` (principal point at the image centre). The object
+sits at (0, 0, distance) with rotation ``state_rotation_matrix(az, el, 0)``. Output RGB is uint8
+HxWx3 in RGB order, alpha float32 HxW in [0, 1].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import pybullet as pb
+import torch
+from scipy.spatial.transform import Rotation
+
+from navpose_core.data.camera import Intrinsics
+from navpose_core.data.shapes import Instance
+from navpose_core.errors import InvalidInputError
+from navpose_core.geometry import state_rotation_matrix
+from navpose_core.warp import similarity_warp
+
+NEAR, FAR = 0.05, 20.0
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """A directional light. Convention: ``direction`` points from the object toward the light, in
+    the camera frame (x right, y down, z forward); coefficients unitless in [0, 1]."""
+
+    direction: tuple[float, float, float] = (0.3, -0.6, -1.0)
+    ambient: float = 0.6
+    diffuse: float = 0.45
+    specular: float = 0.1
+
+    @classmethod
+    def sample(cls, rng: np.random.Generator, strength: float = 1.0) -> "Lighting":
+        """Random light around the default: ``strength`` 0 gives the default, 1 the full variation."""
+        if not 0.0 <= strength <= 1.0:
+            raise InvalidInputError(f"lighting strength {strength} must lie in [0, 1]")
+        base = cls()
+        d = np.array(base.direction) + strength * rng.uniform(-0.8, 0.8, size=3) * np.array([1.0, 1.0, 0.4])
+        return cls(direction=(float(d[0]), float(d[1]), float(d[2])),
+                   ambient=float(base.ambient + strength * rng.uniform(-0.15, 0.15)),
+                   diffuse=float(base.diffuse + strength * rng.uniform(-0.15, 0.15)),
+                   specular=float(base.specular + strength * rng.uniform(-0.1, 0.2)))
+
+
+def projection_matrix(intr: Intrinsics, supersample: int = 1) -> list[float]:
+    """OpenGL projection (column-major, 16 floats) of the intrinsics at ``supersample`` x the size."""
+    size = intr.size * supersample
+    f = intr.focal * supersample
+    c = (size - 1) / 2.0 + 0.5  # principal point in pixel-edge coordinates
+    m = np.array([
+        [2 * f / size, 0.0, 1.0 - 2 * c / size, 0.0],
+        [0.0, 2 * f / size, 2 * c / size - 1.0, 0.0],
+        [0.0, 0.0, -(FAR + NEAR) / (FAR - NEAR), -2 * FAR * NEAR / (FAR - NEAR)],
+        [0.0, 0.0, -1.0, 0.0],
+    ])
+    return m.T.reshape(-1).tolist()
+
+
+VIEW_MATRIX: list[float] = np.diag([1.0, -1.0, -1.0, 1.0]).T.reshape(-1).tolist()
+
+
+class PyBulletRenderer:
+    """Renders one instance at a time in a private pybullet DIRECT client (use as a context manager)."""
+
+    def __init__(self, intrinsics: Intrinsics, distance: float, supersample: int = 2) -> None:
+        if supersample < 1:
+            raise InvalidInputError(f"supersample {supersample} must be >= 1")
+        self.intrinsics = intrinsics
+        self.distance = float(distance)
+        self.supersample = int(supersample)
+        self._client = pb.connect(pb.DIRECT)
+        self._bodies: list[int] = []
+        self._proj = projection_matrix(intrinsics, supersample)
+
+    def close(self) -> None:
+        if self._client >= 0:
+            pb.disconnect(self._client)
+            self._client = -1
+
+    def __enter__(self) -> "PyBulletRenderer":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def load(self, instance: Instance) -> None:
+        """Replace the scene by ``instance`` (one body per coloured part)."""
+        pb.resetSimulation(physicsClientId=self._client)
+        self._bodies = []
+        for part in instance.parts:
+            verts, faces = part.vertices, part.faces
+            if not part.smooth:  # flat shading: one vertex per face corner
+                verts = verts[faces.reshape(-1)]
+                faces = np.arange(len(verts)).reshape(-1, 3)
+            normals = _vertex_normals(verts, faces)
+            vis = pb.createVisualShape(pb.GEOM_MESH, vertices=verts.tolist(), indices=faces.reshape(-1).tolist(),
+                                       normals=normals.tolist(), rgbaColor=list(part.colour),
+                                       specularColor=[0.4, 0.4, 0.4], physicsClientId=self._client)
+            if vis < 0:
+                raise InvalidInputError(f"pybullet refused the mesh of part {part.name!r} ({len(verts)} vertices)")
+            self._bodies.append(pb.createMultiBody(baseMass=0, baseVisualShapeIndex=vis, physicsClientId=self._client))
+
+    def render_centred(self, azimuth: float, elevation: float, lighting: Lighting | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The centred view at (azimuth, elevation) radians: RGB uint8 (S, S, 3) on white, alpha (S, S)."""
+        if not self._bodies:
+            raise InvalidInputError("no instance loaded: call load(instance) before rendering")
+        light = lighting or Lighting()
+        rot = state_rotation_matrix(torch.tensor([[azimuth, elevation, 0.0]], dtype=torch.float64))[0].numpy()
+        quat = Rotation.from_matrix(rot).as_quat().tolist()  # (x, y, z, w), pybullet's order
+        for body in self._bodies:
+            pb.resetBasePositionAndOrientation(body, [0.0, 0.0, self.distance], quat, physicsClientId=self._client)
+        size = self.intrinsics.size * self.supersample
+        _, _, rgba, _, seg = pb.getCameraImage(
+            size, size, viewMatrix=VIEW_MATRIX, projectionMatrix=self._proj, lightDirection=list(light.direction),
+            lightColor=[1.0, 1.0, 1.0], lightDistance=4.0, shadow=0, lightAmbientCoeff=light.ambient,
+            lightDiffuseCoeff=light.diffuse, lightSpecularCoeff=light.specular, renderer=pb.ER_TINY_RENDERER,
+            flags=pb.ER_NO_SEGMENTATION_MASK * 0, physicsClientId=self._client)
+        rgb = np.asarray(rgba, dtype=np.uint8).reshape(size, size, 4)[..., :3].astype(np.float32) / 255.0
+        mask = (np.asarray(seg).reshape(size, size) >= 0).astype(np.float32)
+        rgb = rgb * mask[..., None] + (1.0 - mask[..., None])  # white background
+        if self.supersample > 1:
+            s = self.intrinsics.size
+            rgb = cv2.resize(rgb, (s, s), interpolation=cv2.INTER_AREA)
+            mask = cv2.resize(mask, (s, s), interpolation=cv2.INTER_AREA)
+        return np.clip(np.rint(rgb * 255.0), 0, 255).astype(np.uint8), np.clip(mask, 0.0, 1.0)
+
+
+def _vertex_normals(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    tri = verts[faces]
+    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    vn = np.zeros_like(verts)
+    for k in range(3):
+        np.add.at(vn, faces[:, k], fn)
+    norm = np.linalg.norm(vn, axis=1, keepdims=True)
+    return vn / np.maximum(norm, 1e-12)
+
+
+def is_identity_warp(pose: np.ndarray | list[float]) -> bool:
+    return bool(pose[2] == 0.0 and pose[3] == 0.0 and pose[4] == 0.0 and pose[5] == 1.0)
+
+
+def warp_view(rgb: np.ndarray, alpha: np.ndarray, pose: np.ndarray | list[float]) -> tuple[np.ndarray, np.ndarray]:
+    """Apply the state's similarity warp (ip, tx, ty, s) to a centred view, exactly as the simulator.
+
+    Convention: RGB uint8 (S, S, 3) mapped to [-1, 1] and warped by
+    :func:`navpose_core.warp.similarity_warp` (white outside); alpha warped the same way (0 outside).
+    """
+    if is_identity_warp(pose):
+        return rgb, alpha
+    ip = torch.tensor([float(pose[2])], dtype=torch.float32)
+    tr = torch.tensor([[float(pose[3]), float(pose[4]), float(pose[5])]], dtype=torch.float32)
+    img = torch.from_numpy(rgb).permute(2, 0, 1)[None].float() / 127.5 - 1.0
+    out = similarity_warp(img, ip, tr, fill=1.0)[0].permute(1, 2, 0).numpy()
+    a = similarity_warp(torch.from_numpy(alpha)[None, None].float(), ip, tr, fill=0.0)[0, 0].numpy()
+    out_rgb = np.clip(np.rint((out + 1.0) * 127.5), 0, 255).astype(np.uint8)
+    return out_rgb, np.clip(a, 0.0, 1.0)
+
+
+__all__ = ["Lighting", "PyBulletRenderer", "projection_matrix", "warp_view", "is_identity_warp", "math"]

@@ -1,0 +1,79 @@
+"""Simulator targets: goal states sampled from the generator's prior, rendered by the policy's generator.
+
+Convention: batches are ``{"goal": (B, 6 + D)}`` state vectors (see :mod:`navpose_core.state`);
+the policy renders them with its generator, so targets are exact and cost no storage. The same
+seed gives the same goals on every machine and process count (sampling happens on the CPU, the
+split across DDP ranks is by index).
+"""
+
+from __future__ import annotations
+
+import lightning as L
+import torch
+from torch.utils.data import DataLoader, TensorDataset
+
+from navpose_core.errors import ConfigError
+
+
+class SimulatorTargets(L.LightningDataModule):
+    """Goal states from the prior of the model's generator (the paper's "targets sampled from G").
+
+    Args:
+        num_targets: test targets (the paper's Faces/Cars evaluations use 2000).
+        num_val_targets: validation targets evaluated after each training epoch (0 disables).
+        batch_size: targets per evaluation batch.
+        seed: seed of the goal states.
+        full_azimuth: sample targets over the full azimuth circle.
+    """
+
+    def __init__(self, num_targets: int = 200, num_val_targets: int = 64, batch_size: int = 50, seed: int = 1234,
+                 full_azimuth: bool = False) -> None:
+        super().__init__()
+        if num_targets <= 0 or batch_size <= 0 or num_val_targets < 0:
+            raise ConfigError(
+                f"num_targets ({num_targets}) and batch_size ({batch_size}) must be > 0, num_val_targets "
+                f"({num_val_targets}) >= 0"
+            )
+        self.num_targets = num_targets
+        self.num_val_targets = num_val_targets
+        self.batch_size = batch_size
+        self.seed = seed
+        self.full_azimuth = full_azimuth
+
+    def _goals(self, n: int, salt: int) -> TensorDataset:
+        model = self.trainer.lightning_module if self.trainer is not None else None
+        generator = getattr(model, "generator", None)
+        if generator is None:
+            raise ConfigError("SimulatorTargets needs a navpose policy module with a generator")
+        prior = generator.prior()
+        if self.full_azimuth or getattr(model, "full_azimuth", False):
+            prior = prior.with_full_azimuth()
+        rng = torch.Generator().manual_seed(self.seed + salt)
+        goals = prior.sample(n, generator.latent_dim, generator=rng).as_vector()
+        return _DictDataset(goals)  # type: ignore[return-value]
+
+    def train_dataloader(self) -> DataLoader:
+        """Training data belongs to the policy (its aggregate): delegate to the module."""
+        model = self.trainer.lightning_module if self.trainer is not None else None
+        if model is None or not hasattr(model, "train_dataloader"):
+            raise ConfigError("SimulatorTargets has no training data of its own; use a trainable policy")
+        return model.train_dataloader()
+
+    def val_dataloader(self) -> DataLoader | list:
+        if self.num_val_targets == 0:
+            return []
+        return DataLoader(self._goals(self.num_val_targets, salt=1), batch_size=self.batch_size)
+
+    def test_dataloader(self) -> DataLoader:
+        return DataLoader(self._goals(self.num_targets, salt=0), batch_size=self.batch_size)
+
+
+class _DictDataset(torch.utils.data.Dataset):
+    def __init__(self, goals: torch.Tensor) -> None:
+        self.goals = goals
+
+    def __len__(self) -> int:
+        return int(self.goals.shape[0])
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        return {"goal": self.goals[index]}

@@ -1,0 +1,190 @@
+"""Synthesis of a posed category dataset: procedural instances x sampled views -> the navpose format.
+
+Convention: instance i of category c under seed k is drawn from
+``SeedSequence([k, crc32(c), i])`` (its first child seeds the shape, its second the views and
+lights), so an instance does not depend on how many others are made, and the same seed gives
+bitwise the same files. Views are sampled uniformly in the category's pose range for the purpose
+(:mod:`navpose_core.data.categories`); the record's state, R and t follow
+:mod:`navpose_core.data.camera`. Splits are by instance, from a permutation under the seed.
+"""
+
+from __future__ import annotations
+
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from navpose_core.data.camera import Intrinsics, state_to_camera_pose
+from navpose_core.data.categories import category_spec, check_purpose
+from navpose_core.data.format import SPLITS, DatasetWriter, Record, read_dataset
+from navpose_core.data.render import Lighting, PyBulletRenderer, warp_view
+from navpose_core.data.shapes import make_instance
+from navpose_core.errors import InvalidInputError
+
+BACKGROUNDS: tuple[str, ...] = ("white", "transparent")
+OUTPUT_FORMATS: tuple[str, ...] = ("navpose", "chen-hdf5")
+GENERATOR_NAME = "navpose_core.data.synth v1 (procedural trimesh instances, pybullet TinyRenderer)"
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    """What to synthesize. Convention: ``split`` = (train, val, test) fractions of the instances;
+    ``lighting`` in [0, 1] scales the random light variation; ``supersample`` >= 1 anti-aliasing factor."""
+
+    category: str
+    out: Path
+    instances: int = 200
+    views: int = 100
+    size: int = 64
+    seed: int = 0
+    split: tuple[float, float, float] = (0.8, 0.1, 0.1)
+    purpose: str = "generator"
+    background: str = "white"
+    supersample: int = 2
+    lighting: float = 1.0
+    output_format: str = "navpose"
+    channel_order: str = "bgr"
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        category_spec(self.category)
+        check_purpose(self.purpose)
+        if self.instances < 1 or self.views < 1:
+            raise InvalidInputError(f"--instances ({self.instances}) and --views ({self.views}) must be >= 1")
+        if self.size < 8 or self.size > 1024:
+            raise InvalidInputError(f"--size {self.size} must lie in [8, 1024] pixels")
+        if self.background not in BACKGROUNDS:
+            raise InvalidInputError(f"unknown background {self.background!r}; valid: {', '.join(BACKGROUNDS)}")
+        if self.output_format not in OUTPUT_FORMATS:
+            raise InvalidInputError(f"unknown format {self.output_format!r}; valid: {', '.join(OUTPUT_FORMATS)}")
+        if self.output_format == "chen-hdf5" and self.purpose != "generator":
+            raise InvalidInputError("--format chen-hdf5 holds centred renders only: use it with --purpose generator")
+        if not 0.0 <= self.lighting <= 1.0:
+            raise InvalidInputError(f"lighting strength {self.lighting} must lie in [0, 1]")
+        if self.supersample < 1 or self.supersample > 8:
+            raise InvalidInputError(f"supersample {self.supersample} must lie in [1, 8]")
+        check_split(self.split)
+
+
+def check_split(split: tuple[float, ...]) -> tuple[float, float, float]:
+    if len(split) != 3 or any(not np.isfinite(f) or f < 0 for f in split) or abs(sum(split) - 1.0) > 1e-6:
+        raise InvalidInputError(f"split {tuple(split)} must be three non-negative fractions (train, val, test) "
+                                "summing to 1, e.g. 0.8,0.1,0.1")
+    return (float(split[0]), float(split[1]), float(split[2]))
+
+
+def split_ids(n: int, split: tuple[float, float, float], seed: int) -> dict[str, list[int]]:
+    """Instance ids per split: a seeded permutation cut by the fractions (train takes the rounding rest)."""
+    check_split(split)
+    perm = np.random.default_rng(np.random.SeedSequence([seed, 0x5EED])).permutation(n)
+    n_val = int(round(split[1] * n))
+    n_test = int(round(split[2] * n))
+    n_train = n - n_val - n_test
+    if n_train < 0 or (split[0] > 0 and n_train == 0):
+        raise InvalidInputError(f"{n} instances are too few for the split {split}; make more instances")
+    cuts = {"train": perm[:n_train], "val": perm[n_train:n_train + n_val], "test": perm[n_train + n_val:]}
+    return {k: sorted(int(i) for i in cuts[k]) for k in SPLITS}
+
+
+def instance_seed(seed: int, category: str, instance: int) -> np.random.SeedSequence:
+    return np.random.SeedSequence([int(seed), zlib.crc32(category.encode()), int(instance)])
+
+
+def sample_views(config: SynthConfig, rng: np.random.Generator) -> np.ndarray:
+    """(views, 6) states uniform in the category's range for the purpose (radians, normalised units)."""
+    rng_ = category_spec(config.category).pose_range(config.purpose)
+    low, high = np.array(rng_.low()), np.array(rng_.high())
+    poses = low + (high - low) * rng.uniform(size=(config.views, 6))
+    if config.purpose == "generator":
+        poses[:, 2:5] = 0.0
+        poses[:, 5] = 1.0
+    return poses
+
+
+def build_meta(config: SynthConfig) -> dict[str, Any]:
+    spec = category_spec(config.category)
+    pr = spec.pose_range(config.purpose)
+    intr = Intrinsics.chen(config.size)
+    return {
+        "category": config.category, "image_size": config.size, "intrinsics": intr.matrix(),
+        "background": config.background, "pose_convention": "navpose-v1", "unit": "bbox_diagonal",
+        "distance": spec.distance, "symmetric": spec.symmetric, "purpose": config.purpose,
+        "instances": config.instances, "views": config.views, "seed": config.seed,
+        "splits": split_ids(config.instances, config.split, config.seed),
+        "pose_range": {n: [float(pr.low()[k]), float(pr.high()[k])] for k, n in
+                       enumerate(("azimuth", "elevation", "inplane", "tx", "ty", "scale"))},
+        "lighting": config.lighting, "supersample": config.supersample,
+        "output_format": config.output_format,
+        "channel_order": config.channel_order if config.output_format == "chen-hdf5" else None,
+        "generator": GENERATOR_NAME, **config.extra,
+    }
+
+
+def render_instance(config: SynthConfig, renderer: PyBulletRenderer, writer: DatasetWriter, instance: int) -> list[Record]:
+    """Render and write all views of one instance; returns its records."""
+    shape_ss, view_ss = instance_seed(config.seed, config.category, instance).spawn(2)
+    renderer.load(make_instance(config.category, shape_ss))
+    rng = np.random.default_rng(view_ss)
+    poses = sample_views(config, rng)
+    rot, t = state_to_camera_pose(torch.from_numpy(poses), renderer.intrinsics, renderer.distance)
+    records = []
+    for v in range(config.views):
+        light = Lighting.sample(rng, config.lighting)
+        rgb, alpha = renderer.render_centred(float(poses[v, 0]), float(poses[v, 1]), light)
+        rgb, alpha = warp_view(rgb, alpha, poses[v])
+        mask = np.where(alpha >= 0.5, 255, 0).astype(np.uint8)
+        image = rgb
+        if config.background == "transparent":
+            image = np.concatenate([rgb, np.clip(np.rint(alpha * 255), 0, 255).astype(np.uint8)[..., None]], axis=-1)
+        img_path, mask_path = writer.write_view(instance, v, image, mask)
+        records.append(Record(img_path, mask_path, instance, v, poses[v].tolist(), rot[v].tolist(), t[v].tolist()))
+    return records
+
+
+def synthesize(config: SynthConfig, progress: bool = True) -> Path:
+    """Write (or resume) the dataset of ``config`` into ``config.out``; returns the folder."""
+    out = Path(config.out)
+    writer = DatasetWriter(out, build_meta(config))
+    if writer.complete:
+        return out
+    done = writer.finished_instances()
+    spec = category_spec(config.category)
+    todo = [i for i in range(config.instances) if i not in done]
+    with PyBulletRenderer(Intrinsics.chen(config.size), spec.distance, config.supersample) as renderer:
+        bar = tqdm(total=config.instances * config.views, initial=len(done) * config.views, unit="img",
+                   desc=f"synth {config.category}", disable=not progress)
+        for i in todo:
+            writer.finish_instance(i, render_instance(config, renderer, writer, i))
+            bar.update(config.views)
+        bar.close()
+    hook = None
+    if config.output_format == "chen-hdf5":
+        def hook() -> None:
+            export_chen(out, config)
+    writer.finalise(list(range(config.instances)), before_complete=hook)
+    return out
+
+
+def export_chen(root: Path, config: SynthConfig) -> Path:
+    """Write ``<root>/<category>.hdf5`` in Chen et al.'s layout from the (joined) records."""
+    from navpose_core.data.chen_hdf5 import navpose_to_chen
+    return navpose_to_chen(root, root / f"{config.category}.hdf5", config.channel_order, require_complete=False)
+
+
+def dataset_summary(root: Path) -> dict[str, Any]:
+    """What ``navpose data info`` prints: meta facts and counts per split."""
+    meta, records = read_dataset(root)
+    per_split = {}
+    for s in SPLITS:
+        ids = set(meta["splits"].get(s, []))
+        per_split[s] = {"instances": len(ids), "images": sum(r.instance in ids for r in records)}
+    return {"root": str(root), "category": meta.get("category"), "purpose": meta.get("purpose"),
+            "image_size": meta.get("image_size"), "background": meta.get("background"),
+            "instances": meta.get("instances"), "views": meta.get("views"), "images": len(records),
+            "splits": per_split, "intrinsics": meta.get("intrinsics"), "distance": meta.get("distance"),
+            "pose_range": meta.get("pose_range"), "seed": meta.get("seed"), "generator": meta.get("generator")}
