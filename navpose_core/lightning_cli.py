@@ -1,0 +1,51 @@
+"""LightningCLI for ``navpose fit|validate|test`` (the arguments arrive with plugin aliases resolved)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import lightning as L
+from lightning.pytorch.cli import LightningCLI
+
+from navpose_core.policies.base import NavPolicyModule
+
+TRAINER_DEFAULTS: dict[str, Any] = {
+    "max_epochs": 10,
+    "reload_dataloaders_every_n_epochs": 1,  # DAgger/BC rounds: the grown aggregate is used in the next epoch
+    "inference_mode": False,  # gradient descent differentiates through the generator at test time
+    "log_every_n_steps": 10,
+    "default_root_dir": "runs",
+    "deterministic": "warn",
+}
+
+
+class NavposeCLI(LightningCLI):
+    """LightningCLI over navpose policy modules and data modules (simulator targets by default)."""
+
+    def add_arguments_to_parser(self, parser: Any) -> None:
+        parser.set_defaults({"data": {"class_path": "navpose_core.data.simulator.SimulatorTargets"}})
+
+    def after_test(self) -> None:
+        model = self.model
+        paths = getattr(model, "last_report_paths", None)
+        table = getattr(paths, "table", None) if paths is not None else None
+        if table and self.trainer.is_global_zero:
+            print()
+            print(table)
+            print(f"\nreport: {paths.json}\n        {paths.markdown}")
+            for plot in getattr(paths, "plots", []):
+                print(f"        {plot}")
+
+
+def run_lightning_cli(argv: list[str]) -> NavposeCLI:
+    return NavposeCLI(
+        model_class=NavPolicyModule,
+        datamodule_class=L.LightningDataModule,
+        subclass_mode_model=True,
+        subclass_mode_data=True,
+        trainer_defaults=TRAINER_DEFAULTS,
+        save_config_kwargs={"overwrite": True},
+        auto_configure_optimizers=False,
+        seed_everything_default=0,
+        args=argv,
+    )

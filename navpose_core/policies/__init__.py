@@ -1,0 +1,1 @@
+"""navpose's built-in navigation policies: ``gd``, ``bc``, ``dagger`` (registered as entry points)."""

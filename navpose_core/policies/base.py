@@ -1,0 +1,303 @@
+"""The LightningModule base of every navigation policy: episodes, refinement, test loop, checkpoints.
+
+A policy module holds the (fixed) generator *outside* its state dict: policy checkpoints stay
+small and record the generator's identity instead (category, latent size, image size, class),
+which is checked on load. Subclasses implement :meth:`act`; trainable ones also implement
+``training_step`` and ``configure_optimizers``.
+
+Convention: evaluation targets come either as goal states (``batch["goal"]`` (B, 6 + D), rendered
+by the generator: simulator targets) or as images with ground-truth states (``batch["image"]``
+(B, 3, H, W) RGB in [-1, 1], ``batch["state"]`` (B, 6)). Rotation errors are in degrees
+(symmetry-axis angle for symmetric categories), translation errors are the Euclidean norm of the
+(tx, ty, s) residual in normalised image units; "AP" on simulator targets is the fraction of
+targets under the threshold, as the official synthetic evaluation computes it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import torch
+from torch import Tensor
+from torchmetrics.aggregation import CatMetric, SumMetric
+
+from navpose_core.env import NavSimulator, initial_state
+from navpose_core.errors import CheckpointError, ConfigError, InvalidInputError
+from navpose_core.geometry import state_rotation_error
+from navpose_core.protocols import CONTRACT_VERSION, Generator, Observation
+from navpose_core.state import NavState, StatePrior
+from navpose_core.validation import check_image_batch
+
+ROTATION_THRESHOLDS_DEG = (5.0, 10.0, 15.0, 30.0, 60.0)
+TRANSLATION_THRESHOLDS = (0.02, 0.05, 0.1)
+
+
+@dataclass
+class Trajectory:
+    """The states visited in an episode (``states[0]`` the start, ``states[-1]`` the final state).
+
+    ``frames`` holds renderings of the first ``keep_frames`` samples at every step when requested.
+    """
+
+    states: list[NavState]
+    frames: list[Tensor] = field(default_factory=list)
+
+    @property
+    def final(self) -> NavState:
+        return self.states[-1]
+
+
+def generator_identity(generator: Generator) -> dict[str, Any]:
+    return {
+        "class": f"{type(generator).__module__}.{type(generator).__qualname__}",
+        "category": str(generator.category),
+        "latent_dim": int(generator.latent_dim),
+        "image_size": int(generator.image_size),
+    }
+
+
+class NavPolicyModule(L.LightningModule):
+    """Base of navpose's policies (``gd``, ``bc``, ``dagger``, ``sac``).
+
+    Args:
+        generator: the simulator (a ``Generator`` plugin, e.g. ``voxel``).
+        steps: navigation steps T at inference.
+        refine_steps: gradient-descent steps after the policy's T steps (the paper's hybrid, e.g.
+            ``--policy dagger+gd`` sets 10); 0 disables.
+        refine_loss: image loss of the refinement (see ``navpose_core.losses``).
+        use_encoder: start from z0 = encoder(target) instead of z0 = 0 (needs a generator encoder).
+        full_azimuth: navigate and sample targets over the full azimuth circle.
+        report_dir: where ``navpose test`` writes its report (default: the run's log directory).
+        grid_samples: samples shown in the report's trajectory image grid.
+    """
+
+    policy_name = "policy"
+
+    def __init__(self, generator: Generator, steps: int = 10, refine_steps: int = 0, refine_loss: str = "ssim_l1",
+                 use_encoder: bool = False, full_azimuth: bool = False, report_dir: str | None = None,
+                 grid_samples: int = 4) -> None:
+        super().__init__()
+        if not isinstance(generator, Generator):
+            raise ConfigError(
+                f"generator must implement navpose_core.Generator (latent_dim, image_size, category, prior(), "
+                f"render(state)), got {type(generator).__name__}"
+            )
+        if steps < 0 or refine_steps < 0 or (steps == 0 and refine_steps == 0):
+            raise ConfigError(f"steps ({steps}) and refine_steps ({refine_steps}) must be >= 0 and not both 0")
+        object.__setattr__(self, "_generator", generator)  # not a submodule: kept out of the state dict
+        if isinstance(generator, torch.nn.Module):
+            generator.requires_grad_(False)
+            generator.eval()
+        self.steps = int(steps)
+        self.refine_steps = int(refine_steps)
+        self.refine_loss = refine_loss
+        self.use_encoder = bool(use_encoder)
+        self.full_azimuth = bool(full_azimuth)
+        self.report_dir = report_dir
+        self.grid_samples = int(grid_samples)
+        self._eval_metrics: dict[str, torch.nn.ModuleDict] = {}
+        self.test_metrics = self._make_metrics()
+        self.val_metrics = self._make_metrics()
+        self._grid: list[dict[str, Tensor]] = []
+
+    # ---------------------------------------------------------------------------------- generator
+    @property
+    def generator(self) -> Generator:
+        gen = self._generator
+        if isinstance(gen, torch.nn.Module):
+            dev = self.device
+            for t in list(gen.parameters()) + list(gen.buffers()):
+                if t.device != dev:
+                    gen.to(dev)
+                break
+        return gen
+
+    @property
+    def prior(self) -> StatePrior:
+        prior = self._generator.prior()
+        return prior.with_full_azimuth() if self.full_azimuth else prior
+
+    @property
+    def display_name(self) -> str:
+        return self.policy_name + (f"+gd{self.refine_steps}" if self.refine_steps and self.steps else "")
+
+    # -------------------------------------------------------------------------------- navigation
+    def act(self, observation: Observation, generator: Generator) -> NavState:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def start_state(self, target: Tensor) -> NavState:
+        return initial_state(self.generator, target, self.prior, self.use_encoder)
+
+    def navigate(self, target: Tensor, goal: NavState | None = None, keep_frames: int = 0) -> Trajectory:
+        """Run T policy steps (then the GD refinement) from the mean pose towards ``target``."""
+        gen = self.generator
+        check_image_batch(target, gen.image_size, "target")
+        sim = NavSimulator(gen, self.prior, use_encoder=self.use_encoder)
+        obs = sim.reset(goal=goal, target=target, initial=self.start_state(target))
+        traj = Trajectory([obs.state])
+        if keep_frames:
+            traj.frames.append(obs.rendering[:keep_frames].detach().cpu())
+        for _ in range(self.steps):
+            action = self.act(obs, gen)
+            obs, _ = sim.step(action.detach())
+            traj.states.append(obs.state)
+            if keep_frames:
+                traj.frames.append(obs.rendering[:keep_frames].detach().cpu())
+        if self.refine_steps:
+            from navpose_core.policies.gd import GDConfig, gradient_descent
+
+            cfg = GDConfig(steps=self.refine_steps, loss=self.refine_loss)
+            with torch.inference_mode(False), torch.enable_grad():
+                final, _ = gradient_descent(gen, target, obs.state, cfg, self.prior)
+            traj.states.append(final)
+            if keep_frames:
+                with torch.no_grad():
+                    traj.frames.append(gen.render(final)[:keep_frames].detach().cpu())
+        return traj
+
+    def predict_states(self, target: Tensor) -> NavState:
+        """Final states for a batch of target images (B, 3, H, W) RGB in [-1, 1]."""
+        with torch.no_grad():
+            return self.navigate(target).final
+
+    # ---------------------------------------------------------------------------------- training
+    def training_step(self, batch: Any, batch_idx: int) -> Tensor:
+        raise ConfigError(
+            f"policy {self.policy_name!r} has nothing to train; evaluate it with `navpose test --policy "
+            f"{self.policy_name}` or train a learned policy (bc, dagger, sac)"
+        )
+
+    def configure_optimizers(self) -> Any:
+        return None
+
+    # -------------------------------------------------------------------------------- evaluation
+    def _make_metrics(self) -> torch.nn.ModuleDict:
+        return torch.nn.ModuleDict({
+            "rotation_error_deg": CatMetric(),
+            "translation_error": CatMetric(),
+            "seconds": SumMetric(),
+            "count": SumMetric(),
+        })
+
+    def _targets_of(self, batch: dict[str, Tensor]) -> tuple[Tensor, NavState | None, NavState]:
+        gen = self.generator
+        if "goal" in batch:
+            goal = NavState.from_vector(batch["goal"].to(self.device, torch.float32))
+            with torch.no_grad():
+                target = gen.render(goal)
+            return target, goal, goal
+        if "image" in batch and "state" in batch:
+            target = batch["image"].to(self.device, torch.float32)
+            pose = batch["state"].to(self.device, torch.float32)
+            truth = NavState(pose[:, :3], pose[:, 3:6], torch.zeros(pose.shape[0], gen.latent_dim, device=self.device))
+            return target, None, truth
+        raise InvalidInputError(
+            f"an evaluation batch needs 'goal' (simulator targets) or 'image' + 'state'; got keys {sorted(batch)}"
+        )
+
+    def _evaluate_batch(self, batch: dict[str, Tensor], metrics: torch.nn.ModuleDict, keep_grid: bool) -> None:
+        target, goal, truth = self._targets_of(batch)
+        keep = min(self.grid_samples, target.shape[0]) if keep_grid else 0
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        start = time.perf_counter()
+        traj = self.navigate(target, goal=goal, keep_frames=keep)
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        elapsed = time.perf_counter() - start
+        final = traj.final
+        rot = torch.rad2deg(state_rotation_error(final.rotation, truth.rotation, self.prior.symmetric))
+        trans = (final.translation - truth.translation).norm(dim=1)
+        metrics["rotation_error_deg"].update(rot)
+        metrics["translation_error"].update(trans)
+        metrics["seconds"].update(torch.tensor(elapsed, dtype=torch.float64))
+        metrics["count"].update(torch.tensor(float(target.shape[0]), dtype=torch.float64))
+        if keep:
+            self._grid.append({"target": target[:keep].detach().cpu(), "frames": torch.stack(traj.frames, 1)})
+
+    @staticmethod
+    def summarise(rot: Tensor, trans: Tensor) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for thr in ROTATION_THRESHOLDS_DEG:
+            out[f"AP_rot{thr:g}"] = float((rot <= thr).double().mean()) * 100.0
+        for thr in TRANSLATION_THRESHOLDS:
+            out[f"AP_trans{thr:g}"] = float((trans <= thr).double().mean()) * 100.0
+        out["mean_AP_rot"] = sum(out[f"AP_rot{t:g}"] for t in ROTATION_THRESHOLDS_DEG) / len(ROTATION_THRESHOLDS_DEG)
+        out["mean_AP_trans"] = sum(out[f"AP_trans{t:g}"] for t in TRANSLATION_THRESHOLDS) / len(TRANSLATION_THRESHOLDS)
+        out["rotation_error_mean_deg"] = float(rot.double().mean())
+        out["rotation_error_median_deg"] = float(rot.double().median())
+        out["translation_error_mean"] = float(trans.double().mean())
+        return out
+
+    def _compute(self, metrics: torch.nn.ModuleDict) -> tuple[dict[str, float], Tensor, Tensor]:
+        rot = metrics["rotation_error_deg"].compute().flatten().cpu()
+        trans = metrics["translation_error"].compute().flatten().cpu()
+        count = float(metrics["count"].compute())
+        summary = self.summarise(rot, trans)
+        summary["seconds_per_image"] = float(metrics["seconds"].compute()) / max(count, 1.0)
+        summary["num_targets"] = float(rot.numel())
+        for m in metrics.values():
+            m.reset()
+        return summary, rot, trans
+
+    def validation_step(self, batch: dict[str, Tensor], batch_idx: int) -> None:
+        with torch.inference_mode(False), torch.no_grad():
+            self._evaluate_batch(batch, self.val_metrics, keep_grid=False)
+
+    def on_validation_epoch_end(self) -> None:
+        if self.val_metrics["count"].update_count == 0:
+            return
+        summary, _, _ = self._compute(self.val_metrics)
+        for key in ("AP_rot10", "AP_rot30", "rotation_error_mean_deg", "translation_error_mean"):
+            self.log(f"val/{key}", summary[key], prog_bar=key in ("AP_rot10", "AP_rot30"), sync_dist=False,
+                     rank_zero_only=True)
+
+    def test_step(self, batch: dict[str, Tensor], batch_idx: int) -> None:
+        self._evaluate_batch(batch, self.test_metrics, keep_grid=batch_idx == 0)
+
+    def on_test_epoch_start(self) -> None:
+        self._grid = []
+
+    def on_test_epoch_end(self) -> None:
+        summary, rot, trans = self._compute(self.test_metrics)
+        self.last_test_summary = summary
+        for key, value in summary.items():
+            self.log(f"test/{key}", value, sync_dist=False, rank_zero_only=True)
+        if self.trainer.is_global_zero:
+            self._write_report(summary, rot, trans)
+
+    def _write_report(self, summary: dict[str, float], rot: Tensor, trans: Tensor) -> None:
+        out_dir = Path(self.report_dir or (self.trainer.log_dir or "."))
+        from navpose_core.policies.reporting import write_policy_report
+
+        paths = write_policy_report(self, summary, rot.numpy(), trans.numpy(), self._grid, out_dir)
+        self.last_report_paths = paths
+
+    # ------------------------------------------------------------------------------- checkpoints
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        checkpoint["navpose"] = {
+            "contract_version": CONTRACT_VERSION,
+            "policy": f"{type(self).__module__}.{type(self).__qualname__}",
+            "generator": generator_identity(self._generator),
+        }
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        info = checkpoint.get("navpose")
+        if info is None:
+            raise CheckpointError(
+                "this checkpoint has no 'navpose' section: it was not written by a navpose policy; "
+                "train one with `navpose fit` or load official weights with the policy's official loader"
+            )
+        saved = info.get("generator", {})
+        current = generator_identity(self._generator)
+        for key in ("category", "latent_dim", "image_size"):
+            if key in saved and saved[key] != current[key]:
+                raise CheckpointError(
+                    f"policy checkpoint was trained with a generator of {key}={saved[key]!r} "
+                    f"({saved.get('class')}), but the current generator has {key}={current[key]!r} "
+                    f"({current['class']}); pass the matching --generator (and its checkpoint)"
+                )

@@ -1,0 +1,254 @@
+"""Behaviour cloning and DAgger: one imitation trainer, two ways of growing its data.
+
+Both train the paper's policy network (:class:`navpose_core.networks.PolicyNetwork`) with eq. (5)
+against the simulator's expert (the residual to the goal). Each epoch is a *round*: at its end the
+training set grows by ``samples_per_round`` labelled samples and the next epoch trains on the whole
+aggregate (the trainer reloads its dataloaders every epoch):
+
+* ``bc``: off-policy samples: a random state and a goal, both drawn from the category prior;
+* ``dagger``: on-policy samples: episodes from the mean pose towards sampled goals, driven by the
+  current policy (or, per sample and step, by the expert with probability beta_r =
+  beta * beta_decay^r), every visited state labelled by the expert.
+
+Round 0 (before the first epoch) is the same off-policy set for both. Samples are stored as
+(goal, state) vectors; images are rendered from them on the fly, so the aggregate is small, exact
+and saved in every checkpoint with the round counter: ``--ckpt_path`` resumes with the same data.
+
+Convention: the network's raw actions map to state increments by
+:class:`navpose_core.networks.ActionMapping` (angles x pi, translation x 1, z x latent_action_scale).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import lightning as L
+import torch
+from torch import Tensor
+from torch.utils.data import DataLoader, TensorDataset
+
+from navpose_core.env import initial_state
+from navpose_core.errors import CheckpointError, ConfigError
+from navpose_core.expert import LossWeights, expert_action, imitation_loss
+from navpose_core.networks import ActionMapping, PolicyNetwork
+from navpose_core.policies.base import NavPolicyModule
+from navpose_core.protocols import Generator, Observation
+from navpose_core.state import NavState
+
+
+class AggregationCallback(L.Callback):
+    """Grows the policy's training set at the end of every training epoch (before checkpoints are written)."""
+
+    def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if trainer.reload_dataloaders_every_n_epochs != 1:
+            raise ConfigError(
+                "imitation training needs the dataloader reloaded every epoch to see the grown data set: "
+                "set --trainer.reload_dataloaders_every_n_epochs=1 (navpose fit does this by default)"
+            )
+
+    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        assert isinstance(pl_module, ImitationPolicy)
+        pl_module.aggregate_round()
+
+
+class ImitationPolicy(NavPolicyModule):
+    """Imitation-trained navigation policy (base of ``bc`` and ``dagger``).
+
+    Args:
+        generator: the simulator.
+        steps: navigation steps T at inference (paper: bc 1, dagger 10).
+        refine_steps: GD steps after the policy (the hybrid ``+gd``; paper: 10).
+        lr: Adam learning rate.
+        batch_size: training batch size.
+        samples_per_round: labelled samples added per round (and in round 0).
+        rollout_steps: DAgger episode length when collecting (default: ``steps``, at least 2).
+        beta, beta_decay: DAgger's expert-mixing schedule beta_r = beta * beta_decay^r.
+        max_aggregate: keep at most this many samples (oldest dropped); 0 keeps all.
+        latent_action_scale: z increment per raw action unit.
+        include_latent_loss: the eq. (5) z term (the paper's ablation turns it off).
+        hidden_dim: width of the policy heads.
+        augment: augment training targets (brightness, occlusion, shift), with ``augment_strength``.
+        seed: seed of all sampling (rounds are reproducible).
+    """
+
+    policy_name = "imitation"
+    on_policy = False
+
+    def __init__(self, generator: Generator, steps: int = 10, refine_steps: int = 0, refine_loss: str = "ssim_l1",
+                 lr: float = 1e-3, batch_size: int = 64, samples_per_round: int = 2048,
+                 rollout_steps: int | None = None, beta: float = 0.5, beta_decay: float = 0.5,
+                 max_aggregate: int = 0, latent_action_scale: float = 3.0, include_latent_loss: bool = True,
+                 hidden_dim: int = 256, augment: bool = False, augment_strength: float = 0.5,
+                 use_encoder: bool = False, full_azimuth: bool = False, report_dir: str | None = None,
+                 grid_samples: int = 4, seed: int = 0) -> None:
+        super().__init__(generator, steps=steps, refine_steps=refine_steps, refine_loss=refine_loss,
+                         use_encoder=use_encoder, full_azimuth=full_azimuth, report_dir=report_dir,
+                         grid_samples=grid_samples)
+        for name, value in (("lr", lr), ("batch_size", batch_size), ("samples_per_round", samples_per_round)):
+            if value <= 0:
+                raise ConfigError(f"{name} must be > 0, got {value}")
+        if not 0.0 <= beta <= 1.0 or not 0.0 <= beta_decay <= 1.0:
+            raise ConfigError(f"beta ({beta}) and beta_decay ({beta_decay}) must lie in [0, 1]")
+        self.save_hyperparameters(ignore=["generator"])
+        self.lr = lr
+        self.batch_size = int(batch_size)
+        self.samples_per_round = int(samples_per_round)
+        self.rollout_steps = int(rollout_steps) if rollout_steps else max(2, self.steps)
+        self.beta = float(beta)
+        self.beta_decay = float(beta_decay)
+        self.max_aggregate = int(max_aggregate)
+        self.include_latent_loss = bool(include_latent_loss)
+        self.augment = bool(augment)
+        self.augment_strength = float(augment_strength)
+        self.seed = int(seed)
+        self.network = PolicyNetwork(latent_dim=generator.latent_dim, image_size=generator.image_size,
+                                     hidden_dim=hidden_dim, action_mapping=ActionMapping(latent_scale=latent_action_scale))
+        self.round = 0
+        dim = 6 + generator.latent_dim
+        self.goals = torch.zeros(0, dim)
+        self.states = torch.zeros(0, dim)
+        self._augmenter: Any = None
+
+    # --------------------------------------------------------------------------------- inference
+    def act(self, observation: Observation, generator: Generator) -> NavState:
+        return self.network.act(observation.target, observation.rendering, deterministic=True)
+
+    # -------------------------------------------------------------------------------------- data
+    def _rng(self, salt: int) -> torch.Generator:
+        rank = self.global_rank if self._trainer is not None else 0
+        return torch.Generator().manual_seed(self.seed * 1_000_003 + salt * 7919 + rank)
+
+    def _off_policy_samples(self, n: int, salt: int) -> tuple[Tensor, Tensor]:
+        rng = self._rng(salt)
+        d = self._generator.latent_dim
+        goals = self.prior.sample(n, d, generator=rng).as_vector()
+        states = self.prior.sample(n, d, generator=rng).as_vector()
+        return goals, states
+
+    @torch.no_grad()
+    def _on_policy_samples(self, n: int, salt: int) -> tuple[Tensor, Tensor]:
+        rng = self._rng(salt)
+        gen = self.generator
+        episodes = max(1, -(-n // self.rollout_steps))
+        goal = self.prior.sample(episodes, gen.latent_dim, generator=rng).to(self.device)
+        target = gen.render(goal)
+        state = initial_state(gen, target, self.prior, self.use_encoder)
+        beta_r = self.beta * self.beta_decay ** self.round
+        goals, states = [], []
+        was_training = self.network.training
+        self.network.eval()
+        for _ in range(self.rollout_steps):
+            goals.append(goal.as_vector().cpu())
+            states.append(state.as_vector().cpu())
+            rendering = gen.render(state)
+            learner = self.network.act(target, rendering, deterministic=True)
+            expert = expert_action(self.prior, goal, state)
+            use_expert = (torch.rand(episodes, 1, generator=rng) < beta_r).to(self.device)
+            mixed = NavState.from_vector(torch.where(use_expert, expert.as_vector(), learner.as_vector()))
+            state = self.prior.clamp(state + mixed)
+        self.network.train(was_training)
+        return torch.cat(goals)[:n], torch.cat(states)[:n]
+
+    def _append(self, goals: Tensor, states: Tensor) -> None:
+        self.goals = torch.cat([self.goals, goals.cpu().float()])
+        self.states = torch.cat([self.states, states.cpu().float()])
+        if self.max_aggregate and self.goals.shape[0] > self.max_aggregate:
+            self.goals = self.goals[-self.max_aggregate:]
+            self.states = self.states[-self.max_aggregate:]
+
+    def setup(self, stage: str) -> None:
+        if stage == "fit" and self.goals.shape[0] == 0:
+            self._append(*self._off_policy_samples(self.samples_per_round, salt=0))
+
+    def aggregate_round(self) -> None:
+        """End of round r: add r+1's samples (on-policy for DAgger, off-policy for BC)."""
+        salt = self.round + 1
+        if self.on_policy:
+            new = self._on_policy_samples(self.samples_per_round, salt)
+        else:
+            new = self._off_policy_samples(self.samples_per_round, salt)
+        self._append(*new)
+        self.round += 1
+        self.log("train/aggregate_size", float(self.goals.shape[0]), rank_zero_only=True)
+        self.log("train/round", float(self.round), rank_zero_only=True)
+
+    def train_dataloader(self) -> DataLoader:
+        data = TensorDataset(self.goals.clone(), self.states.clone())
+        order = torch.Generator().manual_seed(self.seed + 104729 * (self.current_epoch + 1))
+        return DataLoader(data, batch_size=self.batch_size, shuffle=True, generator=order, drop_last=False)
+
+    def configure_callbacks(self) -> list[L.Callback]:
+        return [AggregationCallback()]
+
+    # ---------------------------------------------------------------------------------- training
+    def _augment(self, images: Tensor) -> Tensor:
+        if not self.augment:
+            return images
+        if self._augmenter is None:
+            from navpose_core.data.augment import build_augmentation
+
+            self._augmenter = build_augmentation(strength=self.augment_strength)
+        return self._augmenter(images)
+
+    def training_step(self, batch: tuple[Tensor, Tensor], batch_idx: int) -> Tensor:
+        goals, states = batch
+        goal, state = NavState.from_vector(goals), NavState.from_vector(states)
+        gen = self.generator
+        with torch.no_grad():
+            target = self._augment(gen.render(goal))
+            rendering = gen.render(state)
+        raw = self.network.raw_action(target, rendering, deterministic=True)
+        action = self.network.to_action(raw)
+        expert = expert_action(self.prior, goal, state)
+        loss = imitation_loss(action, expert, LossWeights(), self.prior.symmetric, self.include_latent_loss)
+        self.log("train/loss", loss, prog_bar=True, batch_size=goals.shape[0])
+        return loss
+
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        return torch.optim.Adam(self.network.parameters(), lr=self.lr)
+
+    # ------------------------------------------------------------------------------- checkpoints
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        super().on_save_checkpoint(checkpoint)
+        checkpoint["imitation"] = {"round": self.round, "goals": self.goals.clone(), "states": self.states.clone(),
+                                   "on_policy": self.on_policy}
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        super().on_load_checkpoint(checkpoint)
+        data = checkpoint.get("imitation")
+        if data is None:
+            raise CheckpointError("this checkpoint has no imitation data (round counter and aggregate); "
+                                  "it was not written by navpose's bc/dagger trainer")
+        dim = 6 + self._generator.latent_dim
+        if data["goals"].shape[1] != dim:
+            raise CheckpointError(f"checkpoint aggregate has states of size {data['goals'].shape[1]}, the generator "
+                                  f"needs {dim} (6 + latent {self._generator.latent_dim})")
+        self.round = int(data["round"])
+        self.goals = data["goals"].float()
+        self.states = data["states"].float()
+
+
+class BCPolicy(ImitationPolicy):
+    """Behaviour cloning on off-policy simulator samples (the paper's IL_BC; single step by default)."""
+
+    policy_name = "bc"
+    on_policy = False
+
+    def __init__(self, generator: Generator, steps: int = 1, refine_steps: int = 0, refine_loss: str = "ssim_l1",
+                 lr: float = 1e-3, batch_size: int = 64, samples_per_round: int = 2048,
+                 rollout_steps: int | None = None, beta: float = 0.5, beta_decay: float = 0.5,
+                 max_aggregate: int = 0, latent_action_scale: float = 3.0, include_latent_loss: bool = True,
+                 hidden_dim: int = 256, augment: bool = False, augment_strength: float = 0.5,
+                 use_encoder: bool = False, full_azimuth: bool = False, report_dir: str | None = None,
+                 grid_samples: int = 4, seed: int = 0) -> None:
+        super().__init__(generator, steps, refine_steps, refine_loss, lr, batch_size, samples_per_round,
+                         rollout_steps, beta, beta_decay, max_aggregate, latent_action_scale, include_latent_loss,
+                         hidden_dim, augment, augment_strength, use_encoder, full_azimuth, report_dir,
+                         grid_samples, seed)
+
+
+class DAggerPolicy(ImitationPolicy):
+    """DAgger: the aggregate grows with the states the current policy visits (the paper's IL_DA; T = 10)."""
+
+    policy_name = "dagger"
+    on_policy = True
