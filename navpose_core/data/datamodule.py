@@ -1,0 +1,117 @@
+"""Reading navpose datasets for training: a torch Dataset per split and a Lightning DataModule.
+
+Convention: each item is a dict ``{"image": (3, S, S) float32 RGB in [-1, 1] on white,
+"mask": (1, S, S) float32 in {0, 1}, "state": (6,) float32 (az, el, ip, tx, ty, s),
+"R": (3, 3) float32, "t": (3,) float32, "instance": int, "category": str}``. Splits are by instance
+as listed in ``meta.json``: test instances never appear in training.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+from torch import Tensor, nn
+from torch.utils.data import DataLoader, Dataset
+
+from navpose_core.data.files import read_png
+from navpose_core.data.format import SPLITS, Record, read_dataset, split_instances
+from navpose_core.errors import ImageError, InvalidInputError
+
+
+def image_to_tensor(image: np.ndarray) -> Tensor:
+    """uint8 RGB(A) (H, W, 3|4) -> (3, H, W) float32 in [-1, 1], an alpha composited on white."""
+    rgb = image[..., :3].astype(np.float32) / 255.0
+    if image.shape[-1] == 4:
+        a = image[..., 3:4].astype(np.float32) / 255.0
+        rgb = rgb * a + (1.0 - a)
+    return torch.from_numpy(rgb).permute(2, 0, 1).contiguous() * 2.0 - 1.0
+
+
+class NavposeDataset(Dataset[dict[str, Any]]):
+    """One split of a complete navpose dataset folder."""
+
+    def __init__(self, root: str | Path, split: str = "train") -> None:
+        self.root = Path(root)
+        self.meta, records = read_dataset(self.root)
+        self.split = split
+        ids = set(split_instances(self.meta, split))
+        self.records: list[Record] = [r for r in records if r.instance in ids]
+        self.category = str(self.meta.get("category", ""))
+        self.size = int(self.meta["image_size"])
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    @property
+    def instances(self) -> list[int]:
+        return sorted({r.instance for r in self.records})
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        r = self.records[index]
+        image = read_png(self.root / r.image)
+        mask = read_png(self.root / r.mask)
+        if image.ndim != 3 or image.shape[:2] != (self.size, self.size):
+            raise ImageError(f"{self.root / r.image} has shape {image.shape}, meta says {self.size}x{self.size} RGB")
+        if mask.ndim != 2 or mask.shape != (self.size, self.size):
+            raise ImageError(f"{self.root / r.mask} must be a single-channel {self.size}x{self.size} mask, got {mask.shape}")
+        return {
+            "image": image_to_tensor(image),
+            "mask": torch.from_numpy((mask > 127).astype(np.float32))[None],
+            "state": torch.tensor(r.state, dtype=torch.float32),
+            "R": torch.tensor(r.R, dtype=torch.float32),
+            "t": torch.tensor(r.t, dtype=torch.float32),
+            "instance": r.instance,
+            "category": self.category,
+        }
+
+
+class NavposeDataModule(L.LightningDataModule):
+    """Train / val / test loaders of a navpose dataset folder (split by instance).
+
+    ``augment`` (e.g. :func:`navpose_core.data.augment.make_augmentation`) is applied to the
+    training batches' images after they reach the device; val/test are never augmented.
+    """
+
+    def __init__(self, root: str | Path, batch_size: int = 64, num_workers: int = 0, augment: nn.Module | None = None,
+                 seed: int = 0, drop_last: bool = False) -> None:
+        super().__init__()
+        if batch_size < 1 or num_workers < 0:
+            raise InvalidInputError(f"batch_size ({batch_size}) must be >= 1 and num_workers ({num_workers}) >= 0")
+        self.root = Path(root)
+        self.batch_size = batch_size
+        self.num_workers = num_workers
+        self.augment = augment
+        self.seed = seed
+        self.drop_last = drop_last
+        self.datasets: dict[str, NavposeDataset] = {}
+
+    def setup(self, stage: str | None = None) -> None:
+        for split in SPLITS:
+            if split not in self.datasets:
+                self.datasets[split] = NavposeDataset(self.root, split)
+
+    def _loader(self, split: str, shuffle: bool) -> DataLoader:
+        self.setup()
+        ds = self.datasets[split]
+        gen = torch.Generator().manual_seed(self.seed) if shuffle else None
+        return DataLoader(ds, batch_size=self.batch_size, shuffle=shuffle, num_workers=self.num_workers, generator=gen,
+                          drop_last=self.drop_last and shuffle, persistent_workers=self.num_workers > 0)
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train", shuffle=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val", shuffle=False)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test", shuffle=False)
+
+    def on_after_batch_transfer(self, batch: dict[str, Any], dataloader_idx: int) -> dict[str, Any]:
+        trainer = getattr(self, "_trainer", None)
+        if self.augment is not None and trainer is not None and trainer.training:
+            batch = dict(batch, image=self.augment(batch["image"]))
+        return batch

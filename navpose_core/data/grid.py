@@ -1,0 +1,49 @@
+"""A picture of the synthetic data: a grid of instances of every category at a few poses.
+
+Convention: rows = categories (table order), columns = instances x poses; poses (azimuth,
+elevation) in degrees from :data:`GRID_POSES`; centred renders on white; PNG written atomically.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from navpose_core.data.camera import Intrinsics
+from navpose_core.data.categories import CATEGORIES, category_spec
+from navpose_core.data.files import atomic_write_bytes, encode_png
+from navpose_core.data.render import PyBulletRenderer
+from navpose_core.data.shapes import make_instance
+from navpose_core.data.synth import instance_seed
+
+GRID_POSES: tuple[tuple[float, float], ...] = ((0.0, 20.0), (60.0, 35.0), (150.0, 60.0))
+
+
+def grid_image(instances: int = 4, size: int = 64, seed: int = 0, categories: tuple[str, ...] = CATEGORIES) -> np.ndarray:
+    """uint8 RGB grid image with a label column."""
+    label_w = 2 * size
+    rows = []
+    intr = Intrinsics.chen(size)
+    for cat in categories:
+        tiles = []
+        with PyBulletRenderer(intr, category_spec(cat).distance, supersample=2) as renderer:
+            for i in range(instances):
+                shape_ss, _ = instance_seed(seed, cat, i).spawn(2)
+                renderer.load(make_instance(cat, shape_ss))
+                for az, el in GRID_POSES:
+                    rgb, _ = renderer.render_centred(math.radians(az), math.radians(el))
+                    tiles.append(np.pad(rgb, ((1, 1), (1, 1), (0, 0)), constant_values=235))
+        row = np.concatenate(tiles, axis=1)
+        label = np.full((row.shape[0], label_w, 3), 255, np.uint8)
+        cv2.putText(label, cat, (4, row.shape[0] // 2 + 5), cv2.FONT_HERSHEY_SIMPLEX, size / 128, (0, 0, 0), 1, cv2.LINE_AA)
+        rows.append(np.concatenate([label, row], axis=1))
+    return np.concatenate(rows, axis=0)
+
+
+def save_grid(out: Path, instances: int = 4, size: int = 64, seed: int = 0) -> Path:
+    out = Path(out)
+    atomic_write_bytes(out, encode_png(grid_image(instances, size, seed)))
+    return out
