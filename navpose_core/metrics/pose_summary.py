@@ -1,0 +1,134 @@
+"""Per-sample pose errors -> APs, fractions under thresholds and error statistics (numpy).
+
+Each sample is one prediction paired with its own ground truth (navpose's simulator and synthetic
+evaluations know the pairing), so no matching is needed: a sample counts at (d, s) when its
+rotation error <= d AND translation error <= s; a NaN error never counts.
+
+Convention: rotation errors in degrees; translation errors in the caller's unit; ``inf`` = no
+constraint. With ``scores`` the AP is the NOCS scorer's VOC all-points AP of the score-ranked
+samples (float32 recall, :mod:`navpose_core.metrics.ap`) against ``n_gt = N``. Without scores
+there is no ranking, and the AP is the fraction of samples under the threshold, as the official
+synthetic evaluation computes it (vnav ``utils.calc_ap``); the report says which.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from navpose_core.errors import InvalidInputError
+from navpose_core.metrics.ap import APGrid, sort_by_score, voc_ap_from_ranked
+
+
+def _vector(x: np.ndarray, what: str) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim != 1:
+        raise InvalidInputError(f"{what} must be 1-D (one value per sample), got shape {a.shape}")
+    return a
+
+
+def match_grid(rot_err_deg: np.ndarray, trans_err: np.ndarray, degrees: np.ndarray, shifts: np.ndarray) -> np.ndarray:
+    """(D, S, N) bool: sample n within degrees[d] and shifts[s] (NaN never within)."""
+    rot = _vector(rot_err_deg, "rotation errors")
+    trans = _vector(trans_err, "translation errors")
+    if rot.shape != trans.shape:
+        raise InvalidInputError(f"rotation and translation errors must have the same length, got {rot.shape} and {trans.shape}")
+    d = np.asarray(degrees, dtype=np.float64)[:, None, None]
+    s = np.asarray(shifts, dtype=np.float64)[None, :, None]
+    return (rot[None, None, :] <= d) & (trans[None, None, :] <= s)
+
+
+def ap_grid(rot_err_deg: np.ndarray, trans_err: np.ndarray, scores: np.ndarray | None,
+            degrees: np.ndarray, shifts: np.ndarray, shift_unit: str = "cm") -> APGrid:
+    """APs of per-sample errors on the (degrees x shifts) grid (see module docstring)."""
+    degrees = np.asarray(degrees, dtype=np.float64)
+    shifts = np.asarray(shifts, dtype=np.float64)
+    m = match_grid(rot_err_deg, trans_err, degrees, shifts)
+    n = m.shape[-1]
+    if n == 0:
+        return APGrid(degrees, shifts, np.zeros((len(degrees), len(shifts))), shift_unit)
+    if scores is None:
+        values = m.mean(axis=-1)
+    else:
+        sc = _vector(scores, "scores")
+        if sc.shape != (n,):
+            raise InvalidInputError(f"scores must have one value per sample ({n}), got {sc.shape}")
+        if not np.isfinite(sc).all():
+            raise InvalidInputError("scores must be finite; pass scores=None when there are no confidences")
+        values = voc_ap_from_ranked(m[:, :, sort_by_score(sc)], n)
+    return APGrid(degrees, shifts, values, shift_unit)
+
+
+@dataclass
+class PoseSummary:
+    """Everything the report needs for one (policy, category).
+
+    Convention: dict keys are the thresholds (degrees, or the translation unit); ``joint_ap`` is
+    keyed by (degree, shift); ``ap_rot[d]`` has no translation limit and ``ap_trans[s]`` no
+    rotation limit; ``mean_ap_rot``/``mean_ap_trans`` average them over the thresholds (Table 1).
+    """
+
+    n: int
+    ap_rot: dict[float, float]
+    ap_trans: dict[float, float]
+    joint_ap: dict[tuple[float, float], float]
+    fraction_rot: dict[float, float]
+    fraction_trans: dict[float, float]
+    fraction_joint: dict[tuple[float, float], float]
+    mean_ap_rot: float
+    mean_ap_trans: float
+    mean_rot_err_deg: float
+    median_rot_err_deg: float
+    mean_trans_err: float
+    median_trans_err: float
+    n_nan: int
+    ap_kind: str
+    extra: dict[str, float] = field(default_factory=dict)
+
+
+def _nan_stat(fn, x: np.ndarray) -> float:
+    finite = x[np.isfinite(x)]
+    return float(fn(finite)) if len(finite) else float("nan")
+
+
+def summarize(rot_err_deg: np.ndarray, trans_err: np.ndarray, scores: np.ndarray | None,
+              rotation_thresholds: tuple[float, ...], translation_thresholds: tuple[float, ...],
+              grid: APGrid | None = None, shift_unit: str = "cm") -> PoseSummary:
+    """APs, fractions and error statistics of per-sample errors.
+
+    ``grid``: precomputed APs (e.g. from the NOCS scorer, which matches within images) to read the
+    APs from instead of computing them from the per-sample errors; fractions and statistics
+    always come from the samples.
+    """
+    rot = _vector(rot_err_deg, "rotation errors")
+    trans = _vector(trans_err, "translation errors")
+    rts = tuple(float(d) for d in rotation_thresholds)
+    tts = tuple(float(s) for s in translation_thresholds)
+    degrees = np.array(rts + (np.inf,))
+    shifts = np.array(tts + (np.inf,))
+    if grid is None:
+        grid = ap_grid(rot, trans, scores, degrees, shifts, shift_unit)
+        kind = "fraction (no scores)" if scores is None else "voc_all_points"
+    else:
+        kind = "nocs_scorer"
+    frac = match_grid(rot, trans, degrees, shifts).mean(axis=-1) if len(rot) else np.zeros((len(degrees), len(shifts)))
+    ap_rot = {d: grid.ap(d, None) for d in rts}
+    ap_trans = {s: grid.ap(None, s) for s in tts}
+    return PoseSummary(
+        n=len(rot),
+        ap_rot=ap_rot,
+        ap_trans=ap_trans,
+        joint_ap={(d, s): grid.ap(d, s) for d in rts for s in tts},
+        fraction_rot={d: float(frac[i, -1]) for i, d in enumerate(rts)},
+        fraction_trans={s: float(frac[-1, j]) for j, s in enumerate(tts)},
+        fraction_joint={(d, s): float(frac[i, j]) for i, d in enumerate(rts) for j, s in enumerate(tts)},
+        mean_ap_rot=float(np.mean(list(ap_rot.values()))) if rts else float("nan"),
+        mean_ap_trans=float(np.mean(list(ap_trans.values()))) if tts else float("nan"),
+        mean_rot_err_deg=_nan_stat(np.mean, rot),
+        median_rot_err_deg=_nan_stat(np.median, rot),
+        mean_trans_err=_nan_stat(np.mean, trans),
+        median_trans_err=_nan_stat(np.median, trans),
+        n_nan=int((~np.isfinite(rot) | ~np.isfinite(trans)).sum()),
+        ap_kind=kind,
+    )
