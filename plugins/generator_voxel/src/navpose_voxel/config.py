@@ -39,10 +39,10 @@ class VoxelConfig:
             object.__setattr__(self, name, tuple(int(v) for v in getattr(self, name)))
         if self.latent_dim < 1:
             raise ConfigError(f"VoxelConfig.latent_dim must be >= 1, got {self.latent_dim}")
-        if self.volume_size < 4 or self.volume_size % 4:
+        if self.volume_size < 8 or self.volume_size % 4:
             raise ConfigError(
-                f"VoxelConfig.volume_size must be a multiple of 4 (two 3D upsamplings from volume_size/4), "
-                f"got {self.volume_size}"
+                f"VoxelConfig.volume_size must be a multiple of 4 and >= 8 (two 3D upsamplings from a "
+                f"volume_size/4 >= 2 constant; AdaIN needs more than one voxel), got {self.volume_size}"
             )
         if len(self.volume_channels) != 2:
             raise ConfigError(f"VoxelConfig.volume_channels needs 2 values, got {self.volume_channels}")
@@ -50,8 +50,9 @@ class VoxelConfig:
             raise ConfigError("VoxelConfig.decoder_channels needs at least one value")
         if len(self.encoder_channels) != 4:
             raise ConfigError(f"VoxelConfig.encoder_channels needs 4 values, got {self.encoder_channels}")
-        if self.image_size % 16:
-            raise ConfigError(f"image_size {self.image_size} must be a multiple of 16 (four stride-2 encoder convs)")
+        if self.image_size % 16 or self.image_size < 32:
+            raise ConfigError(f"image_size {self.image_size} (volume_size * 2^len(decoder_channels)) must be a multiple "
+                              "of 16 and >= 32 (four stride-2 encoder convs; instance norm needs 2x2 at the end)")
         for f in fields(self):
             v = getattr(self, f.name)
             vals = v if isinstance(v, tuple) else (v,)

@@ -196,11 +196,18 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         atomic_torch_save(checkpoint, target)
 
 
+def _config_image_size(config: Any) -> int:
+    if isinstance(config, VoxelConfig):
+        return config.image_size
+    data = config.as_dict() if hasattr(config, "as_dict") else dict(vars(config))
+    return VoxelConfig(**data).image_size
+
+
 class VoxelCLI(LightningCLI):
     """LightningCLI with atomic checkpoints and the data's image size tied to the model's."""
 
     def add_arguments_to_parser(self, parser: Any) -> None:
-        parser.link_arguments("model.config", "data.image_size", compute_fn=lambda c: c.image_size)
+        parser.link_arguments("model.config", "data.image_size", compute_fn=_config_image_size)
 
     def instantiate_trainer(self, **kwargs: Any) -> L.Trainer:
         key = self.config_init.get("subcommand")
