@@ -24,7 +24,6 @@ Convention: class ids 1..6 = bottle, bowl, camera, can, laptop, mug; images RGB;
 
 from __future__ import annotations
 
-import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path

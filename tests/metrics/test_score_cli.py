@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from navpose_core.metrics.score_cli import main
@@ -13,7 +12,6 @@ from navpose_core.testing.fixtures import fixtures_dir
 
 FIX = fixtures_dir() / "nocs_metric"
 pytestmark = pytest.mark.skipif(not FIX.is_dir(), reason=f"NOCS metric fixture not found at {FIX}")
-
 
 def test_score_compat_writes_reference_numbers(tmp_path: Path, capsys):
     assert main([str(FIX), "--compat", "--out", str(tmp_path), "--policy-name", "fixture"]) == 0
@@ -30,12 +28,10 @@ def test_score_compat_writes_reference_numbers(tmp_path: Path, capsys):
     assert doc["results"]["fixture"]["laptop"]["n"] == ref["laptop"]["n_iou_matched_pairs"]
     assert (tmp_path / "report.md").is_file() and (tmp_path / "ap_rotation.png").is_file()
 
-
 def test_score_default_and_categories(tmp_path: Path, capsys):
     assert main([str(FIX), "--categories", "mug", "can", "--drop-last-file"]) == 0
     out = capsys.readouterr().out
     assert "### mug" in out and "### can" in out and "### bowl" not in out and "dropped" in out
-
 
 def test_score_bad_folder(tmp_path: Path, capsys):
     assert main([str(tmp_path)]) == 2
