@@ -178,6 +178,7 @@ class GDPolicy(NavPolicyModule):
         patch_size: render only a random patch of patch_size^2 pixels per step (0 = full image).
         latent_reg: weight of mean(z^2).
         lr_scale: multiplies all of Chen's learning rates.
+        lr_latent: overrides Chen's z learning rate (0.3, tuned for his VGG loss).
         seed: seed of the patch sampler and of the start latents.
     """
 
@@ -185,7 +186,8 @@ class GDPolicy(NavPolicyModule):
 
     def __init__(self, generator: Generator, steps: int = 50, starts: int = 1, start_latent_noise: float = 0.5,
                  loss: str = "ssim_l1", loss_options: dict[str, Any] | None = None, patch_size: int = 0,
-                 latent_reg: float = 1.0, lr_scale: float = 1.0, use_encoder: bool = False,
+                 latent_reg: float = 1.0, lr_scale: float = 1.0, lr_latent: float | None = None,
+                 use_encoder: bool = False,
                  full_azimuth: bool = False, report_dir: str | None = None, grid_samples: int = 4,
                  seed: int = 0) -> None:
         if steps <= 0:
@@ -199,7 +201,8 @@ class GDPolicy(NavPolicyModule):
         self.start_latent_noise = float(start_latent_noise)
         self.seed = int(seed)
         base = GDConfig()
-        self.config = GDConfig(steps=steps, lr_latent=base.lr_latent * lr_scale, lr_azimuth=base.lr_azimuth * lr_scale,
+        lr_z = base.lr_latent if lr_latent is None else lr_latent
+        self.config = GDConfig(steps=steps, lr_latent=lr_z * lr_scale, lr_azimuth=base.lr_azimuth * lr_scale,
                                lr_elevation=base.lr_elevation * lr_scale, lr_inplane=base.lr_inplane * lr_scale,
                                lr_translation=base.lr_translation * lr_scale, lr_scale=base.lr_scale * lr_scale,
                                latent_reg=latent_reg, loss=loss, loss_options=dict(loss_options or {}),

@@ -1,0 +1,146 @@
+import math
+
+import lightning as L
+import pytest
+import torch
+
+from navpose_core.errors import CheckpointError, ConfigError
+from navpose_core.policies.gd import GDConfig, GDPolicy, gradient_descent, vote
+from navpose_core.policies.imitation import BCPolicy, DAggerPolicy
+from navpose_core.state import NavState
+from navpose_core.testing import TinyGenerator, check_policy
+
+
+def _near_start(goal: NavState, deg: float = 8.0) -> NavState:
+    d = math.radians(deg)
+    return NavState(goal.rotation + torch.tensor([d, -d / 2, d / 2]), goal.translation + 0.03,
+                    goal.latent * 0.8)
+
+
+def test_gd_converges_from_near_start(tiny):
+    prior = tiny.prior()
+    goal = prior.sample(6, 4, generator=torch.Generator().manual_seed(2))
+    with torch.no_grad():
+        target = tiny.render(goal)
+    init = prior.clamp(_near_start(goal))
+    from navpose_core.geometry import state_rotation_error
+    before = torch.rad2deg(state_rotation_error(init.rotation, goal.rotation))
+    final, loss = gradient_descent(tiny, target, init, GDConfig(steps=60, loss="ssim_l1", lr_latent=0.05, latent_reg=0.0), prior)
+    after = torch.rad2deg(state_rotation_error(final.rotation, goal.rotation))
+    assert float(after.mean()) < 0.5 * float(before.mean())
+    assert final.is_finite() and loss.shape == (6,)
+
+
+def test_gd_never_writes_nan(tiny):
+    prior = tiny.prior()
+    goal = prior.sample(2, 4, generator=torch.Generator().manual_seed(0))
+    target = tiny.render(goal).detach()
+    cfg = GDConfig(steps=3, lr_azimuth=float("nan"), loss="l1")
+    final, _ = gradient_descent(tiny, target, prior.initial_state(2, 4), cfg, prior)
+    assert final.is_finite()
+
+
+def test_gd_config_rejects_bad_steps():
+    with pytest.raises(ConfigError, match="steps"):
+        GDConfig(steps=0)
+
+
+def test_vote_picks_the_largest_low_loss_cluster():
+    rot = torch.tensor([[0.0, 0.5, 0.0], [2.0, 0.5, 0.0], [2.02, 0.5, 0.0], [2.04, 0.5, 0.0]])
+    states = NavState(rot, torch.zeros(4, 3), torch.zeros(4, 1))
+    losses = torch.tensor([0.1, 0.2, 0.3, 0.4])  # the single best start is an outlier
+    picked = vote(states, losses, starts=4, symmetric=False, topk=4)
+    assert float(picked.rotation[0, 0]) == pytest.approx(2.0)
+
+
+def test_multistart_gd_and_conformance(tiny):
+    policy = GDPolicy(tiny, steps=2, starts=4, loss="l1")
+    check_policy(policy, tiny)
+    target = tiny.render(tiny.prior().sample(2, 4, generator=torch.Generator().manual_seed(0)))
+    traj = policy.navigate(target)
+    assert traj.final.batch_size == 2
+
+
+def _fit(policy, epochs: int, tmp_path, ckpt=None) -> L.Trainer:
+    trainer = L.Trainer(max_epochs=epochs, reload_dataloaders_every_n_epochs=1, logger=False,
+                        enable_progress_bar=False, enable_model_summary=False, default_root_dir=tmp_path,
+                        limit_val_batches=0, inference_mode=False)
+    trainer.fit(policy, ckpt_path=ckpt)
+    return trainer
+
+
+def test_dagger_aggregate_grows_and_is_used(tiny, tmp_path):
+    policy = DAggerPolicy(tiny, steps=3, samples_per_round=48, batch_size=16, hidden_dim=32)
+    seen: list[int] = []
+
+    class Count(L.Callback):
+        def on_train_epoch_end(self, trainer, module):
+            seen.append(trainer.num_training_batches)
+
+    trainer = L.Trainer(max_epochs=3, reload_dataloaders_every_n_epochs=1, logger=False, enable_progress_bar=False,
+                        enable_model_summary=False, default_root_dir=tmp_path, callbacks=[Count()],
+                        inference_mode=False)
+    trainer.fit(policy)
+    assert seen == [3, 6, 9]  # 48, 96, 144 samples in batches of 16: the new round is used in the next epoch
+    assert policy.round == 3 and policy.goals.shape[0] == 48 * 4
+    # the on-policy samples start at the mean pose
+    init = tiny.prior().initial
+    first_visit = policy.states[48, :6]
+    assert torch.allclose(first_visit, torch.tensor(init), atol=1e-6)
+
+
+def test_dagger_checkpoint_round_trip(tiny, tmp_path):
+    policy = DAggerPolicy(tiny, steps=2, samples_per_round=32, batch_size=16, hidden_dim=32)
+    trainer = _fit(policy, 2, tmp_path)
+    path = tmp_path / "dagger.ckpt"
+    trainer.save_checkpoint(path)
+    fresh = DAggerPolicy(tiny, steps=2, samples_per_round=32, batch_size=16, hidden_dim=32)
+    ckpt = torch.load(path, weights_only=True)
+    fresh.on_load_checkpoint(ckpt)
+    assert fresh.round == policy.round == 2
+    assert torch.equal(fresh.goals, policy.goals) and torch.equal(fresh.states, policy.states)
+    # resuming continues with exactly the same data, and trains on
+    resumed = DAggerPolicy(tiny, steps=2, samples_per_round=32, batch_size=16, hidden_dim=32)
+    _fit(resumed, 3, tmp_path, ckpt=str(path))
+    assert resumed.round == 3
+    assert torch.equal(resumed.goals[: policy.goals.shape[0]], policy.goals)
+
+
+def test_checkpoint_from_other_latent_size_is_refused(tiny, tmp_path):
+    policy = BCPolicy(tiny, samples_per_round=16, batch_size=16, hidden_dim=16)
+    trainer = _fit(policy, 1, tmp_path)
+    path = tmp_path / "bc.ckpt"
+    trainer.save_checkpoint(path)
+    other = BCPolicy(TinyGenerator(image_size=32, latent_dim=6), samples_per_round=16, hidden_dim=16)
+    with pytest.raises(CheckpointError, match="latent_dim=4"):
+        other.on_load_checkpoint(torch.load(path, weights_only=True))
+
+
+def test_bc_improves_over_untrained(tiny, tmp_path):
+    torch.manual_seed(0)
+    policy = BCPolicy(tiny, samples_per_round=256, batch_size=32, hidden_dim=64, lr=2e-3)
+    prior = tiny.prior()
+    goal = prior.sample(64, 4, generator=torch.Generator().manual_seed(9))
+    target = tiny.render(goal)
+    from navpose_core.expert import imitation_loss
+    from navpose_core.env import initial_state
+
+    def loss() -> float:
+        policy.eval()
+        with torch.no_grad():
+            start = initial_state(tiny, target, prior)
+            act = policy.network.act(target, tiny.render(start))
+            return float(imitation_loss(act, prior.residual(goal, start)))
+
+    before = loss()
+    _fit(policy, 4, tmp_path)
+    assert loss() < 0.8 * before
+
+
+def test_imitation_rejects_bad_options(tiny):
+    with pytest.raises(ConfigError):
+        DAggerPolicy(tiny, samples_per_round=0)
+    with pytest.raises(ConfigError):
+        DAggerPolicy(tiny, beta=2.0)
+    with pytest.raises(ConfigError):
+        DAggerPolicy(tiny, steps=0, refine_steps=0)
