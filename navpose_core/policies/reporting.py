@@ -1,34 +1,65 @@
-"""Turns a policy's test results into the report files (report.json, report.md, plots)."""
+"""Turns a policy module's test results into navpose's report (report.json, report.md, plots)."""
 
 from __future__ import annotations
 
-import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from navpose_core.report import PolicyEvaluation, ReportPaths, TrajectoryStrip, format_table, write_report
 
-@dataclass
-class PolicyReportPaths:
-    json: Path
-    markdown: Path
-    plots: list[Path] = field(default_factory=list)
-    table: str = ""
+TRANSLATION_UNIT = "normalised"
+"""Simulator targets: translation error = |(tx, ty, s) residual| in normalised image units."""
+TRANSLATION_THRESHOLDS = {TRANSLATION_UNIT: (0.02, 0.05, 0.1)}
+
+
+@dataclass(frozen=True)
+class PolicyReport:
+    paths: ReportPaths
+    table: str
+
+    @property
+    def json(self) -> Path:
+        return self.paths.json
+
+    @property
+    def markdown(self) -> Path:
+        return self.paths.markdown
+
+    @property
+    def plots(self) -> list[Path]:
+        p = [self.paths.rotation_plot, self.paths.translation_plot, self.paths.trajectories_plot]
+        return [x for x in p if x is not None]
+
+
+def evaluation_of(module: Any, summary: dict[str, float], rot: np.ndarray, trans: np.ndarray) -> PolicyEvaluation:
+    gen = module._generator
+    return PolicyEvaluation(policy=module.display_name, category=str(gen.category), rotation_error_deg=rot,
+                            translation_error=trans, translation_unit=TRANSLATION_UNIT, scores=None,
+                            symmetric=bool(module.prior.symmetric), seconds_per_image=summary["seconds_per_image"],
+                            extra={"generator": type(gen).__name__, "steps": module.steps,
+                                   "refine_steps": module.refine_steps})
+
+
+def strips_of(grid: list[dict[str, torch.Tensor]], label: str, limit: int = 6) -> list[TrajectoryStrip]:
+    strips: list[TrajectoryStrip] = []
+    for chunk in grid:
+        for i in range(chunk["target"].shape[0]):
+            frames = [f for f in chunk["frames"][i]]
+            strips.append(TrajectoryStrip(chunk["target"][i], frames, f"{label} #{len(strips)}"))
+            if len(strips) >= limit:
+                return strips
+    return strips
 
 
 def write_policy_report(module: Any, summary: dict[str, float], rot: np.ndarray, trans: np.ndarray,
-                        grid: list[dict[str, torch.Tensor]], out_dir: Path) -> PolicyReportPaths:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    name = module.display_name
-    gen = module._generator
-    payload = {"policy": name, "category": gen.category, "generator": type(gen).__name__, "summary": summary}
-    json_path = out_dir / "report.json"
-    json_path.write_text(json.dumps(payload, indent=2))
-    keys = [k for k in summary if k.startswith("AP_") or k.startswith("mean_AP")]
-    table = "| metric | " + name + " |\n|---|---|\n" + "\n".join(f"| {k} | {summary[k]:.1f} |" for k in keys)
-    md_path = out_dir / "report.md"
-    md_path.write_text(table + "\n")
-    return PolicyReportPaths(json_path, md_path, [], table)
+                        grid: list[dict[str, torch.Tensor]], out_dir: Path) -> PolicyReport:
+    evaluation = evaluation_of(module, summary, rot, trans)
+    strips = strips_of(grid, module.display_name)
+    paths = write_report([evaluation], out_dir, translation_thresholds=TRANSLATION_THRESHOLDS,
+                         trajectories=strips or None, title=f"navpose test: {module.display_name}")
+    table = format_table([evaluation], translation_thresholds=TRANSLATION_THRESHOLDS)
+    return PolicyReport(paths, table)
