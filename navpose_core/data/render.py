@@ -17,7 +17,6 @@ HxWx3 in RGB order, alpha float32 HxW in [0, 1].
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import cv2
@@ -130,7 +129,7 @@ class PyBulletRenderer:
             size, size, viewMatrix=VIEW_MATRIX, projectionMatrix=self._proj, lightDirection=list(light.direction),
             lightColor=[1.0, 1.0, 1.0], lightDistance=4.0, shadow=0, lightAmbientCoeff=light.ambient,
             lightDiffuseCoeff=light.diffuse, lightSpecularCoeff=light.specular, renderer=pb.ER_TINY_RENDERER,
-            flags=pb.ER_NO_SEGMENTATION_MASK * 0, physicsClientId=self._client)
+            physicsClientId=self._client)
         rgb = np.asarray(rgba, dtype=np.uint8).reshape(size, size, 4)[..., :3].astype(np.float32) / 255.0
         mask = (np.asarray(seg).reshape(size, size) >= 0).astype(np.float32)
         rgb = rgb * mask[..., None] + (1.0 - mask[..., None])  # white background
@@ -172,4 +171,4 @@ def warp_view(rgb: np.ndarray, alpha: np.ndarray, pose: np.ndarray | list[float]
     return out_rgb, np.clip(a, 0.0, 1.0)
 
 
-__all__ = ["Lighting", "PyBulletRenderer", "projection_matrix", "warp_view", "is_identity_warp", "math"]
+__all__ = ["Lighting", "PyBulletRenderer", "projection_matrix", "warp_view", "is_identity_warp"]
