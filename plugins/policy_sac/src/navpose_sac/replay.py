@@ -1,0 +1,112 @@
+"""The SAC replay buffer: torchrl's ``TensorDictReplayBuffer`` with input checks and a checkpointable state.
+
+Nothing non-finite ever enters: :meth:`NavReplayBuffer.add` rejects a batch with a NaN/inf reward,
+action or state (a clear :class:`~navpose_core.errors.InvalidInputError`), before writing anything.
+Its state is a plain dict of tensors in chronological order (oldest first), so it can live inside
+a Lightning checkpoint loaded with ``weights_only=True``, and a resumed buffer overwrites its
+oldest transitions first, as the original would have.
+
+Convention: transitions as :func:`navpose_sac.transitions.to_transitions` builds them (images
+uint8); :meth:`sample` returns float images in [-1, 1] and adds ``("next", "target")`` and
+``("next", "goal")`` (neither changes within an episode), keys torchrl's ``SACLoss`` reads.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.data.replay_buffers.samplers import RandomSampler
+
+from navpose_core.errors import CheckpointError, ConfigError, InvalidInputError
+from navpose_sac.transitions import decode_images
+
+FLOAT_KEYS: tuple[tuple[str, ...], ...] = (("action",), ("state",), ("goal",), ("next", "reward"), ("next", "state"))
+IMAGE_KEYS: tuple[tuple[str, ...], ...] = (("target",), ("rendering",), ("next", "rendering"))
+
+
+class NavReplayBuffer:
+    """A ring buffer of navigation transitions (CPU storage).
+
+    Args:
+        capacity: the most transitions kept (oldest overwritten first); must be > 0.
+    """
+
+    def __init__(self, capacity: int) -> None:
+        if int(capacity) <= 0:
+            raise ConfigError(f"the replay buffer size must be > 0, got {capacity}; e.g. --policy.buffer_size 20000")
+        self.capacity = int(capacity)
+        self._rb = TensorDictReplayBuffer(storage=LazyTensorStorage(self.capacity), sampler=RandomSampler())
+        self._written = 0  # transitions written since the buffer was (re)filled; the write position mod capacity
+        self._size = 0
+
+    def __len__(self) -> int:
+        return self._size
+
+    def add(self, transitions: TensorDict) -> None:
+        """Append a batch of transitions; raises before writing if any value is not finite."""
+        for key in FLOAT_KEYS:
+            value = transitions.get(key)
+            bad = ~torch.isfinite(value)
+            if bool(bad.any()):
+                rows = torch.nonzero(bad.flatten(1).any(1)).flatten()[:5].tolist()
+                raise InvalidInputError(
+                    f"replay buffer: {'/'.join(key)} is NaN or inf in {int(bad.flatten(1).any(1).sum())} of "
+                    f"{transitions.batch_size[0]} transitions (e.g. rows {rows}); nothing was stored. Check the "
+                    "generator's renderings and the reward weights"
+                )
+        for key in IMAGE_KEYS:
+            if transitions.get(key).dtype != torch.uint8:
+                raise InvalidInputError(f"replay buffer: {'/'.join(key)} must be uint8 (encode_images), "
+                                        f"got {transitions.get(key).dtype}")
+        n = int(transitions.batch_size[0])
+        if n == 0:
+            return
+        if n > self.capacity:
+            transitions = transitions[n - self.capacity:]
+            n = self.capacity
+        self._rb.extend(transitions.cpu())
+        self._written += n
+        self._size = min(self._size + n, self.capacity)
+
+    def sample(self, batch_size: int, device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32
+               ) -> TensorDict:
+        """A uniform minibatch with float images and ``("next", "target")``, on ``device``."""
+        if self._size == 0:
+            raise InvalidInputError("the replay buffer is empty: collect transitions before sampling")
+        td = self._rb.sample(batch_size).to(device)
+        for key in IMAGE_KEYS:
+            td.set(key, decode_images(td.get(key), dtype))
+        td.set(("next", "target"), td.get("target"))
+        td.set(("next", "goal"), td.get("goal"))
+        return td
+
+    def chronological(self) -> TensorDict | None:
+        """All stored transitions, oldest first (None when empty)."""
+        if self._size == 0:
+            return None
+        data = self._rb.storage[: self._size]
+        oldest = self._written % self.capacity
+        if self._size == self.capacity and oldest:
+            data = torch.cat([data[oldest:], data[:oldest]], dim=0)
+        return data
+
+    # ------------------------------------------------------------------------------- checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        data = self.chronological()
+        return {"capacity": self.capacity, "size": self._size,
+                "data": None if data is None else data.to_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        try:
+            size = int(state["size"])
+            data = state["data"]
+        except (KeyError, TypeError) as exc:
+            raise CheckpointError(f"the checkpoint's replay buffer state is malformed ({exc}); "
+                                  "resume without it (save_replay=False) or use another checkpoint") from None
+        self._rb.empty()
+        self._size, self._written = 0, 0
+        if size and data is not None:
+            self.add(TensorDict.from_dict(data, batch_size=[size]))
