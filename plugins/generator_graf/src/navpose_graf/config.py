@@ -177,6 +177,10 @@ PRESETS: dict[str, GrafConfig] = {
     # A CPU-sized field: 4 x 128 MLP, 32 samples per ray, 32 x 32 images, z = 32 + 32.
     "cpu": GrafConfig(netdepth=4, netwidth=128, skips=(2,), multires=6, multires_views=2, dim_shape=32,
                       dim_appearance=32, image_size=32, n_samples=32, chunk=2048),
+    # The small car model trained here (scripts/render_car_images.py): objects normalised to a unit bounding-box
+    # diagonal (navpose synthetic instances), so the camera is 2.5 units away and the depth range is tighter.
+    "car": GrafConfig(netdepth=4, netwidth=64, skips=(2,), multires=6, multires_views=2, dim_shape=16,
+                      dim_appearance=16, image_size=32, n_samples=16, radius=2.5, near=1.8, far=3.2, chunk=2048),
 }
 
 
