@@ -18,10 +18,11 @@ import os
 import re
 import sys
 import tempfile
+import zipfile
 from pathlib import Path
 from typing import Any
 
-from navpose_core.errors import ConfigError, NavposeError, PluginError
+from navpose_core.errors import CheckpointError, ConfigError, NavposeError, PluginError
 from navpose_core.registry import Registry, check_plugin, discover, resolve
 
 USAGE = """usage: navpose <command> [options]
@@ -29,6 +30,7 @@ USAGE = """usage: navpose <command> [options]
 Category-level object pose estimation by analysis-by-synthesis, as visual navigation.
 
 commands:
+  demo       the quick-start job: DAgger on the shipped voxel mug vs GD and GD-32 (minutes on a CPU)
   fit        train a navigation policy in the simulator   (navpose fit --generator voxel --policy dagger)
   test       evaluate a policy and write report.json/report.md/plots
                                                          (navpose test --generator voxel --policy gd)
@@ -230,7 +232,63 @@ def plugins_main(argv: list[str]) -> int:
 
 
 # -------------------------------------------------------------------------------- lightning
+CKPT_KEYWORDS = ("best", "last", "hpc", "registry")
+"""Values of ``--ckpt_path`` that Lightning resolves itself (not file paths)."""
+
+
+def check_checkpoint_file(path: str) -> None:
+    """Raise :class:`CheckpointError` naming ``path`` unless it is a readable, complete torch checkpoint.
+
+    Lightning reads ``--ckpt_path`` deep inside LightningCLI (a truncated file surfaces as a bare
+    ``OSError: [Errno 22]`` from torch's zip reader); checking first gives an error that names the file.
+    """
+    if path in CKPT_KEYWORDS or path.startswith("registry:") or "://" in path:
+        return
+    file = Path(path)
+    if file.is_dir():
+        raise CheckpointError(f"--ckpt_path {path} is a directory; give a checkpoint file "
+                              "(e.g. lightning_logs/version_0/checkpoints/last.ckpt)")
+    if not file.is_file():
+        raise CheckpointError(f"--ckpt_path {path} does not exist; give the path of a .ckpt file written by "
+                              "`navpose fit` (or best/last)")
+    if zipfile.is_zipfile(file):  # torch.save's format: check every member's CRC, no unpickling
+        try:
+            with zipfile.ZipFile(file) as archive:
+                bad = archive.testzip()
+        except (zipfile.BadZipFile, OSError, EOFError, RuntimeError) as exc:
+            bad = f"{type(exc).__name__}: {exc}"
+        if bad is None:
+            return
+        reason = f"corrupt member {bad}"
+    else:
+        try:
+            import torch
+
+            torch.load(file, map_location="cpu", weights_only=True)
+            return
+        except Exception as exc:  # any failure of torch's reader means the file is unusable
+            reason = f"{type(exc).__name__}: {exc}"
+    raise CheckpointError(
+        f"checkpoint {path} cannot be read ({reason}): it is truncated or not a torch checkpoint; "
+        "re-copy it or give another checkpoint (a run's checkpoints/ folder holds one per saved epoch)"
+    )
+
+
+def _ckpt_path_arg(argv: list[str]) -> str | None:
+    """The last ``--ckpt_path`` value on the command line (LightningCLI's rule: the last one wins)."""
+    found: str | None = None
+    for i, token in enumerate(argv):
+        if token == "--ckpt_path" and i + 1 < len(argv):
+            found = argv[i + 1]
+        elif token.startswith("--ckpt_path="):
+            found = token.split("=", 1)[1]
+    return found
+
+
 def lightning_main(argv: list[str]) -> int:
+    ckpt = _ckpt_path_arg(argv)
+    if ckpt:
+        check_checkpoint_file(ckpt)
     registry = discover()
     argv = rewrite_config_files(argv, registry)
     argv = [argv[0], *rewrite_aliases(argv[1:], registry)]
@@ -266,6 +324,10 @@ def main(argv: list[str] | None = None) -> int:
             from navpose_core.predict import main as predict_main
 
             return int(predict_main(rest) or 0)
+        if command == "demo":
+            from navpose_core.demo import main as demo_main
+
+            return int(demo_main(rest) or 0)
         if command in ("fit", "validate", "test"):
             return lightning_main(argv)
     except PluginError as exc:

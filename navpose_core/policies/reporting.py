@@ -20,6 +20,8 @@ TRANSLATION_THRESHOLDS = {TRANSLATION_UNIT: (0.02, 0.05, 0.1)}
 class PolicyReport:
     paths: ReportPaths
     table: str
+    evaluation: PolicyEvaluation
+    strips: list[TrajectoryStrip]
 
     @property
     def json(self) -> Path:
@@ -62,4 +64,4 @@ def write_policy_report(module: Any, summary: dict[str, float], rot: np.ndarray,
     paths = write_report([evaluation], out_dir, translation_thresholds=TRANSLATION_THRESHOLDS,
                          trajectories=strips or None, title=f"navpose test: {module.display_name}")
     table = format_table([evaluation], translation_thresholds=TRANSLATION_THRESHOLDS)
-    return PolicyReport(paths, table)
+    return PolicyReport(paths, table, evaluation, strips)
