@@ -219,6 +219,7 @@ class SACPolicy(NavPolicyModule):
         self.loss_module = SACLoss(actor, critic_op, num_qvalue_nets=2, action_spec=spec, alpha_init=alpha_init,
                                    target_entropy=entropy, delay_qvalue=True, loss_function=critic_loss)
         self.loss_module.make_value_estimator(ValueEstimators.TD0, gamma=float(gamma))
+        _ = self.loss_module.target_entropy  # torchrl registers this buffer lazily: make state dicts stable
         self.target_updater = SoftUpdate(self.loss_module, tau=float(tau))
         self.replay = NavReplayBuffer(int(buffer_size))
         self._rng = torch.Generator().manual_seed(int(seed))
@@ -389,7 +390,7 @@ class SACPolicy(NavPolicyModule):
             opt.step()
         self.target_updater.step()
         self.updates += 1
-        return {"loss_actor": float(losses["loss_actor"].detach()), "loss_qvalue": float(losses["loss_qvalue"]),
+        return {"loss_actor": float(losses["loss_actor"].detach()), "loss_qvalue": float(losses["loss_qvalue"].detach()),
                 "alpha": float(losses["alpha"]), "entropy": float(losses["entropy"])}
 
     def training_step(self, batch: Any, batch_idx: int) -> None:

@@ -1,0 +1,203 @@
+"""Benchmark: stable-baselines3 SAC vs navpose SAC (with and without relabelling/demos) on the same task.
+
+All methods learn the same navigation MDP (``navpose_core.env``: the TinyGenerator's simulator,
+goals from its prior, start at the mean pose, eq. (3) reward, horizon T) for the same number of
+environment steps (transitions collected), and are evaluated every ``--eval-every`` steps with
+their deterministic policy on the same fixed goals: mean return and rotation "AP" at 10/30 degrees
+(fraction of final rotation errors under the threshold, the official synthetic evaluation).
+
+* ``sb3_sac``: stable-baselines3 ``SAC("MultiInputPolicy")`` on the gymnasium ``NavEnv`` (one
+  episode at a time; flattened images + state into an MLP: SB3's CNN needs >= 36 px uint8 images).
+* ``navpose_sac``: the plugin's SAC (PolicyNetwork actor, privileged state critic) with hindsight
+  relabelling and expert demonstrations.
+* ``navpose_sac_plain``: the same without relabelling and demonstrations.
+
+Usage: ``python benchmarks/sac_compare.py [--steps 2400] [--eval-every 600] [--methods ...]``;
+writes ``benchmarks/results/sac_compare.json`` and ``.md``. Seconds per step are wall-clock of the
+training only (evaluation excluded), with ``--threads`` intra-op threads.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from navpose_core.env import EnvConfig, NavEnv
+from navpose_core.testing.tiny_generator import TinyGenerator
+
+METHODS = ("sb3_sac", "navpose_sac", "navpose_sac_plain")
+
+
+def fixed_goals(gen: TinyGenerator, n: int, seed: int) -> torch.Tensor:
+    prior = gen.prior()
+    return prior.sample(n, gen.latent_dim, generator=torch.Generator().manual_seed(seed)).as_vector()
+
+
+def evaluate_sb3(model: Any, env: NavEnv, goals: torch.Tensor, horizon: int) -> dict[str, float]:
+    returns, errors = [], []
+    for g in goals:
+        obs, info = env.reset(options={"goal": g.numpy()})
+        total = 0.0
+        for _ in range(horizon):
+            action, _ = model.predict(obs, deterministic=True)
+            obs, r, _, _, info = env.step(action)
+            total += r
+        returns.append(total)
+        errors.append(info["rotation_error_deg"])
+    err = np.asarray(errors)
+    return {"return": float(np.mean(returns)), "AP_rot10": float((err <= 10).mean() * 100),
+            "AP_rot30": float((err <= 30).mean() * 100), "rotation_error_mean_deg": float(err.mean())}
+
+
+def run_sb3(gen: TinyGenerator, args: argparse.Namespace) -> dict[str, Any]:
+    from stable_baselines3 import SAC
+
+    env = NavEnv(gen, EnvConfig(horizon=args.horizon, latent_scale=args.latent_scale))
+    eval_env = NavEnv(gen, EnvConfig(horizon=args.horizon, latent_scale=args.latent_scale))
+    model = SAC("MultiInputPolicy", env, learning_rate=args.lr, buffer_size=args.buffer, batch_size=args.batch,
+                learning_starts=args.learning_starts, gamma=args.gamma, tau=0.005, train_freq=1, gradient_steps=1,
+                policy_kwargs={"net_arch": [args.hidden, args.hidden]}, seed=args.seed, device="cpu", verbose=0)
+    goals = fixed_goals(gen, args.eval_goals, args.eval_seed)
+    curve = [{"env_steps": 0, "train_seconds": 0.0, **evaluate_sb3(model, eval_env, goals, args.horizon)}]
+    seconds = 0.0
+    for _ in tqdm(range(args.steps // args.eval_every), desc="sb3_sac", unit="eval"):
+        start = time.perf_counter()
+        model.learn(args.eval_every, reset_num_timesteps=False)
+        seconds += time.perf_counter() - start
+        curve.append({"env_steps": int(model.num_timesteps), "train_seconds": seconds,
+                      **evaluate_sb3(model, eval_env, goals, args.horizon)})
+    return {"curve": curve, "seconds_per_step": seconds / max(curve[-1]["env_steps"], 1),
+            "updates": int(model._n_updates)}
+
+
+def run_navpose(gen: TinyGenerator, args: argparse.Namespace, relabel: bool) -> dict[str, Any]:
+    from navpose_sac.policy import SACPolicy
+
+    pol = SACPolicy(gen, horizon=args.horizon, num_envs=args.num_envs, buffer_size=args.buffer,
+                    batch_size=args.batch, gamma=args.gamma, actor_lr=args.lr, critic_lr=args.critic_lr,
+                    alpha_lr=args.alpha_lr, alpha_init=args.alpha_init, updates_per_step=args.updates_per_step,
+                    learning_starts=args.learning_starts, actor_delay=args.actor_delay, hindsight=relabel,
+                    demo_fraction=args.demo_fraction if relabel else 0.0, latent_action_scale=args.latent_scale,
+                    hidden_dim=args.hidden, seed=args.seed)
+    curve = [{"env_steps": 0, "train_seconds": 0.0, **pol.evaluate(args.eval_goals, seed=args.eval_seed)}]
+    seconds = 0.0
+    name = "navpose_sac" if relabel else "navpose_sac_plain"
+    for _ in tqdm(range(args.steps // args.eval_every), desc=name, unit="eval"):
+        start = time.perf_counter()
+        pol.fit_steps(args.eval_every)
+        seconds += time.perf_counter() - start
+        curve.append({"env_steps": int(pol.env_steps), "train_seconds": seconds,
+                      **pol.evaluate(args.eval_goals, seed=args.eval_seed)})
+    train_returns = [h["return"] for h in pol.history]
+    return {"curve": curve, "seconds_per_step": seconds / max(pol.env_steps, 1), "updates": pol.updates,
+            "train_return_first": float(np.mean(train_returns[:3])) if train_returns else None,
+            "train_return_last": float(np.mean(train_returns[-3:])) if train_returns else None}
+
+
+def markdown(result: dict[str, Any]) -> str:
+    cfg = result["config"]
+    lines = [
+        "# SAC comparison on the TinyGenerator navigation task",
+        "",
+        f"Command: `{result['command']}`  ",
+        f"Machine: {result['machine']}, torch {result['torch']}, {cfg['threads']} thread(s); "
+        f"image {cfg['image_size']} px, latent {cfg['latent_dim']}, horizon {cfg['horizon']}, "
+        f"{cfg['steps']} environment steps per method, {cfg['eval_goals']} fixed evaluation goals.",
+        "",
+        "Deterministic evaluation (mean eq. (3) return over the horizon; AP = % of final rotation errors under "
+        "the threshold). Zero-action baseline return: " + f"{result['zero_action_return']:.2f}.",
+        "",
+        "| method | env steps | return | AP_rot10 | AP_rot30 | mean rot. error (deg) | s / env step | updates |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, res in result["methods"].items():
+        for point in res["curve"]:
+            lines.append(
+                f"| {name} | {point['env_steps']} | {point['return']:.2f} | {point['AP_rot10']:.1f} | "
+                f"{point['AP_rot30']:.1f} | {point['rotation_error_mean_deg']:.1f} | "
+                f"{res['seconds_per_step'] * 1000:.1f} ms | {res['updates'] if point is res['curve'][-1] else ''} |"
+            )
+    lines += ["", "Notes: navpose SAC collects `num_envs` episodes in parallel and runs `updates_per_step` "
+              "updates per parallel step (update-to-data ratio updates_per_step / num_envs); SB3 runs one update "
+              "per transition. navpose's critic is privileged (sees the goal state; asymmetric actor-critic), "
+              "SB3's sees only the observation (images + current state). The machine's CPUs were shared with "
+              "other jobs: compare ratios, not absolute times.", ""]
+    return "\n".join(lines)
+
+
+def zero_action_return(gen: TinyGenerator, args: argparse.Namespace) -> float:
+    env = NavEnv(gen, EnvConfig(horizon=args.horizon, latent_scale=args.latent_scale))
+    total = []
+    for g in fixed_goals(gen, args.eval_goals, args.eval_seed):
+        env.reset(options={"goal": g.numpy()})
+        total.append(sum(env.step(np.zeros(env.action_space.shape, dtype=np.float32))[1] for _ in range(args.horizon)))
+    return float(np.mean(total))
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--steps", type=int, default=2400, help="environment steps (transitions) per method")
+    p.add_argument("--eval-every", type=int, default=600)
+    p.add_argument("--eval-goals", type=int, default=32)
+    p.add_argument("--eval-seed", type=int, default=1234)
+    p.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
+    p.add_argument("--image-size", type=int, default=16)
+    p.add_argument("--latent-dim", type=int, default=2)
+    p.add_argument("--horizon", type=int, default=5)
+    p.add_argument("--latent-scale", type=float, default=3.0)
+    p.add_argument("--num-envs", type=int, default=8)
+    p.add_argument("--updates-per-step", type=int, default=4)
+    p.add_argument("--batch", type=int, default=64)
+    p.add_argument("--buffer", type=int, default=20000)
+    p.add_argument("--hidden", type=int, default=64)
+    p.add_argument("--gamma", type=float, default=0.8)
+    p.add_argument("--lr", type=float, default=3e-4, help="actor (and SB3) learning rate")
+    p.add_argument("--critic-lr", type=float, default=1e-3)
+    p.add_argument("--alpha-lr", type=float, default=3e-3)
+    p.add_argument("--alpha-init", type=float, default=0.1)
+    p.add_argument("--learning-starts", type=int, default=128)
+    p.add_argument("--actor-delay", type=int, default=100)
+    p.add_argument("--demo-fraction", type=float, default=0.125)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
+    p.add_argument("--name", default="sac_compare")
+    args = p.parse_args(argv)
+    if args.steps <= 0 or args.eval_every <= 0 or args.steps % args.eval_every:
+        p.error("--steps and --eval-every must be > 0 and --steps a multiple of --eval-every")
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    gen = TinyGenerator(image_size=args.image_size, latent_dim=args.latent_dim)
+    result: dict[str, Any] = {
+        "command": "python benchmarks/sac_compare.py " + " ".join(argv if argv is not None else os.sys.argv[1:]),
+        "machine": f"{platform.machine()}, {os.cpu_count()} CPUs", "torch": torch.__version__,
+        "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+        "zero_action_return": zero_action_return(gen, args), "methods": {},
+    }
+    for method in args.methods:
+        torch.manual_seed(args.seed)
+        if method == "sb3_sac":
+            result["methods"][method] = run_sb3(gen, args)
+        else:
+            result["methods"][method] = run_navpose(gen, args, relabel=method == "navpose_sac")
+    args.out.mkdir(parents=True, exist_ok=True)
+    for suffix, text in ((".json", json.dumps(result, indent=1)), (".md", markdown(result))):
+        path = args.out / f"{args.name}{suffix}"
+        tmp = path.with_suffix(suffix + ".tmp")
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    print(markdown(result))
+    return result
+
+
+if __name__ == "__main__":
+    main()
