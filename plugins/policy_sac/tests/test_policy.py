@@ -99,10 +99,23 @@ def test_act_is_deterministic_eval_mode_and_navigates() -> None:
 def test_short_training_improves_the_return() -> None:
     """SAC on the TinyGenerator: the training episodes' return improves over its start."""
     torch.manual_seed(0)
-    pol = SACPolicy(_gen(), num_envs=8, horizon=5, batch_size=64, learning_starts=128, hidden_dim=64,
-                    actor_lr=3e-4, critic_lr=1e-3, alpha_lr=3e-3, alpha_init=0.1, updates_per_step=4,
-                    actor_delay=100, seed=0)
-    history = pol.fit_steps(8 * 5 * 30)
+    pol = SACPolicy(_gen(), num_envs=8, horizon=5, batch_size=32, learning_starts=64, hidden_dim=32,
+                    actor_lr=1e-3, critic_lr=3e-3, alpha_lr=1e-2, alpha_init=0.1, updates_per_step=4,
+                    actor_delay=60, seed=0)
+    history = pol.fit_steps(8 * 5 * 16)  # 16 batches of episodes, about 300 updates
     returns = torch.tensor([h["return"] for h in history])
     start, end = returns[:3].mean(), returns[-5:].mean()
-    assert end > start + 10.0, f"return did not improve: start {start:.2f}, end {end:.2f}"
+    assert end > start + 15.0, f"return did not improve: start {start:.2f}, end {end:.2f}"
+
+
+def test_plugin_conformance_and_entry_point() -> None:
+    from importlib.metadata import entry_points
+
+    from navpose_core.testing.conformance import check_policy, check_policy_class
+
+    eps = {e.name: e for e in entry_points(group="navpose.policies")}
+    assert "sac" in eps and eps["sac"].load() is SACPolicy
+    problems, _ = check_policy_class(SACPolicy, run=False)
+    assert problems == []
+    pol = SACPolicy(_gen(), **SMALL)
+    check_policy(pol, pol.generator)
