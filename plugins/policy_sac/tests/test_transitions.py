@@ -92,6 +92,12 @@ def test_hindsight_relabelling_targets_and_rewards() -> None:
     inside = (ep.states[-1, failed] - ep.states[-2, failed] - torch.cat(
         [MAPPING.to_action(ep.actions[-1, failed]).as_vector()], 1)).abs().amax(1) < 1e-6
     assert torch.all(relabelled.rewards[-1, inside].abs() < 1e-5)
+    # the stored transitions of the relabelled trial carry its target, goal and rewards
+    td = to_transitions(relabelled)
+    n = relabelled.batch_size
+    torch.testing.assert_close(td["goal"], relabelled.goal.repeat(3, 1))
+    torch.testing.assert_close(decode_images(td["target"][:n]), relabelled.target, atol=1 / 127.5, rtol=0)
+    torch.testing.assert_close(td["next", "reward"].view(3, n), relabelled.rewards)
     # nothing to relabel when every trial succeeded
     assert hindsight_relabel(ep, prior, MAPPING, success_threshold_deg=360.0) is None
 
