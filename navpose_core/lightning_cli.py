@@ -16,6 +16,7 @@ TRAINER_DEFAULTS: dict[str, Any] = {
     "log_every_n_steps": 10,
     "default_root_dir": "runs",
     "deterministic": "warn",
+    "use_distributed_sampler": False,  # DAgger data is per rank; simulator targets shard themselves by rank
 }
 
 

@@ -50,6 +50,9 @@ class SimulatorTargets(L.LightningDataModule):
             prior = prior.with_full_azimuth()
         rng = torch.Generator().manual_seed(self.seed + salt)
         goals = prior.sample(n, generator.latent_dim, generator=rng).as_vector()
+        trainer = self.trainer
+        if trainer is not None and trainer.world_size > 1:
+            goals = goals[trainer.global_rank::trainer.world_size]  # each rank its share, none twice
         return _DictDataset(goals)  # type: ignore[return-value]
 
     def train_dataloader(self) -> DataLoader:

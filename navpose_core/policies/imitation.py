@@ -103,6 +103,11 @@ class ImitationPolicy(NavPolicyModule):
         self.seed = int(seed)
         self.network = PolicyNetwork(latent_dim=generator.latent_dim, image_size=generator.image_size,
                                      hidden_dim=hidden_dim, action_mapping=ActionMapping(latent_scale=latent_action_scale))
+        # imitation regresses the deterministic action tanh(mean): the log-std heads are not trained here
+        # (SAC trains them); freezing them also keeps DDP from waiting for their gradients
+        for name, param in self.network.named_parameters():
+            if "log_std" in name:
+                param.requires_grad_(False)
         self.round = 0
         dim = 6 + generator.latent_dim
         self.goals = torch.zeros(0, dim)
@@ -205,12 +210,18 @@ class ImitationPolicy(NavPolicyModule):
         return loss
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
-        return torch.optim.Adam(self.network.parameters(), lr=self.lr)
+        return torch.optim.Adam([p for p in self.network.parameters() if p.requires_grad], lr=self.lr)
 
     # ------------------------------------------------------------------------------- checkpoints
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        """The aggregate of every rank goes into the checkpoint: (world, N, 6 + D) under DDP."""
         super().on_save_checkpoint(checkpoint)
-        checkpoint["imitation"] = {"round": self.round, "goals": self.goals.clone(), "states": self.states.clone(),
+        goals, states = self.goals.clone(), self.states.clone()
+        world = self.trainer.world_size if self._trainer is not None else 1
+        if world > 1:  # every rank runs this hook; all ranks hold the same number of samples
+            goals = self.all_gather(goals.to(self.device)).cpu()
+            states = self.all_gather(states.to(self.device)).cpu()
+        checkpoint["imitation"] = {"round": self.round, "goals": goals, "states": states, "world_size": world,
                                    "on_policy": self.on_policy}
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
@@ -220,12 +231,23 @@ class ImitationPolicy(NavPolicyModule):
             raise CheckpointError("this checkpoint has no imitation data (round counter and aggregate); "
                                   "it was not written by navpose's bc/dagger trainer")
         dim = 6 + self._generator.latent_dim
-        if data["goals"].shape[1] != dim:
-            raise CheckpointError(f"checkpoint aggregate has states of size {data['goals'].shape[1]}, the generator "
+        goals, states = data["goals"], data["states"]
+        saved_world = int(data.get("world_size", 1))
+        if saved_world > 1:
+            world = self.trainer.world_size if self._trainer is not None else 1
+            if world == saved_world:
+                rank = self.global_rank
+                goals, states = goals[rank], states[rank]
+            else:  # resumed with another process count: keep every sample, spread evenly
+                goals, states = goals.reshape(-1, goals.shape[-1]), states.reshape(-1, states.shape[-1])
+                if world > 1:
+                    goals, states = goals[self.global_rank::world], states[self.global_rank::world]
+        if goals.shape[-1] != dim:
+            raise CheckpointError(f"checkpoint aggregate has states of size {goals.shape[-1]}, the generator "
                                   f"needs {dim} (6 + latent {self._generator.latent_dim})")
         self.round = int(data["round"])
-        self.goals = data["goals"].float()
-        self.states = data["states"].float()
+        self.goals = goals.float()
+        self.states = states.float()
 
 
 class BCPolicy(ImitationPolicy):
