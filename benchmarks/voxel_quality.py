@@ -213,11 +213,15 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--figure", action="store_true")
     ap.add_argument("--skip_original_throughput", action="store_true")
+    ap.add_argument("--merge", action="store_true", help="update the categories of an existing results JSON")
+    ap.add_argument("--skip_throughput", action="store_true")
     ap.add_argument("--checkpoint_dir", default=None, help="load <dir>/<category>.pt instead of the shipped checkpoint")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     report: dict = {"machine": f"{platform.machine()}, {torch.get_num_threads()} torch thread(s), shared CPU",
-                    "torch": torch.__version__, "categories": {}}
+                    "torch": torch.__version__, "categories": {}, "throughput_images_per_s": {}}
+    if args.merge and (RESULTS / "voxel_quality.json").is_file():
+        report = json.loads((RESULTS / "voxel_quality.json").read_text())
     for item in args.data:
         cat, folder = item.split("=", 1)
         gen = VoxelGenerator(str(Path(args.checkpoint_dir) / f"{cat}.pt") if args.checkpoint_dir else cat, category=cat)
@@ -230,10 +234,11 @@ def main() -> None:
         print(cat, json.dumps(entry))
         if args.figure:
             figure(gen, Path(folder), DOCS / f"voxel_grid_{cat}.png")
-    first = next(iter(report["categories"]))
+    first = args.data[0].split("=", 1)[0]
     first_gen = VoxelGenerator(str(Path(args.checkpoint_dir) / f"{first}.pt") if args.checkpoint_dir else first)
-    report["throughput_images_per_s"] = {"cpu_size_32px_8^3": round(throughput(first_gen), 1)}
-    if not args.skip_original_throughput:
+    if not args.skip_throughput:
+        report["throughput_images_per_s"]["cpu_size_32px_8^3"] = round(throughput(first_gen), 1)
+    if not args.skip_original_throughput and not args.skip_throughput:
         orig = VoxelGenerator.untrained(VoxelConfig.original())
         report["throughput_images_per_s"]["original_size_64px_16^3"] = round(throughput(orig, reps=1), 1)
     RESULTS.mkdir(parents=True, exist_ok=True)
