@@ -70,6 +70,11 @@ class GrafGenerator(nn.Module, Generator):
     protocol); without one, ``hasattr(generator, "encode")`` is False.
     """
 
+    @classmethod
+    def conformance_example(cls) -> "GrafGenerator":
+        """A small randomly initialised generator for ``navpose plugins check graf`` (no checkpoint is shipped)."""
+        return cls(checkpoint=RANDOM, preset="cpu", image_size=16, n_samples=8)
+
     def __init__(self, checkpoint: str | None = None, preset: str | None = None, image_size: int | None = None,
                  n_samples: int | None = None, chunk: int | None = None, use_ema: bool = True,
                  grad_checkpoint: bool = True, seed: int = 0) -> None:
