@@ -130,7 +130,9 @@ def markdown(result: dict[str, Any]) -> str:
               "updates per parallel step (update-to-data ratio updates_per_step / num_envs); SB3 runs one update "
               "per transition. navpose's critic is privileged (sees the goal state; asymmetric actor-critic), "
               "SB3's sees only the observation (images + current state). The machine's CPUs were shared with "
-              "other jobs: compare ratios, not absolute times.", ""]
+              "other jobs: compare ratios, not absolute times. One seed per method (`--seed`): differences of a few "
+              "AP points are within seed noise. At 0 steps navpose's deterministic policy runs with BatchNorm's "
+              "initial running statistics (mean 0, var 1); after training they are the learned statistics.", ""]
     return "\n".join(lines)
 
 
@@ -171,7 +173,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     p.add_argument("--name", default="sac_compare")
+    p.add_argument("--markdown-from", type=Path, default=None,
+                   help="only rewrite the Markdown table from an earlier results JSON")
     args = p.parse_args(argv)
+    if args.markdown_from is not None:
+        result = json.loads(args.markdown_from.read_text())
+        path = args.markdown_from.with_suffix(".md")
+        tmp = path.with_suffix(".md.tmp")
+        tmp.write_text(markdown(result))
+        os.replace(tmp, path)
+        return result
     if args.steps <= 0 or args.eval_every <= 0 or args.steps % args.eval_every:
         p.error("--steps and --eval-every must be > 0 and --steps a multiple of --eval-every")
     torch.set_num_threads(args.threads)
