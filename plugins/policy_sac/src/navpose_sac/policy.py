@@ -116,8 +116,9 @@ class SACPolicy(NavPolicyModule):
         batch_size: SAC minibatch; > 0.
         gamma: discount in (0, 1] (official 0.8).
         tau: Polyak rate of the target critics in (0, 1] (official 0.005).
-        actor_lr, critic_lr, alpha_lr: Adam learning rates.
-        alpha_init: initial entropy temperature.
+        actor_lr, critic_lr, alpha_lr: Adam learning rates (the defaults are the ones measured in
+            ``benchmarks/sac_compare.py``; the official code used 3e-5 for all three).
+        alpha_init: initial entropy temperature (official: 1, i.e. log-alpha 0).
         target_entropy: entropy target; None = -(6 + D).
         updates_per_step: SAC updates per environment step.
         learning_starts: transitions in the buffer before updates begin.
@@ -146,9 +147,9 @@ class SACPolicy(NavPolicyModule):
                  use_encoder: bool = False, full_azimuth: bool = False, report_dir: str | None = None,
                  grid_samples: int = 4, horizon: int = 5, num_envs: int = 16, buffer_size: int = 20000,
                  batch_size: int = 64, gamma: float = 0.8, tau: float = 0.005, actor_lr: float = 3e-4,
-                 critic_lr: float = 3e-4, alpha_lr: float = 3e-4, alpha_init: float = 1.0,
+                 critic_lr: float = 1e-3, alpha_lr: float = 3e-3, alpha_init: float = 0.1,
                  target_entropy: float | None = None, updates_per_step: int = 1, learning_starts: int = 256,
-                 actor_delay: int = 0, critic_loss: str = "l2",
+                 actor_delay: int = 100, critic_loss: str = "l2",
                  hindsight: bool = True, success_threshold_deg: float = 10.0, demo_fraction: float = 0.125,
                  demo_noise: float = 0.05, latent_action_scale: float = 3.0, hidden_dim: int = 256,
                  critic: str = "state", steps_per_epoch: int = 200, actor_checkpoint: str | None = None,
