@@ -119,3 +119,17 @@ def test_plugin_conformance_and_entry_point() -> None:
     assert problems == []
     pol = SACPolicy(_gen(), **SMALL)
     check_policy(pol, pol.generator)
+
+
+def test_image_critic_updates() -> None:
+    """The official-layout image critic plugs into the same SAC loss (twin, vmap-safe, no BatchNorm)."""
+    torch.manual_seed(0)
+    pol = SACPolicy(_gen(), critic="image", **(SMALL | dict(actor_delay=0)))
+    before = [p.detach().clone() for p in pol.loss_module.qvalue_network_params.values(True, True)]
+    actor_before = pol.network.linear1.weight.detach().clone()
+    pol.fit_steps(4 * 3 * 2)  # two episode batches: 24 + relabelled transitions >= learning_starts
+    assert pol.updates > 0
+    after = list(pol.loss_module.qvalue_network_params.values(True, True))
+    assert any(not torch.equal(a, b) for a, b in zip(before, after))
+    assert not torch.equal(actor_before, pol.network.linear1.weight)
+    assert before[0].shape[0] == 2  # twin critics, stacked
