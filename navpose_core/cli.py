@@ -294,8 +294,30 @@ def lightning_main(argv: list[str]) -> int:
     argv = [argv[0], *rewrite_aliases(argv[1:], registry)]
     from navpose_core.lightning_cli import run_lightning_cli
 
-    run_lightning_cli(argv)
+    try:
+        run_lightning_cli(argv)
+    except NavposeError:
+        raise
+    except Exception as exc:
+        # jsonargparse wraps errors raised while building the model/data ("Does not validate against any of
+        # the Union subtypes ..."), burying e.g. "samples_per_round must be > 0" in a long trace: unwrap it.
+        cause = _navpose_cause(exc)
+        if cause is None:
+            raise
+        raise cause from None
     return 0
+
+
+def _navpose_cause(exc: BaseException) -> NavposeError | None:
+    """The first navpose error in ``exc``'s cause/context chain, if any."""
+    seen: set[int] = set()
+    current: BaseException | None = exc
+    while current is not None and id(current) not in seen:
+        if isinstance(current, NavposeError):
+            return current
+        seen.add(id(current))
+        current = current.__cause__ or current.__context__
+    return None
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -91,13 +91,17 @@ def generator_problems(generator: Any, batch_size: int = 2, seed: int = 0) -> li
         problems.append(f"render values span [{lo:.3g}, {hi:.3g}], expected [-1, 1]")
     if image.device != device:
         problems.append(f"render output is on {image.device}, the generator on {device}")
-    weights = torch.linspace(0.5, 1.5, image.numel(), device=image.device).view_as(image)
-    (image * weights).sum().backward()
+    if not image.requires_grad:  # rendered under no_grad, detached, or through numpy: backward would crash
+        problems.append("render output does not require grad: it is detached from the state (no_grad, .detach(), "
+                        "numpy?); no gradient reaches rotation, translation or z")
+    else:
+        weights = torch.linspace(0.5, 1.5, image.numel(), device=image.device).view_as(image)
+        (image * weights).sum().backward()
     for name, t, cols in (("azimuth", leaf.rotation, [0]), ("elevation", leaf.rotation, [1]),
                           ("in-plane rotation", leaf.rotation, [2]), ("translation", leaf.translation, [0, 1, 2]),
                           ("latent z", leaf.latent, list(range(generator.latent_dim)))):
-        if not cols or (name == "azimuth" and prior.symmetric):
-            continue  # a symmetric object does not change under azimuth
+        if not cols or (name == "azimuth" and prior.symmetric) or not image.requires_grad:
+            continue  # a symmetric object does not change under azimuth; a detached output is reported above
         grad = t.grad
         if grad is None or not bool(torch.isfinite(grad).all()) or float(grad[:, cols].abs().sum()) == 0.0:
             problems.append(f"no (finite) gradient reaches the {name} of the state")
@@ -179,6 +183,10 @@ def check_generator_class(cls: type, run: bool = True) -> tuple[list[str], list[
         return problems, notes
     try:
         instance = cls()
+    except NavposeError as exc:  # a deliberate "configure me" (e.g. no checkpoint given): not a broken plugin
+        notes.append(f"imports and signatures conform; the full kit was not run: it needs arguments to be "
+                     f"built ({type(exc).__name__}: {exc})")
+        return problems, notes
     except Exception as exc:
         return [f"cannot be built with its default arguments: {type(exc).__name__}: {exc}"], notes
     problems += generator_problems(instance)

@@ -1,0 +1,269 @@
+"""Bad inputs at the core's edges: each raises navpose's error type with a message naming value, expectation, fix."""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from navpose_core.cli import check_checkpoint_file, main, rewrite_config_files
+from navpose_core.env import EnvConfig, NavEnv, NavSimulator
+from navpose_core.errors import (
+    CheckpointError,
+    ConfigError,
+    ImageError,
+    InvalidInputError,
+    NavposeError,
+    PluginError,
+)
+from navpose_core.policies.gd import GDConfig, GDPolicy
+from navpose_core.policies.imitation import BCPolicy, DAggerPolicy
+from navpose_core.registry import resolve
+from navpose_core.state import NavState, PoseRange, StatePrior
+from navpose_core.testing import TinyGenerator
+from navpose_core.validation import check_image_batch
+
+SIZE = 16
+
+
+def _gen(latent_dim: int = 2) -> TinyGenerator:
+    return TinyGenerator(image_size=SIZE, latent_dim=latent_dim)
+
+
+def _image(*shape: int, value: float = 0.0, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    return torch.full(shape, value, dtype=dtype)
+
+
+def _nan_image() -> torch.Tensor:
+    image = _image(1, 3, SIZE, SIZE)
+    image[0, 1, 2, 3] = math.nan
+    return image
+
+
+def _state(latent_dim: int = 2, nan_at: tuple[str, int] | None = None) -> NavState:
+    state = _gen(latent_dim).prior().initial_state(1, latent_dim)
+    if nan_at is not None:
+        part, col = nan_at
+        getattr(state, part)[0, col] = math.nan
+    return state
+
+
+def _sim_reset(**kwargs: object) -> None:
+    NavSimulator(_gen()).reset(**kwargs)  # type: ignore[arg-type]
+
+
+def _yaml(tmp_path: Path, text: str) -> list[str]:
+    path = tmp_path / "config.yaml"
+    path.write_text(text)
+    return rewrite_config_files(["fit", "--config", str(path)])
+
+
+def _checkpoint_from_latent(latent_dim: int) -> dict:
+    checkpoint: dict = {}
+    DAggerPolicy(_gen(latent_dim), samples_per_round=4, hidden_dim=8).on_save_checkpoint(checkpoint)
+    return checkpoint
+
+
+def _load_foreign_checkpoint() -> None:
+    policy = DAggerPolicy(_gen(3), samples_per_round=4, hidden_dim=8)
+    policy.on_load_checkpoint(_checkpoint_from_latent(2))
+
+
+def _aggregate_of_wrong_size() -> None:
+    checkpoint = _checkpoint_from_latent(2)
+    checkpoint["navpose"]["generator"].pop("latent_dim")  # an old checkpoint without the identity field
+    checkpoint["imitation"]["goals"] = torch.zeros(4, 9)
+    DAggerPolicy(_gen(2), samples_per_round=4, hidden_dim=8).on_load_checkpoint(checkpoint)
+
+
+def _truncated_checkpoint(tmp_path: Path) -> None:
+    full = tmp_path / "full.ckpt"
+    torch.save({"state_dict": {"w": torch.arange(512.0)}}, full)
+    cut = tmp_path / "cut.ckpt"
+    cut.write_bytes(full.read_bytes()[: full.stat().st_size // 2])
+    check_checkpoint_file(str(cut))
+
+
+def _corrupt_zip_member(tmp_path: Path) -> None:
+    path = tmp_path / "flipped.ckpt"
+    torch.save({"state_dict": {"w": torch.arange(512.0)}}, path)
+    data = bytearray(path.read_bytes())
+    start = data.index(bytes(np.arange(8, dtype=np.float32)[1:3].tobytes()))  # inside the tensor's storage
+    data[start] ^= 0xFF
+    path.write_bytes(bytes(data))
+    check_checkpoint_file(str(path))
+
+
+def _env_step_wrong_length() -> None:
+    env = NavEnv(_gen())
+    env.reset(seed=0)
+    env.step(np.zeros(3, dtype=np.float32))
+
+
+# (id, callable(tmp_path), error type, message regex)
+CASES: list[tuple[str, Callable[[Path], object], type[Exception], str]] = [
+    ("image-not-a-tensor", lambda t: check_image_batch(np.zeros((1, 3, SIZE, SIZE))), ImageError,
+     r"image must be a torch\.Tensor \(B, 3, H, W\), got ndarray"),
+    ("image-no-batch-dim", lambda t: check_image_batch(_image(3, SIZE, SIZE)), ImageError,
+     r"shape \(3, 16, 16\): expected a batch .* image\.unsqueeze\(0\)"),
+    ("image-5d", lambda t: check_image_batch(_image(1, 1, 3, SIZE, SIZE)), ImageError,
+     r"must have 4 dimensions \(B, 3, H, W\), got shape \(1, 1, 3, 16, 16\)"),
+    ("image-channels-last", lambda t: check_image_batch(_image(1, SIZE, SIZE, 3)), ImageError,
+     r"3 channels \(RGB\) in dim 1, got 16 \(channels last\? use image\.permute\(0, 3, 1, 2\)\)"),
+    ("image-rgba", lambda t: check_image_batch(_image(1, 4, SIZE, SIZE)), ImageError,
+     r"got 4 \(RGBA\? drop alpha with image\[:, :3\]\)"),
+    ("image-grey", lambda t: check_image_batch(_image(2, 1, SIZE, SIZE)), ImageError, r"3 channels .* got 1$"),
+    ("image-uint8", lambda t: check_image_batch(_image(1, 3, SIZE, SIZE, dtype=torch.uint8)), ImageError,
+     r"dtype torch\.uint8: expected float in \[-1, 1\]; convert uint8 with x\.float\(\) / 127\.5 - 1"),
+    ("image-range-255", lambda t: check_image_batch(_image(1, 3, SIZE, SIZE, value=200.0)), ImageError,
+     r"values span \[200, 200\], expected \[-1, 1\] \(looks like \[0, 255\]: use x / 127\.5 - 1\)"),
+    ("image-range-slightly-over", lambda t: check_image_batch(_image(1, 3, SIZE, SIZE, value=1.5)), ImageError,
+     r"values span \[1\.5, 1\.5\], expected \[-1, 1\] \(looks like \[0, 1\]\? use 2x - 1\)"),
+    ("image-nan", lambda t: check_image_batch(_nan_image()), ImageError, r"image contains NaN or inf values"),
+    ("image-wrong-size", lambda t: check_image_batch(_image(1, 3, 20, 20), size=SIZE), ImageError,
+     r"image is 20x20 but the generator renders 16x16; resize or crop it to 16x16"),
+    ("reset-target-wrong-size", lambda t: _sim_reset(target=_image(1, 3, 32, 32)), ImageError,
+     r"target is 32x32 but the generator renders 16x16"),
+    ("reset-target-channels-last", lambda t: _sim_reset(target=_image(1, SIZE, SIZE, 3)), ImageError,
+     r"target must have 3 channels .*got 16 \(channels last\?"),
+    ("reset-target-nan", lambda t: _sim_reset(target=_nan_image()), ImageError, r"target contains NaN or inf"),
+    ("reset-nothing", lambda t: _sim_reset(), InvalidInputError, r"reset needs a goal state or a target image"),
+    ("reset-goal-nan", lambda t: _sim_reset(goal=_state(nan_at=("translation", 1))), InvalidInputError,
+     r"goal state contains NaN or inf \(sample 0, component\(s\) ty\); states must be finite"),
+    ("reset-goal-wrong-latent", lambda t: _sim_reset(goal=_state(latent_dim=5)), InvalidInputError,
+     r"goal latent has 5 values, generator TinyGenerator expects 2"),
+    ("state-nan-latent", lambda t: _state(nan_at=("latent", 1)).check_finite(), InvalidInputError,
+     r"state contains NaN or inf \(sample 0, component\(s\) z\[1\]\)"),
+    ("state-rotation-shape", lambda t: NavState(torch.zeros(2, 2), torch.zeros(2, 3), torch.zeros(2, 1)),
+     InvalidInputError, r"rotation must have shape \(B, 3\) \(azimuth, elevation, in-plane\), got \(2, 2\)"),
+    ("state-batch-mismatch", lambda t: NavState(torch.zeros(2, 3), torch.zeros(3, 3), torch.zeros(2, 1)),
+     InvalidInputError, r"disagree on the batch size: rotation 2, translation 3, latent 2"),
+    ("render-wrong-latent", lambda t: _gen(4).render(_state(latent_dim=3)), InvalidInputError,
+     r"TinyGenerator expects z of length 4, got 3"),
+    ("pose-range-impossible",
+     lambda t: PoseRange((0.0, 1.0), (0.0, 1.0), (0.0, 1.0), (0.0, 1.0), (0.3, -0.3), (0.9, 1.2)),
+     InvalidInputError, r"PoseRange\.ty is impossible: min 0\.3 > max -0\.3; give \(min, max\) with min <= max"),
+    ("pose-range-infinite",
+     lambda t: PoseRange((0.0, math.inf), (0.0, 1.0), (0.0, 1.0), (0.0, 1.0), (0.0, 1.0), (0.9, 1.2)),
+     InvalidInputError, r"PoseRange\.azimuth must be finite, got \(0\.0, inf\)"),
+    ("prior-targets-outside-limits",
+     lambda t: StatePrior(targets=PoseRange.from_degrees((-180, 180), (0, 90), (-50, 50), (-.2, .2), (-.2, .2),
+                                                         (.9, 1.2))),
+     InvalidInputError, r"targets must lie inside StatePrior\.limits"),
+    ("unknown-plugin", lambda t: resolve("generator", "nosuch"), PluginError,
+     r"unknown generator 'nosuch'\. Installed generators: .*pip install navpose-generator-nosuch"),
+    ("unknown-plugin-kind", lambda t: resolve("dataset", "x"), PluginError,
+     r"unknown plugin kind 'dataset'; expected one of \['generator', 'policy'\]"),
+    ("yaml-malformed", lambda t: _yaml(t, "policy: [gd\ngenerator: : x\n"), ConfigError,
+     r"malformed YAML in .*config\.yaml"),
+    ("yaml-config-is-directory", lambda t: rewrite_config_files(["fit", "--config", str(t)]), ConfigError,
+     r"--config .* is a directory; give a YAML file"),
+    ("env-horizon-zero", lambda t: NavEnv(_gen(), EnvConfig(horizon=0)), InvalidInputError,
+     r"NavEnv horizon must be > 0, got 0"),
+    ("env-horizon-negative", lambda t: NavEnv(_gen(), EnvConfig(horizon=-3)), InvalidInputError,
+     r"horizon must be > 0, got -3"),
+    ("env-action-wrong-length", lambda t: _env_step_wrong_length(), InvalidInputError,
+     r"NavEnv action must have 8 values, got 3"),
+    ("gd-config-steps-zero", lambda t: GDConfig(steps=0), ConfigError, r"GD steps must be > 0, got 0"),
+    ("gd-policy-steps-negative", lambda t: GDPolicy(_gen(), steps=-1), ConfigError, r"GD steps must be > 0, got -1"),
+    ("dagger-samples-per-round-zero", lambda t: DAggerPolicy(_gen(), samples_per_round=0), ConfigError,
+     r"samples_per_round must be > 0, got 0"),
+    ("bc-batch-size-negative", lambda t: BCPolicy(_gen(), batch_size=-4), ConfigError,
+     r"batch_size must be > 0, got -4"),
+    ("dagger-beta-above-one", lambda t: DAggerPolicy(_gen(), beta=1.5), ConfigError,
+     r"beta \(1\.5\) and beta_decay \(0\.5\) must lie in \[0, 1\]"),
+    ("checkpoint-other-latent-size", lambda t: _load_foreign_checkpoint(), CheckpointError,
+     r"trained with a generator of latent_dim=2 .*current generator has latent_dim=3.*pass the matching --generator"),
+    ("checkpoint-aggregate-size", lambda t: _aggregate_of_wrong_size(), CheckpointError,
+     r"aggregate has states of size 9, the generator needs 8 \(6 \+ latent 2\)"),
+    ("checkpoint-not-navpose", lambda t: DAggerPolicy(_gen(), hidden_dim=8).on_load_checkpoint({"state_dict": {}}),
+     CheckpointError, r"no 'navpose' section: it was not written by a navpose policy"),
+    ("checkpoint-truncated", _truncated_checkpoint, CheckpointError,
+     r"checkpoint .*cut\.ckpt cannot be read .*truncated or not a torch checkpoint"),
+    ("checkpoint-corrupt-member", _corrupt_zip_member, CheckpointError,
+     r"checkpoint .*flipped\.ckpt cannot be read \(corrupt member .*\)"),
+    ("checkpoint-is-directory", lambda t: check_checkpoint_file(str(t)), CheckpointError,
+     r"--ckpt_path .* is a directory; give a checkpoint file"),
+]
+
+
+@pytest.mark.parametrize(("make", "error", "message"), [c[1:] for c in CASES], ids=[c[0] for c in CASES])
+def test_bad_input_raises_a_clear_navpose_error(tmp_path, make, error, message):
+    with pytest.raises(error) as info:
+        make(tmp_path)
+    assert isinstance(info.value, NavposeError)
+    assert re.search(message, str(info.value)), f"{str(info.value)!r} does not match {message!r}"
+
+
+def test_truncated_checkpoint_through_navpose_test_exits_naming_the_file(tmp_path, capsys):
+    full = tmp_path / "full.ckpt"
+    torch.save({"state_dict": {"w": torch.arange(512.0)}}, full)
+    cut = tmp_path / "epoch=3-step=40.ckpt"
+    cut.write_bytes(full.read_bytes()[:-200])
+    rc = main(["test", "--generator", "navpose_core.testing.TinyGenerator", "--policy", "dagger",
+               "--ckpt_path", str(cut)])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert f"checkpoint {cut} cannot be read" in err and "Traceback" not in err
+
+
+def test_a_valid_checkpoint_passes_the_file_check(tmp_path):
+    path = tmp_path / "ok.ckpt"
+    torch.save({"state_dict": {"w": torch.zeros(3)}}, path)
+    check_checkpoint_file(str(path))
+    for keyword in ("last", "best"):  # resolved by Lightning, not files
+        check_checkpoint_file(keyword)
+
+
+# ------------------------------------------------------------------------------ numeric edges (hypothesis)
+_finite = st.floats(min_value=-50.0, max_value=50.0, allow_nan=False, allow_infinity=False)
+
+
+def _range(draw: st.DrawFn, width_max: float) -> tuple[float, float]:
+    lo = draw(st.floats(min_value=-3.0, max_value=3.0))
+    return lo, lo + draw(st.floats(min_value=0.0, max_value=width_max))
+
+
+@st.composite
+def priors(draw: st.DrawFn) -> StatePrior:
+    limits = PoseRange(*(_range(draw, 3.0) for _ in range(6)))
+    return StatePrior(limits=limits, targets=limits, latent_limit=draw(st.floats(min_value=0.1, max_value=5.0)),
+                      periodic_azimuth=draw(st.booleans()))
+
+
+@settings(max_examples=60, deadline=None, database=None)
+@given(prior=priors(), values=st.lists(_finite, min_size=8, max_size=8))
+def test_clamp_always_lands_inside_the_limits_and_is_idempotent(prior, values):
+    state = NavState.from_vector(torch.tensor([values], dtype=torch.float64))
+    clamped = prior.clamp(state)
+    low = torch.tensor(prior.limits.low(), dtype=torch.float64)
+    high = torch.tensor(prior.limits.high(), dtype=torch.float64)
+    pose = clamped.pose[0]
+    first = 1 if prior.periodic_azimuth else 0  # a periodic azimuth wraps to [-pi, pi) instead
+    assert bool(((pose[first:] >= low[first:]) & (pose[first:] <= high[first:])).all())
+    if prior.periodic_azimuth:
+        assert -math.pi <= float(pose[0]) < math.pi
+    assert float(clamped.latent.abs().max()) <= prior.latent_limit
+    assert torch.equal(prior.clamp(clamped).as_vector(), clamped.as_vector())
+
+
+@settings(max_examples=60, deadline=None, database=None)
+@given(prior=priors(), seed=st.integers(min_value=0, max_value=2**16), values=st.lists(_finite, min_size=8,
+                                                                                      max_size=8))
+def test_one_expert_step_reaches_any_goal_inside_the_limits(prior, seed, values):
+    goal = prior.sample(1, 2, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+    state = prior.clamp(NavState.from_vector(torch.tensor([values], dtype=torch.float64)))
+    reached = prior.clamp(state + prior.residual(goal, state))
+    diff = (reached - goal).as_vector()
+    if prior.periodic_azimuth:  # same angle up to a full turn
+        diff[:, 0] = torch.remainder(diff[:, 0] + math.pi, 2 * math.pi) - math.pi
+    # 1e-6, not 1e-12: sample() clamps z to latent_limit in float32 before casting, so a float64 goal's z can
+    # sit ~1e-8 outside the float64 limit, and the step lands on the limit itself
+    assert float(diff.abs().max()) < 1e-6
