@@ -23,6 +23,23 @@ TRAINER_DEFAULTS: dict[str, Any] = {
 class NavposeCLI(LightningCLI):
     """LightningCLI over navpose policy modules and data modules (simulator targets by default)."""
 
+    def parse_arguments(self, parser: Any, args: Any) -> None:
+        self._navpose_args = args
+        super().parse_arguments(parser, args)
+
+    def _parse_ckpt_path(self) -> None:
+        """Checkpoint hyper-parameters fill what the command line leaves unset; the command line wins.
+
+        (Lightning applies the checkpoint's hyper-parameters over the command line, which would silently
+        drop e.g. ``--policy dagger+gd``'s refine steps or ``--policy.report_dir``.)
+        """
+        super()._parse_ckpt_path()
+        args = getattr(self, "_navpose_args", None)
+        subcommand = self.config.get("subcommand")
+        if not args or not subcommand or not self.config[subcommand].get("ckpt_path"):
+            return
+        self.config = self.parser.parse_args(list(args), namespace=self.config)
+
     def add_arguments_to_parser(self, parser: Any) -> None:
         parser.set_defaults({"data": {"class_path": "navpose_core.data.simulator.SimulatorTargets"}})
 

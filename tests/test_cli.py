@@ -230,8 +230,8 @@ def test_truncated_checkpoint_names_the_file(tmp_path, capsys):
     assert "missing.ckpt does not exist" in capsys.readouterr().err
 
 
-@pytest.mark.xfail(strict=True, reason="Lightning 2.6 LightningCLI._parse_ckpt_path lets the checkpoint's hparams "
-                   "override command-line --model.* options (Lightning-AI/pytorch-lightning PR #21455, open)")
+# Lightning 2.6's LightningCLI._parse_ckpt_path lets checkpoint hparams override --model.* options
+# (Lightning-AI/pytorch-lightning PR #21455); navpose's CLI re-applies the command line on top.
 def test_command_line_model_options_win_over_checkpoint_hparams(tmp_path, restore_determinism):
     root = tmp_path / "runs"
     assert main(["fit", *TINY_ARGS, "--policy", "bc", "--policy.samples_per_round", "16", "--policy.batch_size", "16",

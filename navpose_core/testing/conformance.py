@@ -174,12 +174,27 @@ def check_policy(policy: Any, generator: Generator, batch_size: int = 2, seed: i
 
 
 def check_generator_class(cls: type, run: bool = True) -> tuple[list[str], list[str]]:
-    """Static checks of a generator class, then (``run``) instantiation with defaults and the full kit."""
+    """Static checks of a generator class, then (``run``) an instance and the full kit.
+
+    The instance is ``cls.conformance_example()`` when the class defines that classmethod (for
+    generators that need a checkpoint they do not ship), else ``cls()``.
+    """
     problems: list[str] = []
     notes: list[str] = []
     problems += _signature_problems(cls, "render", ["state"])
     problems += _signature_problems(cls, "prior", [])
     if problems or not run:
+        return problems, notes
+    example = getattr(cls, "conformance_example", None)
+    if callable(example):  # a plugin that needs data it does not ship says how to build a small instance
+        try:
+            instance = example()
+        except Exception as exc:
+            return [f"conformance_example() failed: {type(exc).__name__}: {exc}"], notes
+        notes.append("built with its conformance_example()")
+        problems += generator_problems(instance)
+        if not isinstance(instance, Generator):
+            problems.append("instances do not satisfy isinstance(x, navpose_core.Generator)")
         return problems, notes
     try:
         instance = cls()
