@@ -232,11 +232,11 @@ def export_lightning(ckpt_path: str, out: str, half: bool = True) -> Path:
 
 
 def main(argv: list[str] | None = None) -> None:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] == ["export"]:
-        if len(argv) != 3:
+    words = list(sys.argv[1:] if argv is None else argv)
+    if words[:1] == ["export"]:
+        if len(words) != 3:
             raise SystemExit("usage: navpose-voxel-train export LIGHTNING_CKPT OUT.pt")
-        print(export_lightning(argv[1], argv[2]))
+        print(export_lightning(words[1], words[2]))
         return
     VoxelCLI(VoxelTrainer, VoxelData, args=argv, save_config_kwargs={"overwrite": True},
              trainer_defaults={"max_epochs": -1, "log_every_n_steps": 20})
