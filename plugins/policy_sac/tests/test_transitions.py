@@ -132,7 +132,12 @@ def test_replay_buffer_rejects_nan_and_round_trips() -> None:
     last = to_transitions(_episode(b=2, horizon=3, seed=2)[0])
     torch.testing.assert_close(chrono["action"][-6:], last["action"])
     again = NavReplayBuffer(10)
-    again.load_state_dict(buf.state_dict())
+    state = buf.state_dict()
+    part = NavReplayBuffer(1000)
+    part.add(to_transitions(_episode(b=2, horizon=3, seed=5)[0]))
+    saved = part.state_dict()["data"]["target"]
+    assert saved.untyped_storage().nbytes() == saved.numel()  # only the filled part goes into a checkpoint
+    again.load_state_dict(state)
     torch.testing.assert_close(again.chronological()["action"], chrono["action"])
     sample = again.sample(4)
     assert sample["target"].dtype == torch.float32 and sample["target"].min() >= -1

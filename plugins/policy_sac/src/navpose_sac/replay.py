@@ -87,7 +87,7 @@ class NavReplayBuffer:
         """All stored transitions, oldest first (None when empty)."""
         if self._size == 0:
             return None
-        data = self._rb.storage[: self._size]
+        data = self._rb.storage[: self._size].clone()  # a copy: views would save the whole preallocated storage
         oldest = self._written % self.capacity
         if self._size == self.capacity and oldest:
             data = torch.cat([data[oldest:], data[:oldest]], dim=0)
