@@ -144,3 +144,42 @@ def test_imitation_rejects_bad_options(tiny):
         DAggerPolicy(tiny, beta=2.0)
     with pytest.raises(ConfigError):
         DAggerPolicy(tiny, steps=0, refine_steps=0)
+
+
+def test_augmented_training_runs_and_changes_targets(tiny, tmp_path):
+    policy = BCPolicy(tiny, samples_per_round=16, batch_size=16, hidden_dim=16, augment=True, augment_strength=0.6)
+    images = tiny.render(tiny.prior().sample(4, 4, generator=torch.Generator().manual_seed(0)))
+    out = policy._augment(images)
+    assert out.shape == images.shape and not torch.allclose(out, images)
+    _fit(policy, 1, tmp_path)
+
+
+def test_same_seed_same_policy_and_report(tiny, tmp_path):
+    import json
+
+    from navpose_core.data.simulator import SimulatorTargets
+
+    results = []
+    for run in range(2):
+        L.seed_everything(0, verbose=False)
+        policy = DAggerPolicy(tiny, steps=2, samples_per_round=32, batch_size=16, hidden_dim=16, seed=3,
+                              report_dir=str(tmp_path / f"r{run}"))
+        trainer = L.Trainer(max_epochs=2, reload_dataloaders_every_n_epochs=1, logger=False, enable_progress_bar=False,
+                            enable_model_summary=False, default_root_dir=tmp_path, inference_mode=False,
+                            deterministic=True, enable_checkpointing=False)
+        data = SimulatorTargets(num_targets=6, num_val_targets=0, batch_size=6)
+        trainer.fit(policy, datamodule=data)
+        trainer.test(policy, datamodule=data, verbose=False)
+        report = json.loads((tmp_path / f"r{run}" / "report.json").read_text())
+        results.append((policy.state_dict(), policy.goals.clone(), report))
+    (sd_a, goals_a, rep_a), (sd_b, goals_b, rep_b) = results
+    assert all(torch.equal(sd_a[k], sd_b[k]) for k in sd_a)
+    assert torch.equal(goals_a, goals_b)
+
+    def strip(obj):
+        if isinstance(obj, dict):
+            return {k: strip(v) for k, v in obj.items() if "second" not in k and "time" not in k and k != "created"}
+        if isinstance(obj, list):
+            return [strip(v) for v in obj]
+        return obj
+    assert strip(rep_a) == strip(rep_b)

@@ -190,9 +190,11 @@ class ImitationPolicy(NavPolicyModule):
         if not self.augment:
             return images
         if self._augmenter is None:
-            from navpose_core.data.augment import build_augmentation
+            from navpose_core.data.augment import make_augmentation
 
-            self._augmenter = build_augmentation(strength=self.augment_strength)
+            k = self.augment_strength
+            self._augmenter = make_augmentation(brightness=k, occlusion=k, shift=k,
+                                                seed=self.seed + 7 * self.global_rank).to(images.device)
         return self._augmenter(images)
 
     def training_step(self, batch: tuple[Tensor, Tensor], batch_idx: int) -> Tensor:
