@@ -116,7 +116,13 @@ class ImitationPolicy(NavPolicyModule):
 
     # --------------------------------------------------------------------------------- inference
     def act(self, observation: Observation, generator: Generator) -> NavState:
-        return self.network.act(observation.target, observation.rendering, deterministic=True)
+        """The deterministic action tanh(mean), always with eval-mode BatchNorm (stored statistics)."""
+        was_training = self.network.training
+        self.network.eval()
+        try:
+            return self.network.act(observation.target, observation.rendering, deterministic=True)
+        finally:
+            self.network.train(was_training)
 
     # -------------------------------------------------------------------------------------- data
     def _rng(self, salt: int) -> torch.Generator:
