@@ -199,7 +199,22 @@ class NavPolicyModule(L.LightningModule):
             f"an evaluation batch needs 'goal' (simulator targets) or 'image' + 'state'; got keys {sorted(batch)}"
         )
 
+    def _evaluate_detections(self, batch: dict[str, Tensor], metrics: torch.nn.ModuleDict, keep_grid: bool) -> None:
+        """Real images without ground-truth states (REAL275): keep the final states for the data module's scorer."""
+        target = batch["image"].to(self.device, torch.float32)
+        keep = min(self.grid_samples, target.shape[0]) if keep_grid else 0
+        start = time.perf_counter()
+        traj = self.navigate(target, keep_frames=keep)
+        metrics["seconds"].update(torch.tensor(time.perf_counter() - start, dtype=torch.float64))
+        metrics["count"].update(torch.tensor(float(target.shape[0]), dtype=torch.float64))
+        self._detections.append((batch["detection"].cpu(), traj.final.detach().to("cpu")))
+        if keep:
+            self._grid.append({"target": target[:keep].detach().cpu(), "frames": torch.stack(traj.frames, 1)})
+
     def _evaluate_batch(self, batch: dict[str, Tensor], metrics: torch.nn.ModuleDict, keep_grid: bool) -> None:
+        if "detection" in batch:
+            self._evaluate_detections(batch, metrics, keep_grid)
+            return
         target, goal, truth = self._targets_of(batch)
         keep = min(self.grid_samples, target.shape[0]) if keep_grid else 0
         if self.device.type == "cuda":
@@ -261,14 +276,44 @@ class NavPolicyModule(L.LightningModule):
 
     def on_test_epoch_start(self) -> None:
         self._grid = []
+        self._detections: list[tuple[Tensor, NavState]] = []
 
     def on_test_epoch_end(self) -> None:
+        if getattr(self, "_detections", None):
+            self._report_detections()
+            return
         summary, rot, trans = self._compute(self.test_metrics)
         self.last_test_summary = summary
         for key, value in summary.items():
             self.log(f"test/{key}", value, sync_dist=False, rank_zero_only=True)
         if self.trainer.is_global_zero:
             self._write_report(summary, rot, trans)
+
+    def _report_detections(self) -> None:
+        from navpose_core.policies.reporting import PolicyReport, strips_of
+        from navpose_core.report import format_table, write_report
+
+        count = float(self.test_metrics["count"].compute())
+        seconds = float(self.test_metrics["seconds"].compute()) / max(count, 1.0)
+        for m in self.test_metrics.values():
+            m.reset()
+        indices = torch.cat([i for i, _ in self._detections])
+        states = NavState.cat([s for _, s in self._detections])
+        out_dir = Path(self.report_dir or (self.trainer.log_dir or "."))
+        scorer = getattr(self.trainer.datamodule, "score_predictions", None)
+        if scorer is None:
+            raise ConfigError("batches with 'detection' need a data module with score_predictions (Real275DataModule)")
+        evaluations = scorer(indices, states, self.display_name, out_dir)
+        for ev in evaluations:
+            ev.seconds_per_image = seconds
+        strips = strips_of(self._grid, self.display_name)
+        paths = write_report(evaluations, out_dir, trajectories=strips or None,
+                             title=f"navpose test (REAL275): {self.display_name}")
+        table = format_table(evaluations)
+        self.last_report_paths = PolicyReport(paths, table, evaluations[0], strips)
+        self.last_test_summary = {"seconds_per_image": seconds, "detections": float(indices.numel())}
+        for ev in evaluations:
+            self.log(f"test/{ev.category}/detections", float(ev.n), rank_zero_only=True)
 
     def _write_report(self, summary: dict[str, float], rot: Tensor, trans: Tensor) -> None:
         out_dir = Path(self.report_dir or (self.trainer.log_dir or "."))
