@@ -38,7 +38,15 @@ class NavposeCLI(LightningCLI):
         subcommand = self.config.get("subcommand")
         if not args or not subcommand or not self.config[subcommand].get("ckpt_path"):
             return
-        self.config = self.parser.parse_args(list(args), namespace=self.config)
+        tokens = list(args)
+        model_tokens: list[str] = []
+        for i, token in enumerate(tokens):
+            if token.startswith("--model"):
+                model_tokens.append(token)
+                if "=" not in token and i + 1 < len(tokens) and not tokens[i + 1].startswith("--"):
+                    model_tokens.append(tokens[i + 1])
+        if model_tokens:  # only the policy/generator options: trainer lists (callbacks+=...) must not repeat
+            self.config = self.parser.parse_args([subcommand, *model_tokens], namespace=self.config)
 
     def add_arguments_to_parser(self, parser: Any) -> None:
         parser.set_defaults({"data": {"class_path": "navpose_core.data.simulator.SimulatorTargets"}})
