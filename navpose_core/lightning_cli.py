@@ -51,6 +51,14 @@ class NavposeCLI(LightningCLI):
     def add_arguments_to_parser(self, parser: Any) -> None:
         parser.set_defaults({"data": {"class_path": "navpose_core.data.simulator.SimulatorTargets"}})
 
+    def _add_subcommands(self, parser: Any, **kwargs: Any) -> None:
+        super()._add_subcommands(parser, **kwargs)
+        for name, sub in self._subcommand_parsers.items():
+            try:  # --ckpt_path files are loaded safely (no arbitrary unpickling) unless the user says otherwise
+                sub.set_defaults({"weights_only": True})
+            except Exception:  # a Lightning without the option
+                pass
+
     def after_test(self) -> None:
         model = self.model
         paths = getattr(model, "last_report_paths", None)
