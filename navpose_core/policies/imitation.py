@@ -69,6 +69,8 @@ class ImitationPolicy(NavPolicyModule):
         hidden_dim: width of the policy heads.
         augment: augment training targets (brightness, occlusion, shift), with ``augment_strength``.
         seed: seed of all sampling (rounds are reproducible).
+        cache_renderings: render each aggregated sample once and keep the images in memory (float16)
+            instead of re-rendering the whole aggregate every round.
     """
 
     policy_name = "imitation"
@@ -80,7 +82,7 @@ class ImitationPolicy(NavPolicyModule):
                  max_aggregate: int = 0, latent_action_scale: float = 3.0, include_latent_loss: bool = True,
                  hidden_dim: int = 256, augment: bool = False, augment_strength: float = 0.5,
                  use_encoder: bool = False, full_azimuth: bool = False, report_dir: str | None = None,
-                 grid_samples: int = 4, seed: int = 0) -> None:
+                 grid_samples: int = 4, seed: int = 0, cache_renderings: bool = True) -> None:
         super().__init__(generator, steps=steps, refine_steps=refine_steps, refine_loss=refine_loss,
                          use_encoder=use_encoder, full_azimuth=full_azimuth, report_dir=report_dir,
                          grid_samples=grid_samples)
@@ -113,6 +115,10 @@ class ImitationPolicy(NavPolicyModule):
         self.goals = torch.zeros(0, dim)
         self.states = torch.zeros(0, dim)
         self._augmenter: Any = None
+        self.cache_renderings = bool(cache_renderings)
+        self._cache_targets: Tensor | None = None
+        self._cache_renderings: Tensor | None = None
+        self._cache_key: tuple[float, float] = (0.0, 0.0)
 
     # --------------------------------------------------------------------------------- inference
     def act(self, observation: Observation, generator: Generator) -> NavState:
@@ -183,8 +189,41 @@ class ImitationPolicy(NavPolicyModule):
         self.log("train/aggregate_size", float(self.goals.shape[0]), rank_zero_only=True)
         self.log("train/round", float(self.round), rank_zero_only=True)
 
+    @torch.no_grad()
+    def _render_cache(self) -> tuple[Tensor, Tensor]:
+        """Target and current renderings of every aggregated sample, rendered once (not checkpointed).
+
+        Renderings are a deterministic function of the stored states, so a resumed run rebuilds the
+        same cache; it only saves re-rendering the whole aggregate every round.
+        """
+        n = self.goals.shape[0]
+        done = self._cache_targets.shape[0] if self._cache_targets is not None else 0
+        if done > n or (done and self._cache_key != (self.goals[:done].sum().item(), self.states[:done].sum().item())):
+            done, self._cache_targets, self._cache_renderings = 0, None, None  # the aggregate was trimmed/replaced
+        if done < n:
+            gen = self.generator
+            targets, renderings = [], []
+            for start in range(done, n, 256):
+                goal = NavState.from_vector(self.goals[start:start + 256].to(self.device))
+                state = NavState.from_vector(self.states[start:start + 256].to(self.device))
+                targets.append(gen.render(goal).to("cpu", torch.float16))
+                renderings.append(gen.render(state).to("cpu", torch.float16))
+            new_t, new_r = torch.cat(targets), torch.cat(renderings)
+            if self._cache_targets is None:
+                self._cache_targets, self._cache_renderings = new_t, new_r
+            else:
+                self._cache_targets = torch.cat([self._cache_targets, new_t])
+                self._cache_renderings = torch.cat([self._cache_renderings, new_r])
+            self._cache_key = (self.goals.sum().item(), self.states.sum().item())
+        assert self._cache_targets is not None and self._cache_renderings is not None
+        return self._cache_targets, self._cache_renderings
+
     def train_dataloader(self) -> DataLoader:
-        data = TensorDataset(self.goals.clone(), self.states.clone())
+        if self.cache_renderings:
+            targets, renderings = self._render_cache()
+            data = TensorDataset(self.goals.clone(), self.states.clone(), targets, renderings)
+        else:
+            data = TensorDataset(self.goals.clone(), self.states.clone())
         order = torch.Generator().manual_seed(self.seed + 104729 * (self.current_epoch + 1))
         return DataLoader(data, batch_size=self.batch_size, shuffle=True, generator=order, drop_last=False)
 
@@ -203,13 +242,16 @@ class ImitationPolicy(NavPolicyModule):
                                                 seed=self.seed + 7 * self.global_rank).to(images.device)
         return self._augmenter(images)
 
-    def training_step(self, batch: tuple[Tensor, Tensor], batch_idx: int) -> Tensor:
-        goals, states = batch
+    def training_step(self, batch: tuple[Tensor, ...], batch_idx: int) -> Tensor:
+        goals, states = batch[0], batch[1]
         goal, state = NavState.from_vector(goals), NavState.from_vector(states)
         gen = self.generator
         with torch.no_grad():
-            target = self._augment(gen.render(goal))
-            rendering = gen.render(state)
+            if len(batch) == 4:  # cached renderings
+                target, rendering = batch[2].float(), batch[3].float()
+            else:
+                target, rendering = gen.render(goal), gen.render(state)
+            target = self._augment(target)
         raw = self.network.raw_action(target, rendering, deterministic=True)
         action = self.network.to_action(raw)
         expert = expert_action(self.prior, goal, state)
@@ -270,11 +312,11 @@ class BCPolicy(ImitationPolicy):
                  max_aggregate: int = 0, latent_action_scale: float = 3.0, include_latent_loss: bool = True,
                  hidden_dim: int = 256, augment: bool = False, augment_strength: float = 0.5,
                  use_encoder: bool = False, full_azimuth: bool = False, report_dir: str | None = None,
-                 grid_samples: int = 4, seed: int = 0) -> None:
+                 grid_samples: int = 4, seed: int = 0, cache_renderings: bool = True) -> None:
         super().__init__(generator, steps, refine_steps, refine_loss, lr, batch_size, samples_per_round,
                          rollout_steps, beta, beta_decay, max_aggregate, latent_action_scale, include_latent_loss,
                          hidden_dim, augment, augment_strength, use_encoder, full_azimuth, report_dir,
-                         grid_samples, seed)
+                         grid_samples, seed, cache_renderings)
 
 
 class DAggerPolicy(ImitationPolicy):
