@@ -1,0 +1,1 @@
+"""Paper-figure experiments (issue 9); see experiments/README.md."""

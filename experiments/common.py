@@ -1,0 +1,390 @@
+"""Shared machinery of the paper-figure experiments (issue 9): generators, cached policies, evaluation, output.
+
+Every experiment script under ``experiments/`` builds on this module:
+
+* :func:`add_common_args` / :func:`resolve` — the shared options and the ``--quick`` preset;
+* :func:`load_generator` — the shipped voxel generator (``--generator voxel --checkpoint mug``) or, for the
+  smoke test, the core's analytic ``TinyGenerator`` (``--generator tiny``);
+* :func:`trained_policy` — BC / DAgger variants trained once per setting and cached under ``--cache``
+  (default ``runs/experiments/``, not committed) with their measured training time, so experiments share them;
+* :func:`navigate_batches` — runs a policy on target images from given start states (default: the prior's mean
+  pose) and returns rotation errors (degrees; symmetry-aware) and translation errors;
+* :func:`heldout_dataset` — renders (once) a navigation test set of held-out procedural instances;
+* :func:`write_outputs` — ``benchmarks/results/exp_<name>.{json,md,png}``.
+
+Convention: everything runs on the CPU with ``torch.set_num_threads(--threads)`` (default 1); all policies
+navigate over the full azimuth circle (``--full-azimuth``, the default of the convergence experiment) or over the
+generator's own prior (the mug: azimuth +-90 deg; ``--no-full-azimuth``, the default of the others).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import hashlib
+import json
+import math
+import platform
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from navpose_core.geometry import state_rotation_error
+from navpose_core.policies.base import NavPolicyModule
+from navpose_core.policies.gd import GDPolicy
+from navpose_core.policies.imitation import BCPolicy, DAggerPolicy, ImitationPolicy
+from navpose_core.state import NavState
+
+ROT_THRESHOLDS = (10.0, 30.0, 60.0)
+TRANS_THRESHOLDS = (0.02, 0.05, 0.1)
+
+# the trained variants the experiments share: class, fixed options
+VARIANTS: dict[str, tuple[type[ImitationPolicy], dict[str, Any]]] = {
+    "dagger": (DAggerPolicy, {"steps": 10}),
+    "bc": (BCPolicy, {"steps": 1}),
+    "bc_noz": (BCPolicy, {"steps": 1, "include_latent_loss": False}),
+    "dagger_aug": (DAggerPolicy, {"steps": 10, "augment": True}),
+}
+AUGMENT_STRENGTH = 0.5
+# training sizes shared by every experiment's presets (so the cached policies are shared too)
+TRAIN_QUICK = {"rounds": 4, "samples_per_round": 512, "full_azimuth": False}
+TRAIN_FULL = {"rounds": 10, "samples_per_round": 1024, "full_azimuth": False}
+
+
+# ------------------------------------------------------------------------------------------------ options
+def add_common_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--generator", default="voxel", choices=("voxel", "tiny"),
+                   help="voxel (shipped checkpoint) or tiny (the core's analytic test generator; smoke tests)")
+    p.add_argument("--checkpoint", default="mug", help="voxel checkpoint (shipped name or path)")
+    p.add_argument("--quick", action="store_true", help="the small preset (what was run for the committed results)")
+    p.add_argument("--rounds", type=int, default=None, help="BC/DAgger rounds (epochs)")
+    p.add_argument("--samples-per-round", type=int, default=None, help="labelled samples per round")
+    p.add_argument("--targets", type=int, default=None, help="test targets per condition")
+    p.add_argument("--seed", type=int, default=0, help="seed of training (policy) and of the targets")
+    p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    p.add_argument("--batch", type=int, default=25, help="targets per navigation batch")
+    p.add_argument("--cache", default="runs/experiments", help="trained policies and rendered data (not committed)")
+    p.add_argument("--results", default="benchmarks/results", help="where exp_<name>.{json,md,png} go")
+    p.add_argument("--retrain", action="store_true", help="ignore cached policies and train again")
+    p.add_argument("--full-azimuth", action=argparse.BooleanOptionalAction, default=None,
+                   help="targets and navigation over the full azimuth circle (default: the experiment's preset)")
+
+
+def resolve(args: argparse.Namespace, quick: dict[str, Any], full: dict[str, Any]) -> argparse.Namespace:
+    """Fill every option left at None from the quick or the full preset."""
+    preset = quick if args.quick else full
+    for key, value in preset.items():
+        if getattr(args, key, None) is None:
+            setattr(args, key, value)
+    return args
+
+
+def command_line(script: str, argv: Sequence[str] | None) -> str:
+    rest = list(sys.argv[1:] if argv is None else argv)
+    return " ".join(["python", f"experiments/{script}"] + rest)
+
+
+def setup(args: argparse.Namespace) -> None:
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+
+
+# --------------------------------------------------------------------------------------------- generator
+def load_generator(args: argparse.Namespace) -> Any:
+    if args.generator == "tiny":
+        from navpose_core.testing import TinyGenerator
+
+        return TinyGenerator(image_size=16, latent_dim=2)
+    from navpose_voxel.generator import VoxelGenerator
+
+    return VoxelGenerator(args.checkpoint)
+
+
+def generator_tag(args: argparse.Namespace, generator: Any) -> str:
+    name = "tiny" if args.generator == "tiny" else f"voxel-{Path(str(args.checkpoint)).stem}"
+    return f"{name}-{generator.image_size}px-z{generator.latent_dim}"
+
+
+# ------------------------------------------------------------------------------------------------ policies
+def imitation_kwargs(args: argparse.Namespace, variant: str, seed: int) -> dict[str, Any]:
+    _, fixed = VARIANTS[variant]
+    kw: dict[str, Any] = {"samples_per_round": args.samples_per_round, "full_azimuth": bool(args.full_azimuth), "seed": seed}
+    kw.update(fixed)
+    if kw.get("augment"):
+        kw["augment_strength"] = AUGMENT_STRENGTH
+    return kw
+
+
+def build_policy(generator: Any, variant: str, kwargs: dict[str, Any]) -> ImitationPolicy:
+    cls, _ = VARIANTS[variant]
+    policy = cls(generator, **kwargs)
+    if kwargs.get("augment"):
+        # ImitationPolicy._augment imports navpose_core.data.augment.build_augmentation, which does not exist
+        # (the module defines make_augmentation); pre-set the augmenter so training never reaches that import.
+        from navpose_core.data.augment import make_augmentation
+
+        s = float(kwargs.get("augment_strength", AUGMENT_STRENGTH))
+        policy._augmenter = make_augmentation(brightness=s, occlusion=s, shift=s, seed=int(kwargs["seed"]) + 17)
+    return policy
+
+
+def _fit(policy: ImitationPolicy, rounds: int, root: Path) -> float:
+    import lightning as L
+
+    from navpose_core.data.simulator import SimulatorTargets
+
+    start = time.perf_counter()
+    trainer = L.Trainer(max_epochs=rounds, reload_dataloaders_every_n_epochs=1, inference_mode=False,
+                        default_root_dir=str(root), enable_progress_bar=False, enable_model_summary=False,
+                        devices=1, accelerator="cpu", logger=False, enable_checkpointing=False,
+                        limit_val_batches=0)
+    trainer.fit(policy, datamodule=SimulatorTargets(num_targets=8, num_val_targets=0))
+    return time.perf_counter() - start
+
+
+def trained_policy(args: argparse.Namespace, generator: Any, variant: str, seed: int | None = None,
+                   log: bool = True) -> tuple[ImitationPolicy, dict[str, Any]]:
+    """A trained BC/DAgger variant: from the cache when the same setting was trained before, else trained now.
+
+    Returns the policy (eval mode) and its record ``{"variant", "train_seconds", "rounds", ...}``.
+    """
+    seed = args.seed if seed is None else seed
+    kwargs = imitation_kwargs(args, variant, seed)
+    key = {"generator": generator_tag(args, generator), "variant": variant, "rounds": args.rounds, **kwargs}
+    digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
+    root = Path(args.cache) / "policies"
+    root.mkdir(parents=True, exist_ok=True)
+    stem = root / f"{variant}_{key['generator']}_r{args.rounds}x{args.samples_per_round}_s{seed}_{digest}"
+    weights, meta_path = stem.with_suffix(".pt"), stem.with_suffix(".json")
+    policy = build_policy(generator, variant, kwargs)
+    if weights.exists() and meta_path.exists() and not args.retrain:
+        policy.network.load_state_dict(torch.load(weights, weights_only=True))
+        meta = json.loads(meta_path.read_text())
+        meta["cached"] = True
+        if log:
+            print(f"[exp] {variant} (seed {seed}) from cache {weights} (trained in {meta['train_seconds']:.0f} s)")
+    else:
+        if log:
+            print(f"[exp] training {variant} (seed {seed}): {args.rounds} rounds x {args.samples_per_round} samples")
+        seconds = _fit(policy, args.rounds, Path(args.cache) / "lightning")
+        tmp = weights.with_suffix(".pt.tmp")
+        torch.save(policy.network.state_dict(), tmp)
+        tmp.replace(weights)
+        meta = {"variant": variant, "train_seconds": seconds, "rounds": args.rounds,
+                "samples_per_round": args.samples_per_round, "aggregate_size": int(policy.goals.shape[0]),
+                "threads": args.threads, "key": key, "trained_at": time.strftime("%Y-%m-%d %H:%M:%S")}
+        meta_path.write_text(json.dumps(meta, indent=2))
+        meta["cached"] = False
+        if log:
+            print(f"[exp] {variant} trained in {seconds:.0f} s -> {weights}")
+    policy.eval()
+    return policy, meta
+
+
+def with_steps(policy: ImitationPolicy, steps: int | None = None, refine_steps: int | None = None) -> ImitationPolicy:
+    """The same trained network with other inference steps T and/or GD refinement steps (the hybrid)."""
+    hp = dict(policy.hparams)
+    if steps is not None:
+        hp["steps"] = steps
+    if refine_steps is not None:
+        hp["refine_steps"] = refine_steps
+    hp["augment"] = False  # inference only
+    clone = type(policy)(policy._generator, **hp)
+    clone.network.load_state_dict(policy.network.state_dict())
+    clone.eval()
+    return clone
+
+
+def gd_policy(generator: Any, starts: int = 1, steps: int = 50, full_azimuth: bool = True) -> GDPolicy:
+    return GDPolicy(generator, steps=steps, starts=starts, full_azimuth=full_azimuth).eval()
+
+
+def label(policy: NavPolicyModule) -> str:
+    return policy.display_name
+
+
+# ------------------------------------------------------------------------------------------------- targets
+def simulator_goals(generator: Any, n: int, seed: int, full_azimuth: bool = True) -> NavState:
+    """Goal states from the (full-azimuth) prior (the paper's targets sampled from G), seeded on the CPU."""
+    prior = generator.prior().with_full_azimuth() if full_azimuth else generator.prior()
+    return prior.sample(n, generator.latent_dim, generator=torch.Generator().manual_seed(10_000 + seed))
+
+
+@torch.no_grad()
+def render(generator: Any, states: NavState, batch: int = 50) -> Tensor:
+    return torch.cat([generator.render(states.index(slice(i, i + batch))) for i in range(0, states.batch_size, batch)])
+
+
+def heldout_dataset(args: argparse.Namespace, generator: Any, instances: int, views: int,
+                    seed: int = 1000) -> tuple[Tensor, Tensor, dict[str, Any]]:
+    """Renders of held-out procedural instances (navigation purpose), all in the test split.
+
+    Instances come from synthesis seed ``seed`` (the shipped voxel generators were trained on seeds 0-2),
+    so their shapes never entered the generator's training. Returns images (N, 3, S, S) in [-1, 1],
+    ground-truth states (N, 6) and a description.
+    """
+    from navpose_core.data import synth as synth_mod
+    from navpose_core.data.datamodule import NavposeDataset
+
+    category = "mug" if args.generator == "tiny" else str(generator.category)
+    size = int(generator.image_size)
+    out = Path(args.cache) / "data" / f"{category}_nav_{size}px_seed{seed}_{instances}x{views}"
+    config = synth_mod.SynthConfig(category=category, out=out, instances=instances, views=views, size=size,
+                                   seed=seed, split=(0.0, 0.0, 1.0), purpose="navigation")
+    start = time.perf_counter()
+    synth_mod.synthesize(config, progress=False)
+    ds = NavposeDataset(out, "test")
+    items = [ds[i] for i in range(len(ds))]
+    images = torch.stack([it["image"] for it in items])
+    states = torch.stack([it["state"] for it in items])
+    info = {"path": str(out), "category": category, "instances": instances, "views": views, "size": size,
+            "synth_seed": seed, "purpose": "navigation", "n": len(items),
+            "seconds": round(time.perf_counter() - start, 1),
+            "command": f"navpose data synth --category {category} --instances {instances} --views {views} "
+                       f"--size {size} --seed {seed} --split 0,0,1 --purpose navigation --out {out}"}
+    return images, states, info
+
+
+# ---------------------------------------------------------------------------------------------- navigation
+@contextlib.contextmanager
+def start_override(policy: NavPolicyModule, start: NavState | None) -> Iterator[None]:
+    """Make ``policy.navigate`` start from ``start`` (GD multi-start spreads around it as usual)."""
+    if start is None:
+        yield
+        return
+    object.__setattr__(policy, "start_state", lambda target: start.to(target.device, target.dtype))
+    try:
+        yield
+    finally:
+        del policy.__dict__["start_state"]
+
+
+def navigate_batches(policy: NavPolicyModule, images: Tensor, truth: Tensor, starts: NavState | None = None,
+                     batch: int = 25) -> dict[str, Any]:
+    """Navigate every target image; returns errors and the wall time per image.
+
+    ``truth`` (N, 6): ground-truth (az, el, ip, tx, ty, s); ``starts`` (N) optional start states.
+    """
+    policy.eval()
+    symmetric = policy.prior.symmetric
+    rot_err, trans_err, finals = [], [], []
+    seconds = 0.0
+    for i in range(0, images.shape[0], batch):
+        sl = slice(i, i + batch)
+        start = starts.index(sl) if starts is not None else None
+        t0 = time.perf_counter()
+        with start_override(policy, start), torch.no_grad():
+            final = policy.navigate(images[sl]).final
+        seconds += time.perf_counter() - t0
+        gt = truth[sl]
+        finals.append(final.pose.detach().cpu())
+        rot_err.append(torch.rad2deg(state_rotation_error(final.rotation, gt[:, :3], symmetric)))
+        trans_err.append((final.translation - gt[:, 3:6]).norm(dim=1))
+    rot, trans = torch.cat(rot_err).double(), torch.cat(trans_err).double()
+    return {"rot": rot, "trans": trans, "seconds_per_image": seconds / max(1, images.shape[0]), "n": int(rot.numel()),
+            "final": torch.cat(finals)}
+
+
+def collapsed(final_pose: Tensor) -> tuple[bool, float, float]:
+    """Whether a policy ends in (nearly) the same rotation for every target: (collapsed, az spread, el spread) in
+    degrees (circular spread of the azimuth, std of the elevation)."""
+    az = final_pose[:, 0].double()
+    r = torch.sqrt(torch.cos(az).mean() ** 2 + torch.sin(az).mean() ** 2).clamp(1e-12, 1.0)
+    az_spread = math.degrees(math.sqrt(max(-2.0 * math.log(float(r)), 0.0)))
+    el_spread = math.degrees(float(final_pose[:, 1].double().std())) if final_pose.shape[0] > 1 else 0.0
+    return (az_spread < 5.0 and el_spread < 5.0 and final_pose.shape[0] > 2), az_spread, el_spread
+
+
+def ap(errors: Tensor, threshold: float) -> float:
+    return float((errors <= threshold).double().mean() * 100.0) if errors.numel() else float("nan")
+
+
+def summary(result: dict[str, Any]) -> dict[str, float]:
+    rot, trans = result["rot"], result["trans"]
+    out = {f"AP_rot{t:g}": ap(rot, t) for t in ROT_THRESHOLDS}
+    out.update({f"AP_trans{t:g}": ap(trans, t) for t in TRANS_THRESHOLDS})
+    out["mean_AP_rot"] = sum(out[f"AP_rot{t:g}"] for t in ROT_THRESHOLDS) / len(ROT_THRESHOLDS)
+    out["mean_AP_trans"] = sum(out[f"AP_trans{t:g}"] for t in TRANS_THRESHOLDS) / len(TRANS_THRESHOLDS)
+    out["rot_err_median_deg"] = float(rot.median()) if rot.numel() else float("nan")
+    out["trans_err_mean"] = float(trans.mean()) if trans.numel() else float("nan")
+    out["seconds_per_image"] = float(result["seconds_per_image"])
+    out["n"] = int(result["n"])
+    return out
+
+
+def binomial_se(p_percent: float, n: int) -> float:
+    """Standard error (percentage points) of an AP estimated from n targets."""
+    p = p_percent / 100.0
+    return 100.0 * math.sqrt(max(p * (1 - p), 0.0) / max(n, 1))
+
+
+# -------------------------------------------------------------------------------------------------- output
+def machine() -> dict[str, Any]:
+    return {"platform": platform.platform(), "python": platform.python_version(), "torch": torch.__version__,
+            "threads": torch.get_num_threads()}
+
+
+def write_outputs(args: argparse.Namespace, name: str, result: dict[str, Any], markdown: list[str],
+                  figure: Any | None) -> dict[str, Path]:
+    res = Path(args.results)
+    res.mkdir(parents=True, exist_ok=True)
+    paths = {"json": res / f"exp_{name}.json", "md": res / f"exp_{name}.md"}
+    result = {**result, "machine": machine()}
+    paths["json"].write_text(json.dumps(result, indent=2, default=_jsonable) + "\n")
+    paths["md"].write_text("\n".join(markdown).rstrip() + "\n")
+    if figure is not None:
+        paths["png"] = res / f"exp_{name}.png"
+        figure.savefig(paths["png"], dpi=110, bbox_inches="tight")
+        import matplotlib.pyplot as plt
+
+        plt.close(figure)
+    for p in paths.values():
+        print(f"[exp] wrote {p}")
+    return paths
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, Tensor):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def md_table(header: Sequence[str], rows: Sequence[Sequence[Any]], align_first_left: bool = True) -> list[str]:
+    def fmt(v: Any) -> str:
+        if isinstance(v, float):
+            return "–" if math.isnan(v) else f"{v:.1f}"
+        return str(v)
+
+    lines = ["| " + " | ".join(header) + " |",
+             "|" + "|".join(["---"] + ["---:"] * (len(header) - 1)) + "|" if align_first_left
+             else "|" + "|".join(["---:"] * len(header)) + "|"]
+    lines += ["| " + " | ".join(fmt(v) for v in row) + " |" for row in rows]
+    return lines
+
+
+def honest_notes(args: argparse.Namespace, generator: Any) -> list[str]:
+    return [
+        "Differences from the paper (all experiments): the simulator is navpose's CPU-sized voxel generator "
+        f"({generator.image_size} px, z = {generator.latent_dim}) trained on procedural synthetic mugs, not Chen et "
+        "al.'s 64 px GPU model on ShapeNet/NOCS renders; the policies are trained for minutes on a shared 2-core "
+        f"CPU ({args.rounds} rounds x {args.samples_per_round} samples, one training seed) instead of hours on a "
+        "GPU with 10 seeds; a few dozen targets per condition instead of thousands, so an AP carries a binomial "
+        "standard error of several points (quoted where it matters); GD uses navpose's default SSIM+L1 image loss "
+        "(no VGG weights can be downloaded here), not the perceptual loss.",
+    ]

@@ -1,0 +1,158 @@
+"""Training and inference cost of every policy (the paper's Fig. 3b), beside the paper's GPU figures.
+
+Inference: seconds per target image, navigating one image at a time (batch 1, as the paper's "averaged inference
+time on a single image"), for GD (50 steps), GD with 16 and 32 starts, BC (T = 1), DAgger (T = 10) and the hybrids
+BC + GD and DAgger + GD (10 GD steps). Training: the wall time of the BC and DAgger runs the experiments share
+(measured when they were trained; ``--retrain`` trains them again inside this run). Each figure is set beside the
+paper's (RTX 3090, 64 px voxel generator) as a ratio, and, since a CPU is slower across the board, the
+machine-independent ratios to GD are compared too.
+
+    python experiments/efficiency.py --quick
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from experiments import common  # noqa: E402
+
+PAPER_INFERENCE_S = {"gd": 0.16, "gd16": 2.31, "gd32": 4.68, "rl": 0.007, "bc": 0.0008, "dagger": 0.007,
+                     "bc+gd10": 0.033, "dagger+gd10": 0.033}
+PAPER_TRAINING_H = {"rl": 25.0, "bc": 2.0, "dagger": 6.0}
+QUICK = {**common.TRAIN_QUICK, "targets": 12, "gd_images": 3, "multi_images": 1}
+FULL = {**common.TRAIN_FULL, "targets": 50, "gd_images": 10, "multi_images": 3}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    common.add_common_args(p)
+    p.add_argument("--gd-images", type=int, default=None, help="images timed for single-start GD")
+    p.add_argument("--multi-images", type=int, default=None, help="images timed for GD-16 / GD-32")
+    p.add_argument("--gd-steps", type=int, default=50)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = common.resolve(build_parser().parse_args(argv), QUICK, FULL)
+    common.setup(args)
+    command = common.command_line("efficiency.py", argv)
+    generator = common.load_generator(args)
+    bc, m_bc = common.trained_policy(args, generator, "bc")
+    dagger, m_da = common.trained_policy(args, generator, "dagger")
+    policies: dict[str, tuple[Any, int]] = {
+        "gd": (common.gd_policy(generator, steps=args.gd_steps, full_azimuth=args.full_azimuth), args.gd_images),
+        "gd16": (common.gd_policy(generator, starts=16, steps=args.gd_steps, full_azimuth=args.full_azimuth), args.multi_images),
+        "gd32": (common.gd_policy(generator, starts=32, steps=args.gd_steps, full_azimuth=args.full_azimuth), args.multi_images),
+        "bc": (bc, args.targets),
+        "dagger": (dagger, args.targets),
+        "bc+gd10": (common.with_steps(bc, refine_steps=10), args.gd_images),
+        "dagger+gd10": (common.with_steps(dagger, refine_steps=10), args.gd_images),
+    }
+    goals = common.simulator_goals(generator, max(n for _, n in policies.values()), args.seed, args.full_azimuth)
+    images = common.render(generator, goals)
+    load_before = os.getloadavg()
+    inference: dict[str, dict[str, float]] = {}
+    for name, (policy, n) in policies.items():
+        common.navigate_batches(policy, images[:1], goals.pose[:1], None, 1)  # warm-up (allocations, kernels)
+        t0 = time.perf_counter()
+        r = common.navigate_batches(policy, images[:n], goals.pose[:n], None, batch=1)
+        wall = time.perf_counter() - t0
+        inference[name] = {"seconds_per_image": r["seconds_per_image"], "images": n, "wall_s": wall}
+        print(f"[efficiency] {name}: {r['seconds_per_image']:.4f} s / image ({n} images)")
+    load_after = os.getloadavg()
+    gd_s = inference["gd"]["seconds_per_image"]
+    rows_inf = []
+    for name, v in inference.items():
+        s = v["seconds_per_image"]
+        paper = PAPER_INFERENCE_S.get(name)
+        v["paper_s"] = paper
+        v["ratio_to_paper"] = s / paper if paper else None
+        v["ratio_to_gd"] = s / gd_s
+        v["paper_ratio_to_gd"] = paper / PAPER_INFERENCE_S["gd"] if paper else None
+        rows_inf.append([name, f"{s:.4f}", f"{paper:g}" if paper else "–", f"{s / paper:.2g}x" if paper else "–",
+                         f"{s / gd_s:.3f}", f"{paper / PAPER_INFERENCE_S['gd']:.3f}" if paper else "–", v["images"]])
+    rows_inf.append(["rl (sac)", "not run", "0.007", "–", "–", f"{0.007 / 0.16:.3f}", 0])
+    training = {"bc": m_bc, "dagger": m_da}
+    rows_tr = []
+    for name, meta in training.items():
+        sec = float(meta["train_seconds"])
+        paper_h = PAPER_TRAINING_H[name]
+        rows_tr.append([name, f"{sec:.0f}", f"{sec / 3600:.3f}", f"{paper_h:g}", f"1/{paper_h * 3600 / sec:.0f}",
+                        f"{meta['rounds']} x {meta['samples_per_round']}", "yes" if meta.get("cached") else "no"])
+    rows_tr.append(["rl (sac)", "not run", "–", "25", "–", "–", "–"])
+    tr_ratio = float(m_da["train_seconds"]) / float(m_bc["train_seconds"])
+
+    findings = [
+        f"GD is slower at inference than the learned policies (paper): GD {gd_s:.3f} s vs DAgger "
+        f"{inference['dagger']['seconds_per_image']:.4f} s and BC {inference['bc']['seconds_per_image']:.4f} s -> "
+        f"**{'held' if gd_s > inference['dagger']['seconds_per_image'] else 'not held'}**; DAgger/GD = "
+        f"{inference['dagger']['ratio_to_gd']:.3f} (paper {0.007 / 0.16:.3f}).",
+        f"GD's cost grows with the number of starts (paper: 0.16 -> 2.31 -> 4.68 s, x14.4 / x29.3): here "
+        f"x{inference['gd16']['ratio_to_gd']:.1f} / x{inference['gd32']['ratio_to_gd']:.1f} -> "
+        f"**{'held' if inference['gd32']['seconds_per_image'] > inference['gd16']['seconds_per_image'] > gd_s else 'not held'}**.",
+        f"BC is the cheapest at inference (single step; paper 0.0008 s): BC/DAgger = "
+        f"{inference['bc']['seconds_per_image'] / inference['dagger']['seconds_per_image']:.2f} (paper 0.11) -> "
+        f"**{'held' if inference['bc']['seconds_per_image'] == min(v['seconds_per_image'] for v in inference.values()) else 'not held'}**.",
+        f"The hybrid costs a fraction of GD-32 (paper 0.033 / 4.68 = 1/142): DAgger+GD / GD-32 = "
+        f"1/{inference['gd32']['seconds_per_image'] / inference['dagger+gd10']['seconds_per_image']:.0f}.",
+        f"DAgger trains longer than BC (paper 6 h vs 2 h, x3): here {m_da['train_seconds']:.0f} s vs "
+        f"{m_bc['train_seconds']:.0f} s (x{tr_ratio:.1f}) -> **{'held' if tr_ratio > 1 else 'not held'}**; both "
+        "trained with the same number of samples, DAgger's on-policy rollouts add T renders per episode.",
+    ]
+    md = [f"# Efficiency (paper Fig. 3b): {generator.category}", "", f"Command: `{command}`", "",
+          f"CPU, {args.threads} thread(s), `{common.generator_tag(args, generator)}`; batch 1, one warm-up image per "
+          f"policy; load average {load_before[0]:.1f} before / {load_after[0]:.1f} after (the 2 cores are shared, so "
+          "timings carry tens of percent of noise). Paper: RTX 3090, 64 px voxel generator.", "",
+          "## Inference", ""]
+    md += common.md_table(["policy", "s / image (here)", "paper s", "here / paper", "ratio to GD (here)",
+                           "ratio to GD (paper)", "images"], rows_inf)
+    md += ["", "## Training", ""]
+    md += common.md_table(["policy", "seconds (here)", "hours (here)", "paper hours", "here / paper", "rounds x samples",
+                           "from cache"], rows_tr)
+    md += ["", "![efficiency](exp_efficiency.png)", "", "## Paper findings", ""] + [f"- {f}" for f in findings]
+    md += ["", "## Honest differences", ""] + [f"- {n}" for n in common.honest_notes(args, generator)]
+    md += ["- RL (SAC, plugin `policy_sac`) was not trained in this run: its training does not fit the CPU budget "
+           "of this task; the paper's figures are listed for reference.",
+           "- Training times are the wall time of the shared BC/DAgger runs (`experiments/train_policies.py`), "
+           "measured when they were trained on the same shared machine (column 'from cache'); the paper trained to "
+           "convergence for hours, here for minutes, so only the DAgger/BC ratio is comparable."]
+
+    plt = common.pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
+    names = list(inference)
+    axes[0].bar(range(len(names)), [inference[n]["seconds_per_image"] for n in names], label="here (CPU)")
+    axes[0].scatter(range(len(names)), [PAPER_INFERENCE_S.get(n, float("nan")) for n in names], color="k",
+                    marker="x", zorder=3, label="paper (GPU)")
+    axes[0].set_yscale("log")
+    axes[0].set_xticks(range(len(names)))
+    axes[0].set_xticklabels(names, rotation=20, fontsize=8)
+    axes[0].set_ylabel("s / image")
+    axes[0].legend(fontsize=8)
+    axes[0].set_title("inference")
+    axes[1].bar(range(len(names)), [inference[n]["ratio_to_gd"] for n in names], label="here")
+    axes[1].scatter(range(len(names)), [inference[n]["paper_ratio_to_gd"] or float("nan") for n in names],
+                    color="k", marker="x", zorder=3, label="paper")
+    axes[1].set_yscale("log")
+    axes[1].set_xticks(range(len(names)))
+    axes[1].set_xticklabels(names, rotation=20, fontsize=8)
+    axes[1].set_title("inference time relative to GD")
+    axes[1].legend(fontsize=8)
+    fig.suptitle(f"Efficiency ({generator.category}); training: bc {m_bc['train_seconds']:.0f} s, "
+                 f"dagger {m_da['train_seconds']:.0f} s")
+    result = {"command": command, "settings": vars(args), "inference": inference, "paper_inference_s": PAPER_INFERENCE_S,
+              "training": training, "paper_training_h": PAPER_TRAINING_H, "findings": findings,
+              "load_average": {"before": load_before, "after": load_after}}
+    common.write_outputs(args, "efficiency", result, md, fig)
+    print("\n".join(findings))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,90 @@
+"""Smoke test of the paper-figure experiments (experiments/*.py): every script's code path at toy size.
+
+Runs each experiment's ``main`` on the core's TinyGenerator (16 px, z = 2) with one training round of a few
+samples, a couple of targets and a handful of GD steps, into a temporary folder, and checks the JSON, Markdown
+(with the command quoted) and PNG it writes. Held-out renders are 1 instance x 2 views at 16 px.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from experiments import ablations, convergence, efficiency, robustness, table1, train_policies  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def dirs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    root = tmp_path_factory.mktemp("experiments")
+    return root / "cache", root / "results"
+
+
+def _common(dirs: tuple[Path, Path]) -> list[str]:
+    cache, results = dirs
+    return ["--generator", "tiny", "--quick", "--rounds", "1", "--samples-per-round", "16", "--targets", "2",
+            "--batch", "2", "--cache", str(cache), "--results", str(results)]
+
+
+def _check(results: Path, name: str, png: bool = True) -> dict:
+    data = json.loads((results / f"exp_{name}.json").read_text())
+    md = (results / f"exp_{name}.md").read_text()
+    assert f"`python experiments/{name}.py" in md and "--generator tiny" in md
+    assert "## Paper findings" in md and "## Honest differences" in md
+    if png:
+        assert (results / f"exp_{name}.png").stat().st_size > 1000
+    return data
+
+
+CASES = [
+    (convergence, "convergence", ["--angle-step", "90", "--gd-steps", "2"]),
+    (ablations, "ablations", ["--heldout-instances", "1", "--heldout-views", "2"]),
+    (robustness, "robustness", ["--strengths", "1.0", "--gd-steps", "2"]),
+    (efficiency, "efficiency", ["--gd-images", "1", "--multi-images", "1", "--gd-steps", "2"]),
+    (table1, "table1", ["--gd32-targets", "1", "--gd-steps", "2", "--heldout-instances", "1", "--heldout-views", "2"]),
+]
+
+
+def test_train_policies_caches(dirs: tuple[Path, Path]) -> None:
+    torch.set_num_threads(1)
+    assert train_policies.main(_common(dirs) + ["--variants", "bc,dagger,bc_noz,dagger_aug"]) == 0
+    assert len(list((dirs[0] / "policies").glob("*.pt"))) == 4
+
+
+@pytest.mark.parametrize("module,name,extra", CASES, ids=[c[1] for c in CASES])
+def test_experiment_runs(dirs: tuple[Path, Path], module, name: str, extra: list[str]) -> None:
+    torch.set_num_threads(1)
+    assert module.main(_common(dirs) + extra) == 0
+    data = _check(dirs[1], name)
+    assert data["command"].startswith(f"python experiments/{name}.py")
+    if name == "convergence":
+        assert data["angles_deg"] == [90, 180] and set(data["curves"]) == {"gd", "bc", "dagger", "dagger+gd"}
+    if name == "table1":
+        assert set(data["table"]) == {"simulator targets", "held-out renders"}
+        assert data["table"]["simulator targets"]["gd32"]["n"] == 1
+
+
+def test_convergence_start_is_offset_goal() -> None:
+    from navpose_core.state import NavState
+
+    goals = NavState(torch.tensor([[0.1, 0.5, 0.2], [3.0, 0.4, 0.0]]), torch.tensor([[0.1, 0.0, 1.0]] * 2),
+                     torch.ones(2, 2))
+    starts = convergence.offset_starts(goals, 90.0)
+    d = (starts.rotation[:, 0] - goals.rotation[:, 0] + torch.pi) % (2 * torch.pi) - torch.pi
+    assert torch.allclose(d.abs(), torch.full((2,), torch.pi / 2), atol=1e-5) and d[0] * d[1] < 0
+    assert torch.equal(starts.rotation[:, 1:], goals.rotation[:, 1:]) and torch.equal(starts.translation, goals.translation)
+    assert torch.count_nonzero(starts.latent) == 0
+
+
+def test_collapse_detector() -> None:
+    from experiments import common
+
+    same = torch.tensor([[0.5, 1.5, 0, 0, 0, 1.0]] * 5)
+    spread = torch.tensor([[a, 0.3 + 0.2 * i, 0, 0, 0, 1.0] for i, a in enumerate([-3.0, -1.0, 0.0, 1.5, 3.0])])
+    assert common.collapsed(same)[0] and not common.collapsed(spread)[0]
