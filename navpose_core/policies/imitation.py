@@ -20,6 +20,7 @@ Convention: the network's raw actions map to state increments by
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import lightning as L
@@ -34,6 +35,15 @@ from navpose_core.networks import ActionMapping, PolicyNetwork
 from navpose_core.policies.base import NavPolicyModule
 from navpose_core.protocols import Generator, Observation
 from navpose_core.state import NavState
+
+
+ANGLE_ACTION_SCALE = math.pi / 2
+"""At most 90 degrees per angle and step. The loss compares quaternions of Euler-angle increments, and
+Euler increments of +-pi alias: (pi, pi, pi) is the identity rotation. With actions up to +-pi a policy
+can reach zero rotation loss by saturating every angle at pi, which the additive transition turns into
+a 180-degree error (we observed exactly this collapse). Inside the open box (-pi/2, pi/2)^3 no two
+increments give the same rotation, so the loss is unambiguous; larger residuals take several steps
+(the official environment likewise applied only half of each angle action)."""
 
 
 class AggregationCallback(L.Callback):
@@ -71,6 +81,7 @@ class ImitationPolicy(NavPolicyModule):
         seed: seed of all sampling (rounds are reproducible).
         cache_renderings: render each aggregated sample once and keep the images in memory (float16)
             instead of re-rendering the whole aggregate every round.
+        passes_per_round: passes over the aggregate in each round (epoch).
     """
 
     policy_name = "imitation"
@@ -82,7 +93,8 @@ class ImitationPolicy(NavPolicyModule):
                  max_aggregate: int = 0, latent_action_scale: float = 3.0, include_latent_loss: bool = True,
                  hidden_dim: int = 256, augment: bool = False, augment_strength: float = 0.5,
                  use_encoder: bool = False, full_azimuth: bool = False, report_dir: str | None = None,
-                 grid_samples: int = 4, seed: int = 0, cache_renderings: bool = True) -> None:
+                 grid_samples: int = 4, seed: int = 0, cache_renderings: bool = True,
+                 passes_per_round: int = 1) -> None:
         super().__init__(generator, steps=steps, refine_steps=refine_steps, refine_loss=refine_loss,
                          use_encoder=use_encoder, full_azimuth=full_azimuth, report_dir=report_dir,
                          grid_samples=grid_samples)
@@ -104,7 +116,9 @@ class ImitationPolicy(NavPolicyModule):
         self.augment_strength = float(augment_strength)
         self.seed = int(seed)
         self.network = PolicyNetwork(latent_dim=generator.latent_dim, image_size=generator.image_size,
-                                     hidden_dim=hidden_dim, action_mapping=ActionMapping(latent_scale=latent_action_scale))
+                                     hidden_dim=hidden_dim,
+                                     action_mapping=ActionMapping(angle_scale=ANGLE_ACTION_SCALE,
+                                                                  latent_scale=latent_action_scale))
         # imitation regresses the deterministic action tanh(mean): the log-std heads are not trained here
         # (SAC trains them); freezing them also keeps DDP from waiting for their gradients
         for name, param in self.network.named_parameters():
@@ -116,6 +130,9 @@ class ImitationPolicy(NavPolicyModule):
         self.states = torch.zeros(0, dim)
         self._augmenter: Any = None
         self.cache_renderings = bool(cache_renderings)
+        if passes_per_round <= 0:
+            raise ConfigError(f"passes_per_round must be > 0, got {passes_per_round}")
+        self.passes_per_round = int(passes_per_round)
         self._cache_targets: Tensor | None = None
         self._cache_renderings: Tensor | None = None
         self._cache_key: tuple[float, float] = (0.0, 0.0)
@@ -225,7 +242,10 @@ class ImitationPolicy(NavPolicyModule):
         else:
             data = TensorDataset(self.goals.clone(), self.states.clone())
         order = torch.Generator().manual_seed(self.seed + 104729 * (self.current_epoch + 1))
-        return DataLoader(data, batch_size=self.batch_size, shuffle=True, generator=order, drop_last=False)
+        n = len(data)
+        index = torch.cat([torch.randperm(n, generator=order) for _ in range(self.passes_per_round)])
+        return DataLoader(torch.utils.data.Subset(data, index.tolist()), batch_size=self.batch_size, shuffle=False,
+                          drop_last=False)
 
     def configure_callbacks(self) -> list[L.Callback]:
         return [AggregationCallback()]
@@ -312,11 +332,12 @@ class BCPolicy(ImitationPolicy):
                  max_aggregate: int = 0, latent_action_scale: float = 3.0, include_latent_loss: bool = True,
                  hidden_dim: int = 256, augment: bool = False, augment_strength: float = 0.5,
                  use_encoder: bool = False, full_azimuth: bool = False, report_dir: str | None = None,
-                 grid_samples: int = 4, seed: int = 0, cache_renderings: bool = True) -> None:
+                 grid_samples: int = 4, seed: int = 0, cache_renderings: bool = True,
+                 passes_per_round: int = 1) -> None:
         super().__init__(generator, steps, refine_steps, refine_loss, lr, batch_size, samples_per_round,
                          rollout_steps, beta, beta_decay, max_aggregate, latent_action_scale, include_latent_loss,
                          hidden_dim, augment, augment_strength, use_encoder, full_azimuth, report_dir,
-                         grid_samples, seed, cache_renderings)
+                         grid_samples, seed, cache_renderings, passes_per_round)
 
 
 class DAggerPolicy(ImitationPolicy):
