@@ -23,9 +23,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--generator-option", action="append", default=None, metavar="KEY=VALUE",
                    help="generator option (default for voxel: checkpoint=mug)")
     p.add_argument("--rounds", type=int, default=8, help="DAgger rounds (epochs)")
-    p.add_argument("--samples-per-round", type=int, default=1024, help="labelled samples added per round")
+    p.add_argument("--samples-per-round", type=int, default=768, help="labelled samples added per round")
     p.add_argument("--targets", type=int, default=100, help="simulator test targets")
-    p.add_argument("--gd32-targets", type=int, default=20, help="test targets for GD with 32 starts (costly)")
+    p.add_argument("--gd32-targets", type=int, default=10, help="test targets for GD with 32 starts (costly)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/demo", help="output folder (checkpoint, reports, plots)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
@@ -62,7 +62,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"[demo] generator {args.generator} ({generator.category}, z={generator.latent_dim}, "
           f"{generator.image_size}px); training DAgger for {args.rounds} rounds x {args.samples_per_round} samples")
     start = time.perf_counter()
-    dagger = DAggerPolicy(generator, steps=10, samples_per_round=args.samples_per_round, seed=args.seed)
+    dagger = DAggerPolicy(generator, steps=10, samples_per_round=args.samples_per_round, passes_per_round=2,
+                          seed=args.seed)
     trainer = L.Trainer(max_epochs=args.rounds, reload_dataloaders_every_n_epochs=1, inference_mode=False,
                         default_root_dir=str(out), enable_progress_bar=not args.no_progress, devices=1,
                         logger=L.pytorch.loggers.CSVLogger(str(out), name="dagger"), log_every_n_steps=5)

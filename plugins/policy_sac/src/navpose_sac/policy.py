@@ -41,6 +41,7 @@ from torchrl.data import Bounded
 from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
+from navpose_core.policies.imitation import ANGLE_ACTION_SCALE  # +-90 deg per step (see there)
 from navpose_core.env import NavSimulator
 from navpose_core.errors import CheckpointError, ConfigError, InvalidInputError
 from navpose_core.expert import LossWeights
@@ -200,7 +201,8 @@ class SACPolicy(NavPolicyModule):
         latent, size = generator.latent_dim, generator.image_size
         self.action_dim = 6 + latent
         self.network = PolicyNetwork(latent_dim=latent, image_size=size, hidden_dim=hidden_dim,
-                                     action_mapping=ActionMapping(latent_scale=latent_action_scale))
+                                     action_mapping=ActionMapping(angle_scale=ANGLE_ACTION_SCALE,
+                                                                  latent_scale=latent_action_scale))
         if actor_checkpoint is not None:
             self.load_actor(actor_checkpoint)
         spec = Bounded(-torch.ones(self.action_dim), torch.ones(self.action_dim), (self.action_dim,))
