@@ -236,7 +236,7 @@ CKPT_KEYWORDS = ("best", "last", "hpc", "registry")
 """Values of ``--ckpt_path`` that Lightning resolves itself (not file paths)."""
 
 
-def check_checkpoint_file(path: str) -> None:
+def check_checkpoint_file(path: str, allow_pickles: bool = False) -> None:
     """Raise :class:`CheckpointError` naming ``path`` unless it is a readable, complete torch checkpoint.
 
     Lightning reads ``--ckpt_path`` deep inside LightningCLI (a truncated file surfaces as a bare
@@ -257,8 +257,22 @@ def check_checkpoint_file(path: str) -> None:
                 bad = archive.testzip()
         except (zipfile.BadZipFile, OSError, EOFError, RuntimeError) as exc:
             bad = f"{type(exc).__name__}: {exc}"
-        if bad is None:
+        if bad is None and allow_pickles:
             return
+        if bad is None:
+            import pickle
+
+            import torch
+
+            try:  # complete: now make sure it holds only tensors and plain data (nothing that runs code)
+                torch.load(file, map_location="cpu", weights_only=True)
+                return
+            except pickle.UnpicklingError as exc:
+                raise CheckpointError(
+                    f"checkpoint {path} asks to unpickle objects other than tensors and plain data, which navpose "
+                    f"refuses to load (it could run code): {str(exc).splitlines()[0][:200]}. Use a checkpoint "
+                    "written by `navpose fit`; pass --weights_only false only for a file you trust"
+                ) from exc
         reason = f"corrupt member {bad}"
     else:
         try:
@@ -287,8 +301,10 @@ def _ckpt_path_arg(argv: list[str]) -> str | None:
 
 def lightning_main(argv: list[str]) -> int:
     ckpt = _ckpt_path_arg(argv)
+    trusted = any(t in ("--weights_only=false", "--weights_only=False") for t in argv) or any(
+        a == "--weights_only" and b.lower() == "false" for a, b in zip(argv, argv[1:]))
     if ckpt:
-        check_checkpoint_file(ckpt)
+        check_checkpoint_file(ckpt, allow_pickles=trusted)
     registry = discover()
     argv = rewrite_config_files(argv, registry)
     argv = [argv[0], *rewrite_aliases(argv[1:], registry)]
