@@ -299,7 +299,44 @@ def _ckpt_path_arg(argv: list[str]) -> str | None:
     return found
 
 
+MIN_FREE_BYTES = 200 * 1024 * 1024
+"""``navpose fit`` refuses to start with less free space than this where it writes (checkpoints, logs)."""
+
+
+def _option_value(argv: list[str], name: str) -> str | None:
+    found = None
+    for i, token in enumerate(argv):
+        if token == name and i + 1 < len(argv):
+            found = argv[i + 1]
+        elif token.startswith(name + "="):
+            found = token.split("=", 1)[1]
+    return found
+
+
+def check_output_dir(path: str, need_bytes: int = MIN_FREE_BYTES) -> None:
+    """Fail before any work when the run's output folder cannot be written or its disk is (nearly) full."""
+    import shutil
+
+    folder = Path(path)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.NamedTemporaryFile(dir=folder, prefix=".navpose_write_test_", delete=True)
+        probe.write(b"ok")
+        probe.close()
+    except OSError as exc:
+        raise ConfigError(f"cannot write to the output folder {folder} ({type(exc).__name__}: {exc}); "
+                          "give a writable --trainer.default_root_dir") from exc
+    free = shutil.disk_usage(folder).free
+    if free < need_bytes:
+        raise ConfigError(f"only {free / 2**20:.0f} MiB free on the disk of {folder}; navpose fit needs at least "
+                          f"{need_bytes / 2**20:.0f} MiB for checkpoints and logs: free space or choose another "
+                          "--trainer.default_root_dir")
+
+
 def lightning_main(argv: list[str]) -> int:
+    if argv and argv[0] == "fit" and not any(t in ("-h", "--help", "--print_config") or t.startswith("--print_config")
+                                             for t in argv):
+        check_output_dir(_option_value(argv, "--trainer.default_root_dir") or "runs")
     ckpt = _ckpt_path_arg(argv)
     trusted = any(t in ("--weights_only=false", "--weights_only=False") for t in argv) or any(
         a == "--weights_only" and b.lower() == "false" for a, b in zip(argv, argv[1:]))

@@ -267,3 +267,28 @@ def test_one_expert_step_reaches_any_goal_inside_the_limits(prior, seed, values)
     # 1e-6, not 1e-12: sample() clamps z to latent_limit in float32 before casting, so a float64 goal's z can
     # sit ~1e-8 outside the float64 limit, and the step lands on the limit itself
     assert float(diff.abs().max()) < 1e-6
+
+
+def test_fit_refuses_an_unwritable_output_folder(tmp_path, capsys):
+    from navpose_core.cli import main
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    code = main(["fit", "--generator", "navpose_core.testing.TinyGenerator", "--policy", "dagger",
+                 f"--trainer.default_root_dir={blocker / 'runs'}"])
+    assert code == 2
+    assert "cannot write to the output folder" in capsys.readouterr().err
+
+
+def test_fit_refuses_a_full_disk(tmp_path, capsys, monkeypatch):
+    import shutil
+    from collections import namedtuple
+
+    from navpose_core.cli import main
+
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda _p: usage(10**9, 10**9 - 10**6, 10**6))
+    code = main(["fit", "--generator", "navpose_core.testing.TinyGenerator", "--policy", "dagger",
+                 f"--trainer.default_root_dir={tmp_path / 'runs'}"])
+    assert code == 2
+    assert "MiB free" in capsys.readouterr().err
