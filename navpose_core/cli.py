@@ -14,6 +14,7 @@ This module imports neither torch nor Lightning at import time, so ``navpose plu
 from __future__ import annotations
 
 import argparse
+import atexit
 import os
 import re
 import sys
@@ -153,6 +154,13 @@ def _rewrite_config_tree(cfg: Any, registry: Registry) -> Any:
     return cfg
 
 
+def _remove_quietly(path: str) -> None:
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
+
+
 def rewrite_config_files(argv: list[str], registry: Registry | None = None) -> list[str]:
     """Resolve plugin aliases inside YAML files passed with ``--config``/``-c`` (temp copies, originals untouched)."""
     import yaml
@@ -184,6 +192,7 @@ def rewrite_config_files(argv: list[str], registry: Registry | None = None) -> l
             raise ConfigError(f"malformed YAML in {path}: {exc}".replace("\n", " ")) from exc
         cfg = _rewrite_config_tree(cfg or {}, registry)
         fd, tmp = tempfile.mkstemp(prefix="navpose_config_", suffix=".yaml")
+        atexit.register(_remove_quietly, tmp)
         with os.fdopen(fd, "w") as f:
             yaml.safe_dump(cfg, f, sort_keys=False)
         out.extend(["--config", tmp])
