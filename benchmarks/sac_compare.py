@@ -106,7 +106,7 @@ def run_navpose(gen: TinyGenerator, args: argparse.Namespace, relabel: bool) -> 
 def markdown(result: dict[str, Any]) -> str:
     cfg = result["config"]
     lines = [
-        "# SAC comparison on the TinyGenerator navigation task",
+        f"# SAC comparison on the {cfg.get('generator', 'tiny')} navigation task",
         "",
         f"Command: `{result['command']}`  ",
         f"Machine: {result['machine']}, torch {result['torch']}, {cfg['threads']} thread(s); "
@@ -147,6 +147,7 @@ def zero_action_return(gen: TinyGenerator, args: argparse.Namespace) -> float:
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--generator", default="tiny", help="tiny (TinyGenerator) or PLUGIN:CHECKPOINT, e.g. voxel:mug")
     p.add_argument("--steps", type=int, default=2400, help="environment steps (transitions) per method")
     p.add_argument("--eval-every", type=int, default=600)
     p.add_argument("--eval-goals", type=int, default=32)
@@ -187,7 +188,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         p.error("--steps and --eval-every must be > 0 and --steps a multiple of --eval-every")
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
-    gen = TinyGenerator(image_size=args.image_size, latent_dim=args.latent_dim)
+    if args.generator == "tiny":
+        gen = TinyGenerator(image_size=args.image_size, latent_dim=args.latent_dim)
+    else:  # "voxel:<shipped name or path>": a real generator plugin (image size and latent are its own)
+        from navpose_core.registry import load_plugin
+
+        plugin, _, checkpoint = args.generator.partition(":")
+        gen = load_plugin("generator", plugin)(**({"checkpoint": checkpoint} if checkpoint else {}))
+        args.image_size, args.latent_dim = gen.image_size, gen.latent_dim
     result: dict[str, Any] = {
         "command": "python benchmarks/sac_compare.py " + " ".join(argv if argv is not None else os.sys.argv[1:]),
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs", "torch": torch.__version__,
