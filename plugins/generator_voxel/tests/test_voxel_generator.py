@@ -148,11 +148,10 @@ def test_priors_per_category() -> None:
 
 
 def test_conformance_kit(tiny_ckpt: Path) -> None:
-    testing = pytest.importorskip("navpose_core.testing")
-    check = getattr(testing, "check_generator", None)
-    if check is None:
-        pytest.skip("navpose_core.testing.check_generator not available")
-    check(VoxelGenerator(str(tiny_ckpt)))
+    from navpose_core.testing import check_generator
+
+    check_generator(VoxelGenerator(str(tiny_ckpt)))
+    check_generator(VoxelGenerator("mug"))
 
 
 @pytest.mark.parametrize("name", ["mug", "laptop", "bottle"])
