@@ -326,18 +326,9 @@ class BCPolicy(ImitationPolicy):
     policy_name = "bc"
     on_policy = False
 
-    def __init__(self, generator: Generator, steps: int = 1, refine_steps: int = 0, refine_loss: str = "ssim_l1",
-                 lr: float = 1e-3, batch_size: int = 64, samples_per_round: int = 2048,
-                 rollout_steps: int | None = None, beta: float = 0.5, beta_decay: float = 0.5,
-                 max_aggregate: int = 0, latent_action_scale: float = 3.0, include_latent_loss: bool = True,
-                 hidden_dim: int = 256, augment: bool = False, augment_strength: float = 0.5,
-                 use_encoder: bool = False, full_azimuth: bool = False, report_dir: str | None = None,
-                 grid_samples: int = 4, seed: int = 0, cache_renderings: bool = True,
-                 passes_per_round: int = 1) -> None:
-        super().__init__(generator, steps, refine_steps, refine_loss, lr, batch_size, samples_per_round,
-                         rollout_steps, beta, beta_decay, max_aggregate, latent_action_scale, include_latent_loss,
-                         hidden_dim, augment, augment_strength, use_encoder, full_azimuth, report_dir,
-                         grid_samples, seed, cache_renderings, passes_per_round)
+    def __init__(self, generator: Generator, steps: int = 1, **kwargs: Any) -> None:
+        """Same options as :class:`ImitationPolicy`; only the default of ``steps`` (T = 1) differs."""
+        super().__init__(generator, steps=steps, **kwargs)
 
 
 class DAggerPolicy(ImitationPolicy):
