@@ -137,6 +137,27 @@ def test_bc_improves_over_untrained(tiny, tmp_path):
     assert loss() < 0.8 * before
 
 
+def test_expert_label_is_clipped_to_one_action_and_start_fraction(tiny):
+    prior = tiny.prior()
+    goal = NavState(torch.tensor([[3.0, 0.0, 0.0]]), torch.zeros(1, 3), torch.zeros(1, 4))
+    state = NavState(torch.zeros(1, 3), torch.zeros(1, 3), torch.zeros(1, 4))
+    clipped = DAggerPolicy(tiny).expert_label(goal, state)
+    assert math.isclose(float(clipped.rotation[0, 0]), math.pi / 2, rel_tol=1e-6)  # ANGLE_ACTION_SCALE
+    unclipped = DAggerPolicy(tiny, clip_expert=False).expert_label(goal, state)
+    torch.testing.assert_close(unclipped.rotation, prior.residual(goal, state).rotation)
+    start = torch.tensor(prior.initial)
+    _, all_start = BCPolicy(tiny, start_fraction=1.0)._off_policy_samples(32, salt=0)
+    torch.testing.assert_close(all_start[:, :6], start.expand(32, 6))
+    assert (all_start[:, 6:] == 0).all()
+    _, mixed = BCPolicy(tiny, start_fraction=0.5)._off_policy_samples(400, salt=0)
+    share = float((mixed[:, :6] == start).all(dim=1).float().mean())
+    assert 0.4 < share < 0.6
+    _, random = BCPolicy(tiny)._off_policy_samples(32, salt=0)
+    assert not (random[:, :6] == start).all(dim=1).any()
+    with pytest.raises(ConfigError):
+        BCPolicy(tiny, start_fraction=1.5)
+
+
 def test_imitation_rejects_bad_options(tiny):
     with pytest.raises(ConfigError):
         DAggerPolicy(tiny, samples_per_round=0)

@@ -83,3 +83,10 @@ class ActionMapping:
             dim=1,
         )
         return raw.clamp(-1.0, 1.0) if clamp else raw
+
+    def clip(self, action: NavState) -> NavState:
+        """The part of a NavState increment that one network action can take: each component clipped
+        to the tanh range (angles to +-``angle_scale``, translation to +-``translation_scale``, z to
+        +-``latent_scale``). The imitation label is the clipped expert residual, as in the official
+        code; larger residuals take several steps."""
+        return self.to_action(self.from_action(action, clamp=True))

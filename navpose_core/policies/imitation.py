@@ -82,6 +82,14 @@ class ImitationPolicy(NavPolicyModule):
         cache_renderings: render each aggregated sample once and keep the images in memory (float16)
             instead of re-rendering the whole aggregate every round.
         passes_per_round: passes over the aggregate in each round (epoch).
+        clip_expert: label with the expert action clipped to what one network action can do
+            (:meth:`ActionMapping.clip`, as the official code's clamped label; DAgger's expert steps in
+            the rollouts are clipped the same way). Off: the unclipped residual of eq. (5), which a
+            bounded action cannot reach (measured: single-step AP30 33 % vs 46 % clipped, 3000 steps
+            on 8192 full-azimuth mug samples).
+        start_fraction: fraction of the off-policy samples (BC's rounds, round 0 of DAgger) whose state is
+            the episode start (the prior's mean pose, z = 0) instead of a random state: the state every test
+            episode begins in.
     """
 
     policy_name = "imitation"
@@ -94,7 +102,7 @@ class ImitationPolicy(NavPolicyModule):
                  hidden_dim: int = 256, augment: bool = False, augment_strength: float = 0.5,
                  use_encoder: bool = False, full_azimuth: bool = False, report_dir: str | None = None,
                  grid_samples: int = 4, seed: int = 0, cache_renderings: bool = True,
-                 passes_per_round: int = 1) -> None:
+                 passes_per_round: int = 1, clip_expert: bool = True, start_fraction: float = 0.0) -> None:
         super().__init__(generator, steps=steps, refine_steps=refine_steps, refine_loss=refine_loss,
                          use_encoder=use_encoder, full_azimuth=full_azimuth, report_dir=report_dir,
                          grid_samples=grid_samples)
@@ -133,6 +141,10 @@ class ImitationPolicy(NavPolicyModule):
         if passes_per_round <= 0:
             raise ConfigError(f"passes_per_round must be > 0, got {passes_per_round}")
         self.passes_per_round = int(passes_per_round)
+        self.clip_expert = bool(clip_expert)
+        if not 0.0 <= start_fraction <= 1.0:
+            raise ConfigError(f"start_fraction must lie in [0, 1], got {start_fraction}")
+        self.start_fraction = float(start_fraction)
         self._cache_targets: Tensor | None = None
         self._cache_renderings: Tensor | None = None
         self._cache_key: tuple[float, float] = (0.0, 0.0)
@@ -147,16 +159,28 @@ class ImitationPolicy(NavPolicyModule):
         finally:
             self.network.train(was_training)
 
+    def expert_label(self, goal: NavState, state: NavState) -> NavState:
+        """The expert action the policy imitates (clipped to one action's range unless ``clip_expert`` is off)."""
+        expert = expert_action(self.prior, goal, state)
+        return self.network.action_mapping.clip(expert) if self.clip_expert else expert
+
     # -------------------------------------------------------------------------------------- data
     def _rng(self, salt: int) -> torch.Generator:
         rank = self.global_rank if self._trainer is not None else 0
         return torch.Generator().manual_seed(self.seed * 1_000_003 + salt * 7919 + rank)
 
     def _off_policy_samples(self, n: int, salt: int) -> tuple[Tensor, Tensor]:
+        """n (goal, state) pairs from the prior; a fraction ``start_fraction`` of the states is the episode start."""
         rng = self._rng(salt)
         d = self._generator.latent_dim
         goals = self.prior.sample(n, d, generator=rng).as_vector()
         states = self.prior.sample(n, d, generator=rng).as_vector()
+        at_start = torch.rand(n, generator=rng) < self.start_fraction
+        if at_start.any():
+            start = self.prior.initial_state(int(at_start.sum()), d).as_vector()
+            if self.use_encoder:  # the encoder's z is unknown before rendering: keep the sampled z as its stand-in
+                start[:, 6:] = states[at_start, 6:]
+            states[at_start] = start
         return goals, states
 
     @torch.no_grad()
@@ -176,7 +200,7 @@ class ImitationPolicy(NavPolicyModule):
             states.append(state.as_vector().cpu())
             rendering = gen.render(state)
             learner = self.network.act(target, rendering, deterministic=True)
-            expert = expert_action(self.prior, goal, state)
+            expert = self.expert_label(goal, state)
             use_expert = (torch.rand(episodes, 1, generator=rng) < beta_r).to(self.device)
             mixed = NavState.from_vector(torch.where(use_expert, expert.as_vector(), learner.as_vector()))
             state = self.prior.clamp(state + mixed)
@@ -274,7 +298,7 @@ class ImitationPolicy(NavPolicyModule):
             target = self._augment(target)
         raw = self.network.raw_action(target, rendering, deterministic=True)
         action = self.network.to_action(raw)
-        expert = expert_action(self.prior, goal, state)
+        expert = self.expert_label(goal, state)
         loss = imitation_loss(action, expert, LossWeights(), self.prior.symmetric, self.include_latent_loss)
         self.log("train/loss", loss, prog_bar=True, batch_size=goals.shape[0])
         return loss

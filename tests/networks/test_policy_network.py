@@ -139,6 +139,11 @@ def test_action_mapping_order_units_and_inverse() -> None:
         ActionMapping(angle_scale=0.0)
     with pytest.raises(InvalidInputError):
         mapping.to_action(torch.zeros(2, 5))
+    clipped = mapping.clip(NavState(torch.tensor([[4.0, -0.1, -5.0]]), torch.tensor([[0.3, -2.0, 1.5]]),
+                                    torch.tensor([[0.2, -9.0]])))
+    torch.testing.assert_close(clipped.rotation, torch.tensor([[math.pi, -0.1, -math.pi]]))
+    torch.testing.assert_close(clipped.translation, torch.tensor([[0.3, -1.0, 1.0]]))
+    torch.testing.assert_close(clipped.latent, torch.tensor([[0.2, -0.5]]))
     net = PolicyNetwork(latent_dim=2, image_size=32, action_mapping=mapping)
     torch.testing.assert_close(net.from_action(net.to_action(raw)), raw)
     with pytest.raises(InvalidInputError):
