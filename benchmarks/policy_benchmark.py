@@ -44,6 +44,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--checkpoint", default="mug", help="generator checkpoint (voxel: shipped name or path)")
     p.add_argument("--rounds", type=int, default=10)
     p.add_argument("--samples-per-round", type=int, default=2048)
+    p.add_argument("--initial-samples", type=int, default=16384, help="round-0 off-policy samples")
+    p.add_argument("--passes", type=int, default=4, help="passes over the aggregate per round")
+    p.add_argument("--start-fraction", type=float, default=0.5, help="off-policy states at the episode start")
+    p.add_argument("--step-decay", type=float, default=0.6, help="damping of the k-th DAgger step")
+    p.add_argument("--bc-rounds", type=int, default=None, help="BC rounds (default: --rounds)")
     p.add_argument("--targets", type=int, default=200)
     p.add_argument("--gd32-targets", type=int, default=40)
     p.add_argument("--full-azimuth", action=argparse.BooleanOptionalAction, default=True)
@@ -57,10 +62,13 @@ def main(argv: list[str] | None = None) -> int:
     kwargs = {"checkpoint": args.checkpoint} if args.checkpoint else {}
     generator = load_plugin("generator", args.generator)(**kwargs)
     out = Path(args.out)
-    common = dict(samples_per_round=args.samples_per_round, full_azimuth=args.full_azimuth, seed=args.seed)
+    common = dict(samples_per_round=args.samples_per_round, full_azimuth=args.full_azimuth, seed=args.seed,
+                  initial_samples=args.initial_samples, passes_per_round=args.passes,
+                  start_fraction=args.start_fraction, step_decay=args.step_decay)
     bc = BCPolicy(generator, steps=1, **common)
     dagger = DAggerPolicy(generator, steps=10, **common)
-    train_s = {"bc": train(bc, args.rounds, out, "bc"), "dagger": train(dagger, args.rounds, out, "dagger")}
+    train_s = {"bc": train(bc, args.bc_rounds or args.rounds, out, "bc"),
+               "dagger": train(dagger, args.rounds, out, "dagger")}
     hybrid = DAggerPolicy(generator, steps=10, refine_steps=10, **common)
     hybrid.load_state_dict(dagger.state_dict())
     policies = [GDPolicy(generator, steps=50, full_azimuth=args.full_azimuth),
@@ -94,8 +102,10 @@ def main(argv: list[str] | None = None) -> int:
     (res / f"{stem}.json").write_text(json.dumps(result, indent=2))
     lines = [f"# Policy benchmark: {generator.category} ({args.generator})", "",
              f"Command: `{result['command']}`", "",
-             f"Training: bc {train_s['bc']:.0f} s, dagger {train_s['dagger']:.0f} s ({args.rounds} rounds x "
-             f"{args.samples_per_round} samples, {args.threads} CPU threads).", "",
+             f"Training: bc {train_s['bc']:.0f} s ({args.bc_rounds or args.rounds} rounds), dagger "
+             f"{train_s['dagger']:.0f} s ({args.rounds} rounds); round 0 {args.initial_samples} samples, then "
+             f"{args.samples_per_round} per round, {args.passes} passes per round, start fraction "
+             f"{args.start_fraction}, step decay {args.step_decay}; {args.threads} CPU threads.", "",
              "| policy | AP10 | AP30 | median rot err (deg) | mean trans err | s / image | targets |",
              "|---|---:|---:|---:|---:|---:|---:|"]
     for name, r in rows.items():

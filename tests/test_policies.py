@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from navpose_core.errors import CheckpointError, ConfigError
+from navpose_core.policies.base import NavPolicyModule
 from navpose_core.policies.gd import GDConfig, GDPolicy, gradient_descent, vote
 from navpose_core.policies.imitation import BCPolicy, DAggerPolicy
 from navpose_core.state import NavState
@@ -152,10 +153,38 @@ def test_expert_label_is_clipped_to_one_action_and_start_fraction(tiny):
     _, mixed = BCPolicy(tiny, start_fraction=0.5)._off_policy_samples(400, salt=0)
     share = float((mixed[:, :6] == start).all(dim=1).float().mean())
     assert 0.4 < share < 0.6
-    _, random = BCPolicy(tiny)._off_policy_samples(32, salt=0)
+    _, random = BCPolicy(tiny, start_fraction=0.0)._off_policy_samples(32, salt=0)
     assert not (random[:, :6] == start).all(dim=1).any()
     with pytest.raises(ConfigError):
         BCPolicy(tiny, start_fraction=1.5)
+
+
+class _ConstantPolicy(NavPolicyModule):
+    """Always the same action (a NavState increment): for testing the navigation loop itself."""
+
+    def __init__(self, generator, action: NavState, **kwargs):
+        super().__init__(generator, **kwargs)
+        self.action = action
+
+    def act(self, observation, generator):
+        return NavState.from_vector(self.action.as_vector().expand(observation.target.shape[0], -1))
+
+
+def test_step_decay_scales_the_kth_action_and_select_best_keeps_the_best_state(tiny):
+    prior = tiny.prior()
+    start = prior.initial_state(2, 4)
+    step = NavState(torch.tensor([[0.08, 0.0, 0.0]]), torch.zeros(1, 3), torch.zeros(1, 4))
+    target = tiny.render(start)  # the start is the goal: every step moves away from it
+    damped = _ConstantPolicy(tiny, step, steps=3, step_decay=0.5).navigate(target)
+    torch.testing.assert_close(damped.final.rotation[:, 0] - start.rotation[:, 0],
+                               torch.full((2,), 0.08 * (1 + 0.5 + 0.25)))
+    plain = _ConstantPolicy(tiny, step, steps=3).navigate(target)
+    torch.testing.assert_close(plain.final.rotation[:, 0] - start.rotation[:, 0], torch.full((2,), 0.24))
+    best = _ConstantPolicy(tiny, step, steps=3, select_best=True).navigate(target, keep_frames=1)
+    torch.testing.assert_close(best.final.as_vector(), start.as_vector())
+    assert len(best.frames) == len(best.states)
+    with pytest.raises(ConfigError):
+        _ConstantPolicy(tiny, step, step_decay=0.0)
 
 
 def test_imitation_rejects_bad_options(tiny):

@@ -28,6 +28,7 @@ from torchmetrics.aggregation import CatMetric, SumMetric
 from navpose_core.env import NavSimulator, initial_state
 from navpose_core.errors import CheckpointError, ConfigError, InvalidInputError
 from navpose_core.geometry import state_rotation_error
+from navpose_core.losses import loss_by_name
 from navpose_core.protocols import CONTRACT_VERSION, Generator, Observation
 from navpose_core.state import NavState, StatePrior
 from navpose_core.validation import check_image_batch
@@ -49,6 +50,15 @@ class Trajectory:
     @property
     def final(self) -> NavState:
         return self.states[-1]
+
+
+def _keep_best(best: tuple[NavState, Tensor] | None, state: NavState, loss: Tensor) -> tuple[NavState, Tensor]:
+    """Per sample, the state with the lower image loss of ``best`` and (``state``, ``loss``)."""
+    if best is None:
+        return state.detach(), loss.detach()
+    better = (loss < best[1])[:, None]
+    chosen = torch.where(better, state.as_vector(), best[0].as_vector())
+    return NavState.from_vector(chosen.detach()), torch.minimum(loss, best[1]).detach()
 
 
 def generator_identity(generator: Generator) -> dict[str, Any]:
@@ -73,13 +83,17 @@ class NavPolicyModule(L.LightningModule):
         full_azimuth: navigate and sample targets over the full azimuth circle.
         report_dir: where ``navpose test`` writes its report (default: the run's log directory).
         grid_samples: samples shown in the report's trajectory image grid.
+        step_decay: the action of step k (k = 0 .. T-1) is scaled by ``step_decay ** k`` (1 = the paper's
+            undamped steps); damping keeps a good first estimate from jittering away in later steps.
+        select_best: return the visited state whose rendering matches the target best (``refine_loss``)
+            instead of the last one; the renderings exist already, so it costs one image loss per step.
     """
 
     policy_name = "policy"
 
     def __init__(self, generator: Generator, steps: int = 10, refine_steps: int = 0, refine_loss: str = "ssim_l1",
                  use_encoder: bool = False, full_azimuth: bool = False, report_dir: str | None = None,
-                 grid_samples: int = 4) -> None:
+                 grid_samples: int = 4, step_decay: float = 1.0, select_best: bool = False) -> None:
         super().__init__()
         if not isinstance(generator, Generator):
             raise ConfigError(
@@ -92,7 +106,11 @@ class NavPolicyModule(L.LightningModule):
         if isinstance(generator, torch.nn.Module):
             generator.requires_grad_(False)
             generator.eval()
+        if not 0.0 < step_decay <= 1.0:
+            raise ConfigError(f"step_decay must lie in (0, 1] (1 = undamped), got {step_decay}")
         self.steps = int(steps)
+        self.step_decay = float(step_decay)
+        self.select_best = bool(select_best)
         self.refine_steps = int(refine_steps)
         self.refine_loss = refine_loss
         self.use_encoder = bool(use_encoder)
@@ -141,18 +159,31 @@ class NavPolicyModule(L.LightningModule):
         traj = Trajectory([obs.state])
         if keep_frames:
             traj.frames.append(obs.rendering[:keep_frames].detach().cpu())
-        for _ in range(self.steps):
+        best: tuple[NavState, Tensor] | None = None
+        image_loss = loss_by_name(self.refine_loss).to(target.device) if self.select_best else None
+        for k in range(self.steps):
+            if image_loss is not None:
+                best = _keep_best(best, obs.state, image_loss(obs.rendering, target))
             action = self.act(obs, gen)
+            if self.step_decay != 1.0:
+                action = NavState.from_vector(action.as_vector() * self.step_decay ** k)
             obs, _ = sim.step(action.detach())
             traj.states.append(obs.state)
             if keep_frames:
                 traj.frames.append(obs.rendering[:keep_frames].detach().cpu())
+        if image_loss is not None and self.steps:
+            best = _keep_best(best, obs.state, image_loss(obs.rendering, target))
+            assert best is not None
+            traj.states.append(best[0])
+            if keep_frames:
+                with torch.no_grad():
+                    traj.frames.append(gen.render(best[0])[:keep_frames].detach().cpu())
         if self.refine_steps:
             from navpose_core.policies.gd import GDConfig, gradient_descent
 
             cfg = GDConfig(steps=self.refine_steps, loss=self.refine_loss)
             with torch.inference_mode(False), torch.enable_grad():
-                final, _ = gradient_descent(gen, target, obs.state, cfg, self.prior)
+                final, _ = gradient_descent(gen, target, traj.final, cfg, self.prior)
             traj.states.append(final)
             if keep_frames:
                 with torch.no_grad():

@@ -90,6 +90,10 @@ class ImitationPolicy(NavPolicyModule):
         start_fraction: fraction of the off-policy samples (BC's rounds, round 0 of DAgger) whose state is
             the episode start (the prior's mean pose, z = 0) instead of a random state: the state every test
             episode begins in.
+        step_decay, select_best: damping of the k-th step and best-of-trajectory selection (see
+            :class:`NavPolicyModule`); DAgger's rollouts apply the same damping to the learner's actions.
+        initial_samples: size of round 0, the off-policy set both trainers start from (default:
+            ``samples_per_round``).
     """
 
     policy_name = "imitation"
@@ -102,10 +106,11 @@ class ImitationPolicy(NavPolicyModule):
                  hidden_dim: int = 256, augment: bool = False, augment_strength: float = 0.5,
                  use_encoder: bool = False, full_azimuth: bool = False, report_dir: str | None = None,
                  grid_samples: int = 4, seed: int = 0, cache_renderings: bool = True,
-                 passes_per_round: int = 1, clip_expert: bool = True, start_fraction: float = 0.0) -> None:
+                 passes_per_round: int = 1, clip_expert: bool = True, start_fraction: float = 0.5,
+                 initial_samples: int | None = None, step_decay: float = 0.6, select_best: bool = False) -> None:
         super().__init__(generator, steps=steps, refine_steps=refine_steps, refine_loss=refine_loss,
                          use_encoder=use_encoder, full_azimuth=full_azimuth, report_dir=report_dir,
-                         grid_samples=grid_samples)
+                         grid_samples=grid_samples, step_decay=step_decay, select_best=select_best)
         for name, value in (("lr", lr), ("batch_size", batch_size), ("samples_per_round", samples_per_round)):
             if value <= 0:
                 raise ConfigError(f"{name} must be > 0, got {value}")
@@ -145,6 +150,9 @@ class ImitationPolicy(NavPolicyModule):
         if not 0.0 <= start_fraction <= 1.0:
             raise ConfigError(f"start_fraction must lie in [0, 1], got {start_fraction}")
         self.start_fraction = float(start_fraction)
+        if initial_samples is not None and initial_samples <= 0:
+            raise ConfigError(f"initial_samples must be > 0 (or unset: samples_per_round), got {initial_samples}")
+        self.initial_samples = int(initial_samples) if initial_samples else self.samples_per_round
         self._cache_targets: Tensor | None = None
         self._cache_renderings: Tensor | None = None
         self._cache_key: tuple[float, float] = (0.0, 0.0)
@@ -184,7 +192,8 @@ class ImitationPolicy(NavPolicyModule):
         return goals, states
 
     @torch.no_grad()
-    def _on_policy_samples(self, n: int, salt: int) -> tuple[Tensor, Tensor]:
+    def _on_policy_samples(self, n: int, salt: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """n (goal, state) pairs visited by rollouts, with the target and current renderings the rollouts made."""
         rng = self._rng(salt)
         gen = self.generator
         episodes = max(1, -(-n // self.rollout_steps))
@@ -192,31 +201,55 @@ class ImitationPolicy(NavPolicyModule):
         target = gen.render(goal)
         state = initial_state(gen, target, self.prior, self.use_encoder)
         beta_r = self.beta * self.beta_decay ** self.round
-        goals, states = [], []
+        goals, states, renderings = [], [], []
         was_training = self.network.training
         self.network.eval()
-        for _ in range(self.rollout_steps):
+        for k in range(self.rollout_steps):
             goals.append(goal.as_vector().cpu())
             states.append(state.as_vector().cpu())
             rendering = gen.render(state)
+            renderings.append(rendering.to("cpu", torch.float16))
             learner = self.network.act(target, rendering, deterministic=True)
+            if self.step_decay != 1.0:
+                learner = NavState.from_vector(learner.as_vector() * self.step_decay ** k)
             expert = self.expert_label(goal, state)
             use_expert = (torch.rand(episodes, 1, generator=rng) < beta_r).to(self.device)
             mixed = NavState.from_vector(torch.where(use_expert, expert.as_vector(), learner.as_vector()))
             state = self.prior.clamp(state + mixed)
         self.network.train(was_training)
-        return torch.cat(goals)[:n], torch.cat(states)[:n]
+        targets = target.to("cpu", torch.float16).repeat(self.rollout_steps, 1, 1, 1)
+        return torch.cat(goals)[:n], torch.cat(states)[:n], targets[:n], torch.cat(renderings)[:n]
 
-    def _append(self, goals: Tensor, states: Tensor) -> None:
+    def _cache_is_complete(self) -> bool:
+        return (self._cache_targets is not None and self._cache_targets.shape[0] == self.goals.shape[0]
+                and self._cache_key == (self.goals.sum().item(), self.states.sum().item()))
+
+    def _append(self, goals: Tensor, states: Tensor, targets: Tensor | None = None,
+                renderings: Tensor | None = None) -> None:
+        """Grow the aggregate; renderings made while collecting go straight into the render cache."""
+        extend_cache = (self.cache_renderings and targets is not None and renderings is not None
+                        and (self.goals.shape[0] == 0 or self._cache_is_complete()))
         self.goals = torch.cat([self.goals, goals.cpu().float()])
         self.states = torch.cat([self.states, states.cpu().float()])
+        if extend_cache:
+            assert targets is not None and renderings is not None
+            if self._cache_targets is None or self._cache_renderings is None or self._cache_targets.shape[0] == 0:
+                self._cache_targets, self._cache_renderings = targets, renderings
+            else:
+                self._cache_targets = torch.cat([self._cache_targets, targets])
+                self._cache_renderings = torch.cat([self._cache_renderings, renderings])
         if self.max_aggregate and self.goals.shape[0] > self.max_aggregate:
             self.goals = self.goals[-self.max_aggregate:]
             self.states = self.states[-self.max_aggregate:]
+            if extend_cache and self._cache_targets is not None and self._cache_renderings is not None:
+                self._cache_targets = self._cache_targets[-self.max_aggregate:]
+                self._cache_renderings = self._cache_renderings[-self.max_aggregate:]
+        if extend_cache:
+            self._cache_key = (self.goals.sum().item(), self.states.sum().item())
 
     def setup(self, stage: str) -> None:
         if stage == "fit" and self.goals.shape[0] == 0:
-            self._append(*self._off_policy_samples(self.samples_per_round, salt=0))
+            self._append(*self._off_policy_samples(self.initial_samples, salt=0))
 
     def aggregate_round(self) -> None:
         """End of round r: add r+1's samples (on-policy for DAgger, off-policy for BC)."""
