@@ -52,8 +52,8 @@ VARIANTS: dict[str, tuple[type[ImitationPolicy], dict[str, Any]]] = {
 }
 AUGMENT_STRENGTH = 0.5
 # training sizes shared by every experiment's presets (so the cached policies are shared too)
-TRAIN_QUICK = {"rounds": 4, "samples_per_round": 512, "full_azimuth": False}
-TRAIN_FULL = {"rounds": 10, "samples_per_round": 1024, "full_azimuth": False}
+TRAIN_QUICK = {"rounds": 4, "samples_per_round": 1024, "initial_samples": 4096, "passes": 3, "full_azimuth": False}
+TRAIN_FULL = {"rounds": 8, "samples_per_round": 2048, "initial_samples": 16384, "passes": 4, "full_azimuth": False}
 
 
 # ------------------------------------------------------------------------------------------------ options
@@ -64,6 +64,8 @@ def add_common_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="the small preset (what was run for the committed results)")
     p.add_argument("--rounds", type=int, default=None, help="BC/DAgger rounds (epochs)")
     p.add_argument("--samples-per-round", type=int, default=None, help="labelled samples per round")
+    p.add_argument("--initial-samples", type=int, default=None, help="round-0 (off-policy) samples")
+    p.add_argument("--passes", type=int, default=None, help="passes over the aggregate per round")
     p.add_argument("--targets", type=int, default=None, help="test targets per condition")
     p.add_argument("--seed", type=int, default=0, help="seed of training (policy) and of the targets")
     p.add_argument("--threads", type=int, default=1, help="torch CPU threads")
@@ -113,7 +115,8 @@ def generator_tag(args: argparse.Namespace, generator: Any) -> str:
 # ------------------------------------------------------------------------------------------------ policies
 def imitation_kwargs(args: argparse.Namespace, variant: str, seed: int) -> dict[str, Any]:
     _, fixed = VARIANTS[variant]
-    kw: dict[str, Any] = {"samples_per_round": args.samples_per_round, "full_azimuth": bool(args.full_azimuth), "seed": seed}
+    kw: dict[str, Any] = {"samples_per_round": args.samples_per_round, "initial_samples": args.initial_samples,
+                          "passes_per_round": args.passes, "full_azimuth": bool(args.full_azimuth), "seed": seed}
     kw.update(fixed)
     if kw.get("augment"):
         kw["augment_strength"] = AUGMENT_STRENGTH
@@ -155,13 +158,16 @@ def trained_policy(args: argparse.Namespace, generator: Any, variant: str, seed:
     """
     seed = args.seed if seed is None else seed
     kwargs = imitation_kwargs(args, variant, seed)
-    key = {"generator": generator_tag(args, generator), "variant": variant, "rounds": args.rounds, **kwargs}
+    policy = build_policy(generator, variant, kwargs)
+    # every hyper-parameter of the built policy (defaults included) is part of the key: a changed default retrains
+    hparams = {k: v for k, v in dict(policy.hparams).items() if isinstance(v, (int, float, str, bool, type(None)))}
+    key = {"generator": generator_tag(args, generator), "variant": variant, "rounds": args.rounds, **kwargs,
+           "hparams": hparams}
     digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
     root = Path(args.cache) / "policies"
     root.mkdir(parents=True, exist_ok=True)
     stem = root / f"{variant}_{key['generator']}_r{args.rounds}x{args.samples_per_round}_s{seed}_{digest}"
     weights, meta_path = stem.with_suffix(".pt"), stem.with_suffix(".json")
-    policy = build_policy(generator, variant, kwargs)
     if weights.exists() and meta_path.exists() and not args.retrain:
         policy.network.load_state_dict(torch.load(weights, weights_only=True))
         meta = json.loads(meta_path.read_text())

@@ -22,8 +22,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--generator", default="voxel", help="generator plugin (default: voxel)")
     p.add_argument("--generator-option", action="append", default=None, metavar="KEY=VALUE",
                    help="generator option (default for voxel: checkpoint=mug)")
-    p.add_argument("--rounds", type=int, default=8, help="DAgger rounds (epochs)")
-    p.add_argument("--samples-per-round", type=int, default=768, help="labelled samples added per round")
+    p.add_argument("--rounds", type=int, default=6, help="DAgger rounds (epochs)")
+    p.add_argument("--initial-samples", type=int, default=4096, help="round-0 (off-policy) samples")
+    p.add_argument("--samples-per-round", type=int, default=1024, help="labelled samples added per round")
+    p.add_argument("--passes", type=int, default=3, help="passes over the aggregate per round")
     p.add_argument("--targets", type=int, default=60, help="simulator test targets")
     p.add_argument("--gd32-targets", type=int, default=6, help="test targets for GD with 32 starts (costly)")
     p.add_argument("--seed", type=int, default=0)
@@ -60,10 +62,11 @@ def run(args: argparse.Namespace) -> int:
     gen_cls = load_plugin("generator", args.generator)
     generator: Any = gen_cls(**_options(options))
     print(f"[demo] generator {args.generator} ({generator.category}, z={generator.latent_dim}, "
-          f"{generator.image_size}px); training DAgger for {args.rounds} rounds x {args.samples_per_round} samples")
+          f"{generator.image_size}px); training DAgger: {args.initial_samples} samples, then {args.rounds} rounds x "
+          f"{args.samples_per_round} samples, {args.passes} passes per round")
     start = time.perf_counter()
-    dagger = DAggerPolicy(generator, steps=10, samples_per_round=args.samples_per_round, passes_per_round=2,
-                          seed=args.seed)
+    dagger = DAggerPolicy(generator, steps=10, samples_per_round=args.samples_per_round,
+                          initial_samples=args.initial_samples, passes_per_round=args.passes, seed=args.seed)
     trainer = L.Trainer(max_epochs=args.rounds, reload_dataloaders_every_n_epochs=1, inference_mode=False,
                         default_root_dir=str(out), enable_progress_bar=not args.no_progress, devices=1,
                         logger=L.pytorch.loggers.CSVLogger(str(out), name="dagger"), log_every_n_steps=5)

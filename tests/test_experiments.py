@@ -28,7 +28,8 @@ def dirs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 
 def _common(dirs: tuple[Path, Path]) -> list[str]:
     cache, results = dirs
-    return ["--generator", "tiny", "--quick", "--rounds", "1", "--samples-per-round", "16", "--targets", "2",
+    return ["--generator", "tiny", "--quick", "--rounds", "1", "--samples-per-round", "16", "--initial-samples", "16",
+            "--passes", "1", "--targets", "2",
             "--batch", "2", "--cache", str(cache), "--results", str(results)]
 
 
