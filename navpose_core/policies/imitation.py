@@ -5,17 +5,21 @@ against the simulator's expert (the residual to the goal). Each epoch is a *roun
 training set grows by ``samples_per_round`` labelled samples and the next epoch trains on the whole
 aggregate (the trainer reloads its dataloaders every epoch):
 
-* ``bc``: off-policy samples: a random state and a goal, both drawn from the category prior;
+* ``bc``: off-policy samples: a goal drawn from the category prior and a state that is either random (drawn
+  from the prior too) or, with probability ``start_fraction``, the episode start (the state every test
+  episode begins in);
 * ``dagger``: on-policy samples: episodes from the mean pose towards sampled goals, driven by the
   current policy (or, per sample and step, by the expert with probability beta_r =
   beta * beta_decay^r), every visited state labelled by the expert.
 
-Round 0 (before the first epoch) is the same off-policy set for both. Samples are stored as
+Round 0 (before the first epoch) is the same off-policy set for both (``initial_samples`` of them).
+The label is the expert residual clipped to what one action can do (``clip_expert``). Samples are stored as
 (goal, state) vectors; images are rendered from them on the fly, so the aggregate is small, exact
 and saved in every checkpoint with the round counter: ``--ckpt_path`` resumes with the same data.
 
 Convention: the network's raw actions map to state increments by
-:class:`navpose_core.networks.ActionMapping` (angles x pi, translation x 1, z x latent_action_scale).
+:class:`navpose_core.networks.ActionMapping` (angles x ANGLE_ACTION_SCALE = pi/2, translation x 1,
+z x latent_action_scale); the k-th inference step is scaled by ``step_decay ** k``.
 """
 
 from __future__ import annotations
