@@ -126,13 +126,6 @@ def imitation_kwargs(args: argparse.Namespace, variant: str, seed: int) -> dict[
 def build_policy(generator: Any, variant: str, kwargs: dict[str, Any]) -> ImitationPolicy:
     cls, _ = VARIANTS[variant]
     policy = cls(generator, **kwargs)
-    if kwargs.get("augment"):
-        # ImitationPolicy._augment imports navpose_core.data.augment.build_augmentation, which does not exist
-        # (the module defines make_augmentation); pre-set the augmenter so training never reaches that import.
-        from navpose_core.data.augment import make_augmentation
-
-        s = float(kwargs.get("augment_strength", AUGMENT_STRENGTH))
-        policy._augmenter = make_augmentation(brightness=s, occlusion=s, shift=s, seed=int(kwargs["seed"]) + 17)
     return policy
 
 
