@@ -49,6 +49,9 @@ VARIANTS: dict[str, tuple[type[ImitationPolicy], dict[str, Any]]] = {
     "bc": (BCPolicy, {"steps": 1}),
     "bc_noz": (BCPolicy, {"steps": 1, "include_latent_loss": False}),
     "dagger_aug": (DAggerPolicy, {"steps": 10, "augment": True}),
+    # the direct-regression baseline: trained on the episode start only, its second input (the start rendering) is
+    # constant, so the network regresses the state from the target image alone, in one step
+    "regression": (BCPolicy, {"steps": 1, "start_fraction": 1.0}),
 }
 AUGMENT_STRENGTH = 0.5
 # training sizes shared by every experiment's presets (so the cached policies are shared too)
@@ -199,8 +202,9 @@ def with_steps(policy: ImitationPolicy, steps: int | None = None, refine_steps: 
     return clone
 
 
-def gd_policy(generator: Any, starts: int = 1, steps: int = 50, full_azimuth: bool = True) -> GDPolicy:
-    return GDPolicy(generator, steps=steps, starts=starts, full_azimuth=full_azimuth).eval()
+def gd_policy(generator: Any, starts: int = 1, steps: int = 50, full_azimuth: bool = True,
+              patch_size: int = 0) -> GDPolicy:
+    return GDPolicy(generator, steps=steps, starts=starts, full_azimuth=full_azimuth, patch_size=patch_size).eval()
 
 
 def label(policy: NavPolicyModule) -> str:

@@ -1,6 +1,8 @@
 """The paper's Table 1 shape: rotation AP 10/30/60, translation AP and their means, per policy and test set.
 
-Policies: GD (50 steps), GD with 32 starts and voting (Chen et al.; on the first ``--gd32-targets`` targets only),
+Policies: the direct-regression baseline (the policy network trained on the episode start only, so it regresses
+the state from the target alone; the paper's uses VGG features, which cannot be downloaded here), iNeRF-style GD
+(the loss on a random patch of half the image side per step), GD (50 steps), GD with 32 starts and voting (Chen et al.; on the first ``--gd32-targets`` targets only),
 BC (T = 1), DAgger (T = 10) and DAgger + 10 GD steps; SAC and SAC + GD when ``--sac-env-steps`` > 0 (the SAC
 plugin trained for that many environment steps). Test sets: simulator targets of the shipped voxel mug generator
 (azimuth +-90 deg, the mug prior; ``--full-azimuth`` for the circle) and renders of held-out procedural mug instances (``navpose data synth --purpose navigation``
@@ -62,10 +64,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     generator = common.load_generator(args)
     bc, m_bc = common.trained_policy(args, generator, "bc")
     dagger, m_da = common.trained_policy(args, generator, "dagger")
-    policies: dict[str, Any] = {"gd": common.gd_policy(generator, steps=args.gd_steps, full_azimuth=args.full_azimuth),
+    regression, m_rg = common.trained_policy(args, generator, "regression")
+    patch = max(8, generator.image_size // 2)
+    policies: dict[str, Any] = {"regression": regression,
+                                f"inerf-gd (patch {patch})": common.gd_policy(generator, steps=args.gd_steps,
+                                                                            full_azimuth=args.full_azimuth,
+                                                                            patch_size=patch),
+                                "gd": common.gd_policy(generator, steps=args.gd_steps, full_azimuth=args.full_azimuth),
                                 "gd32": common.gd_policy(generator, starts=32, steps=args.gd_steps, full_azimuth=args.full_azimuth),
                                 "bc": bc, "dagger": dagger, "dagger+gd10": common.with_steps(dagger, refine_steps=10)}
-    training: dict[str, Any] = {"bc": m_bc, "dagger": m_da}
+    training: dict[str, Any] = {"bc": m_bc, "dagger": m_da, "regression": m_rg}
     sac = train_sac(args, generator)
     if sac is not None:
         policies["sac"] = sac[0]
@@ -128,6 +136,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                         f"**{'held' if t['dagger+gd10']['AP_rot10'] > t['dagger']['AP_rot10'] else 'not held'}**.")
         findings.append(f"[{set_name}] DAgger beats BC (paper's IL_DA over IL_BC): {da:.1f} vs "
                         f"{t['bc']['mean_AP_rot']:.1f} -> **{'held' if da > t['bc']['mean_AP_rot'] else 'not held'}**.")
+    held = table["held-out renders"]
+    hy, g32 = held["dagger+gd10"], held["gd32"]
+    ratio = g32["seconds_per_image"] / max(hy["seconds_per_image"], 1e-9)
+    findings.append(f"[held-out renders] stretch goal (beat the paper's best mean AP_rot 70.0 and GD-32 at a fraction of "
+                    f"its cost): DAgger+GD {hy['mean_AP_rot']:.1f} vs GD-32 {g32['mean_AP_rot']:.1f} ({g32['n']} targets) "
+                    f"at 1/{ratio:.0f} of GD-32's time -> **"
+                    f"{'held' if hy['mean_AP_rot'] > 70.0 and hy['mean_AP_rot'] > g32['mean_AP_rot'] else 'not held'}**.")
     for set_name in sets:
         for name, v in table[set_name].items():
             if v["collapsed"]:
@@ -136,7 +151,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     md += ["## Paper findings", ""] + [f"- {f}" for f in findings]
     md += ["", "![table1](exp_table1.png)", "", "## Honest differences", ""]
     md += [f"- {n}" for n in common.honest_notes(args, generator)]
-    md += ["- The second test set stands in for REAL275 / Cars images: unseen procedural instances rendered by "
+    md += ["- Baselines: `regression` is navpose's policy network trained on (target, start rendering) pairs from the "
+           "episode start only (`start_fraction` 1, T = 1), a direct regressor of the state from the target image; the "
+           "paper's baseline regresses from VGG features (no weights can be downloaded here). `inerf-gd` is GD whose "
+           "loss sees one random square patch (GRAF's scale-annealed sampler) per step instead of iNeRF's "
+           "interest-point rays.",
+           "- The second test set stands in for REAL275 / Cars images: unseen procedural instances rendered by "
            "pybullet, with ground truth from the renderer; the voxel generator only approximates them (z starts at 0, "
            "the shape is never matched exactly), so absolute APs are lower than on simulator targets.",
            "- SAC / SAC+GD: " + ("trained for %d environment steps" % args.sac_env_steps if sac else
