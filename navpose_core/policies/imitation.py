@@ -89,8 +89,8 @@ class ImitationPolicy(NavPolicyModule):
         clip_expert: label with the expert action clipped to what one network action can do
             (:meth:`ActionMapping.clip`, as the official code's clamped label; DAgger's expert steps in
             the rollouts are clipped the same way). Off: the unclipped residual of eq. (5), which a
-            bounded action cannot reach (measured: single-step AP30 33 % vs 46 % clipped, 3000 steps
-            on 8192 full-azimuth mug samples).
+            bounded action cannot reach (measured: single-step AP30 32.5 % unclipped vs 43.5 % clipped,
+            3000 steps on 8192 full-azimuth mug samples, ``benchmarks/results/label_clipping.md``).
         start_fraction: fraction of the off-policy samples (BC's rounds, round 0 of DAgger) whose state is
             the episode start (the prior's mean pose, z = 0) instead of a random state: the state every test
             episode begins in.
