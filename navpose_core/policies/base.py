@@ -147,6 +147,12 @@ class NavPolicyModule(L.LightningModule):
     def act(self, observation: Observation, generator: Generator) -> NavState:  # pragma: no cover - abstract
         raise NotImplementedError
 
+    def damped(self, action: NavState, k: int) -> NavState:
+        """The action of step k scaled by ``step_decay ** k`` (unchanged when undamped)."""
+        if self.step_decay == 1.0:
+            return action
+        return NavState.from_vector(action.as_vector() * self.step_decay ** k)
+
     def start_state(self, target: Tensor) -> NavState:
         return initial_state(self.generator, target, self.prior, self.use_encoder)
 
@@ -164,9 +170,7 @@ class NavPolicyModule(L.LightningModule):
         for k in range(self.steps):
             if image_loss is not None:
                 best = _keep_best(best, obs.state, image_loss(obs.rendering, target))
-            action = self.act(obs, gen)
-            if self.step_decay != 1.0:
-                action = NavState.from_vector(action.as_vector() * self.step_decay ** k)
+            action = self.damped(self.act(obs, gen), k)
             obs, _ = sim.step(action.detach())
             traj.states.append(obs.state)
             if keep_frames:

@@ -213,9 +213,7 @@ class ImitationPolicy(NavPolicyModule):
             states.append(state.as_vector().cpu())
             rendering = gen.render(state)
             renderings.append(rendering.to("cpu", torch.float16))
-            learner = self.network.act(target, rendering, deterministic=True)
-            if self.step_decay != 1.0:
-                learner = NavState.from_vector(learner.as_vector() * self.step_decay ** k)
+            learner = self.damped(self.network.act(target, rendering, deterministic=True), k)
             expert = self.expert_label(goal, state)
             use_expert = (torch.rand(episodes, 1, generator=rng) < beta_r).to(self.device)
             mixed = NavState.from_vector(torch.where(use_expert, expert.as_vector(), learner.as_vector()))
