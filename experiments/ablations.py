@@ -1,6 +1,6 @@
 """Design-choice ablations (the paper's Fig. 4): single- vs multi-step inference, and BC's loss on z.
 
-(a) BC and DAgger, each evaluated with T = 1 and T = 10 navigation steps (the same trained network);
+(a) BC and DAgger, each evaluated with T = 1, 3 and 10 navigation steps (the same trained network);
 (b) BC trained with and without the eq. (5) loss on the latent increment (``include_latent_loss=False``),
 evaluated at T = 1. Rotation AP at 10/30/60 degrees on two test sets, as the paper's synthetic vs real split:
 simulator targets of the shipped voxel mug generator (its prior, azimuth +-90 deg) and renders of held-out procedural mug
@@ -29,8 +29,10 @@ FULL = {**common.TRAIN_FULL, "targets": 200, "heldout_instances": 20, "heldout_v
 
 CONFIGS = [  # (row label, variant, inference steps)
     ("BC, T=1", "bc", 1),
+    ("BC, T=3", "bc", 3),
     ("BC, T=10", "bc", 10),
     ("DAgger, T=1", "dagger", 1),
+    ("DAgger, T=3", "dagger", 3),
     ("DAgger, T=10", "dagger", 10),
     ("BC w/o z loss, T=1", "bc_noz", 1),
 ]
@@ -94,7 +96,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         findings.append(f"[{set_name}] BC degrades with steps: mean rot AP {bc1:.1f} (T=1) -> {bc10:.1f} (T=10) "
                         f"-> **{'held' if bc10 < bc1 else 'not held'}**.")
         findings.append(f"[{set_name}] DAgger improves with steps: {da1:.1f} (T=1) -> {da10:.1f} (T=10) -> "
-                        f"**{'held' if da10 > da1 else 'not held'}**.")
+                        f"**{'held' if da10 > da1 else 'not held'}** (T=3: {m('DAgger, T=3', set_name):.1f}; "
+                        f"BC T=3: {m('BC, T=3', set_name):.1f}).")
         findings.append(f"[{set_name}] BC and DAgger similar at T=1 (paper): {bc1:.1f} vs {da1:.1f} "
                         f"(difference {abs(bc1 - da1):.1f} points).")
         findings.append(f"[{set_name}] the z loss helps BC: {z:.1f} with vs {noz:.1f} without -> "
@@ -138,18 +141,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     md = [f"# Ablations (paper Fig. 4): {generator.category}", "", f"Command: `{command}`", "",
           f"Trained policies: {args.rounds} rounds x {args.samples_per_round} samples, azimuth {'full circle' if args.full_azimuth else 'the generator prior (+-90 deg)'}, training "
           f"seed(s) {seeds}. Test sets: {n_sim} simulator targets of `{common.generator_tag(args, generator)}` "
-          f"(seed {args.seed}) and {n_held} renders of {args.heldout_instances} held-out procedural mug instances "
+          f"(seed {args.seed}) and {n_held} renders of {args.heldout_instances} held-out procedural {generator.category} instances "
           f"(`{h_info['command']}`). Each row uses the same trained network as its T=1/T=10 twin; 'BC w/o z loss' "
           f"is a separate BC trained with `include_latent_loss=False`. Evaluation {eval_s:.0f} s.", "",
           "Rotation AP (%):", ""]
     md += common.md_table(header, rows)
-    md += ["", "![ablations](exp_ablations.png)", "", "## Paper findings", ""] + [f"- {f}" for f in findings]
+    md += ["", f"![ablations](exp_{common.result_name(args, generator, 'ablations')}.png)", "", "## Paper findings", ""] + [f"- {f}" for f in findings]
     md += ["", "## Honest differences", ""] + [f"- {n}" for n in common.honest_notes(args, generator)]
     md += ["- The paper's 'real' side is REAL275 photographs; here it is renders of unseen procedural instances "
            "(pybullet, other lighting), a much smaller gap."]
     result = {"command": command, "settings": vars(args), "seeds": seeds, "results": results, "findings": findings,
               "heldout": h_info, "training": training, "eval_seconds": eval_s}
-    common.write_outputs(args, "ablations", result, md, fig)
+    common.write_outputs(args, common.result_name(args, generator, "ablations"), result, md, fig)
     print("\n".join(findings))
     return 0
 

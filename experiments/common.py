@@ -10,7 +10,7 @@ Every experiment script under ``experiments/`` builds on this module:
 * :func:`navigate_batches` — runs a policy on target images from given start states (default: the prior's mean
   pose) and returns rotation errors (degrees; symmetry-aware) and translation errors;
 * :func:`heldout_dataset` — renders (once) a navigation test set of held-out procedural instances;
-* :func:`write_outputs` — ``benchmarks/results/exp_<name>.{json,md,png}``.
+* :func:`result_name` / :func:`write_outputs` — ``benchmarks/results/exp_<name>[_<category>].{json,md,png}``.
 
 Convention: everything runs on the CPU with ``torch.set_num_threads(--threads)`` (default 1); all policies
 navigate over the full azimuth circle (``--full-azimuth``, the default of the convergence experiment) or over the
@@ -54,9 +54,15 @@ VARIANTS: dict[str, tuple[type[ImitationPolicy], dict[str, Any]]] = {
     "regression": (BCPolicy, {"steps": 1, "start_fraction": 1.0}),
 }
 AUGMENT_STRENGTH = 0.5
+# the SAC plugin's settings in the experiments (RL columns): 16 parallel episodes of the official horizon 5, 4 SAC
+# updates per parallel step; everything else the plugin's defaults (relabelling and demonstrations on)
+SAC_KWARGS: dict[str, Any] = {"num_envs": 16, "updates_per_step": 4, "horizon": 5}
+SAC_STEPS = 10  # navigation steps at inference, as DAgger's
 # training sizes shared by every experiment's presets (so the cached policies are shared too)
-TRAIN_QUICK = {"rounds": 4, "samples_per_round": 1024, "initial_samples": 4096, "passes": 3, "full_azimuth": False}
-TRAIN_FULL = {"rounds": 8, "samples_per_round": 2048, "initial_samples": 16384, "passes": 4, "full_azimuth": False}
+TRAIN_QUICK = {"rounds": 4, "samples_per_round": 1024, "initial_samples": 4096, "passes": 3, "full_azimuth": False,
+               "sac_env_steps": 12000}
+TRAIN_FULL = {"rounds": 8, "samples_per_round": 2048, "initial_samples": 16384, "passes": 4, "full_azimuth": False,
+              "sac_env_steps": 48000}
 
 
 # ------------------------------------------------------------------------------------------------ options
@@ -76,6 +82,8 @@ def add_common_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cache", default="runs/experiments", help="trained policies and rendered data (not committed)")
     p.add_argument("--results", default="benchmarks/results", help="where exp_<name>.{json,md,png} go")
     p.add_argument("--retrain", action="store_true", help="ignore cached policies and train again")
+    p.add_argument("--sac-env-steps", type=int, default=None,
+                   help="environment steps of the SAC plugin's training (RL columns; 0: no SAC)")
     p.add_argument("--full-azimuth", action=argparse.BooleanOptionalAction, default=None,
                    help="targets and navigation over the full azimuth circle (default: the experiment's preset)")
 
@@ -146,6 +154,13 @@ def _fit(policy: ImitationPolicy, rounds: int, root: Path) -> float:
     return time.perf_counter() - start
 
 
+def _cache_stem(args: argparse.Namespace, variant: str, tag: str, key: dict[str, Any]) -> Path:
+    digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
+    root = Path(args.cache) / "policies"
+    root.mkdir(parents=True, exist_ok=True)
+    return root / f"{variant}_{key['generator']}_{tag}_{digest}"
+
+
 def trained_policy(args: argparse.Namespace, generator: Any, variant: str, seed: int | None = None,
                    log: bool = True) -> tuple[ImitationPolicy, dict[str, Any]]:
     """A trained BC/DAgger variant: from the cache when the same setting was trained before, else trained now.
@@ -159,10 +174,7 @@ def trained_policy(args: argparse.Namespace, generator: Any, variant: str, seed:
     hparams = {k: v for k, v in dict(policy.hparams).items() if isinstance(v, (int, float, str, bool, type(None)))}
     key = {"generator": generator_tag(args, generator), "variant": variant, "rounds": args.rounds, **kwargs,
            "hparams": hparams}
-    digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
-    root = Path(args.cache) / "policies"
-    root.mkdir(parents=True, exist_ok=True)
-    stem = root / f"{variant}_{key['generator']}_r{args.rounds}x{args.samples_per_round}_s{seed}_{digest}"
+    stem = _cache_stem(args, variant, f"r{args.rounds}x{args.samples_per_round}_s{seed}", key)
     weights, meta_path = stem.with_suffix(".pt"), stem.with_suffix(".json")
     if weights.exists() and meta_path.exists() and not args.retrain:
         policy.network.load_state_dict(torch.load(weights, weights_only=True))
@@ -184,6 +196,56 @@ def trained_policy(args: argparse.Namespace, generator: Any, variant: str, seed:
         meta["cached"] = False
         if log:
             print(f"[exp] {variant} trained in {seconds:.0f} s -> {weights}")
+    policy.eval()
+    return policy, meta
+
+
+def trained_sac(args: argparse.Namespace, generator: Any, seed: int | None = None,
+                refine_steps: int = 0) -> tuple[NavPolicyModule, dict[str, Any]] | None:
+    """The SAC plugin trained for ``--sac-env-steps`` environment steps (cached like the imitation policies).
+
+    Returns None when ``--sac-env-steps`` is 0 or the SAC plugin is not installed. ``refine_steps`` > 0 gives the
+    hybrid SAC + GD on the same trained actor.
+    """
+    if not getattr(args, "sac_env_steps", 0):
+        return None
+    from navpose_core.errors import PluginError
+    from navpose_core.registry import load_plugin
+
+    try:
+        cls = load_plugin("policy", "sac")
+    except PluginError as exc:
+        print(f"[exp] no SAC columns: {exc}")
+        return None
+    seed = args.seed if seed is None else seed
+    kwargs = {**SAC_KWARGS, "full_azimuth": bool(args.full_azimuth), "seed": seed}
+    policy = cls(generator, steps=SAC_STEPS, refine_steps=refine_steps, **kwargs)
+    hparams = {k: v for k, v in dict(policy.hparams).items()
+               if isinstance(v, (int, float, str, bool, type(None))) and k != "refine_steps"}
+    key = {"generator": generator_tag(args, generator), "variant": "sac", "env_steps": args.sac_env_steps,
+           "hparams": hparams}
+    stem = _cache_stem(args, "sac", f"e{args.sac_env_steps}_s{seed}", key)
+    weights, meta_path = stem.with_suffix(".pt"), stem.with_suffix(".json")
+    torch.manual_seed(seed)
+    if weights.exists() and meta_path.exists() and not args.retrain:
+        policy.network.load_state_dict(torch.load(weights, weights_only=True))
+        meta = {**json.loads(meta_path.read_text()), "cached": True}
+        print(f"[exp] sac (seed {seed}) from cache {weights} (trained in {meta['train_seconds']:.0f} s)")
+    else:
+        print(f"[exp] training sac (seed {seed}): {args.sac_env_steps} environment steps")
+        start = time.perf_counter()
+        policy.fit_steps(args.sac_env_steps, progress=True)
+        seconds = time.perf_counter() - start
+        tmp = weights.with_suffix(".pt.tmp")
+        torch.save(policy.network.state_dict(), tmp)
+        tmp.replace(weights)
+        last = policy.history[-1] if policy.history else {}
+        meta = {"variant": "sac", "train_seconds": seconds, "env_steps": args.sac_env_steps,
+                "updates": int(policy.updates), "last_training_return": last.get("return"),
+                "threads": args.threads, "key": key, "trained_at": time.strftime("%Y-%m-%d %H:%M:%S")}
+        meta_path.write_text(json.dumps(meta, indent=2))
+        meta["cached"] = False
+        print(f"[exp] sac trained in {seconds:.0f} s -> {weights}")
     policy.eval()
     return policy, meta
 
@@ -332,6 +394,15 @@ def machine() -> dict[str, Any]:
             "threads": torch.get_num_threads()}
 
 
+def result_name(args: argparse.Namespace, generator: Any, base: str) -> str:
+    """The results name of an experiment: ``base`` for the default generator (the shipped voxel mug, and the tiny
+    smoke-test generator), ``base_<category>`` for every other voxel checkpoint (``table1_laptop``)."""
+    if args.generator == "tiny":
+        return base
+    category = str(getattr(generator, "category", "") or Path(str(args.checkpoint)).stem)
+    return base if category == "mug" else f"{base}_{category}"
+
+
 def write_outputs(args: argparse.Namespace, name: str, result: dict[str, Any], markdown: list[str],
                   figure: Any | None) -> dict[str, Path]:
     res = Path(args.results)
@@ -384,7 +455,8 @@ def md_table(header: Sequence[str], rows: Sequence[Sequence[Any]], align_first_l
 def honest_notes(args: argparse.Namespace, generator: Any) -> list[str]:
     return [
         "Differences from the paper (all experiments): the simulator is navpose's CPU-sized voxel generator "
-        f"({generator.image_size} px, z = {generator.latent_dim}) trained on procedural synthetic mugs, not Chen et "
+        f"({generator.image_size} px, z = {generator.latent_dim}) trained on procedural synthetic "
+        f"{getattr(generator, 'category', 'mug')} instances, not Chen et "
         "al.'s 64 px GPU model on ShapeNet/NOCS renders; the policies are trained for minutes on a shared 2-core "
         f"CPU ({args.rounds} rounds x {args.samples_per_round} samples, one training seed) instead of hours on a "
         "GPU with 10 seeds; a few dozen targets per condition instead of thousands, so an AP carries a binomial "

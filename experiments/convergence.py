@@ -169,14 +169,14 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"{eval_s:.0f} s on {args.threads} thread(s).", "",
           "Rotation AP10 / AP30 (%) per relative azimuth:", ""]
     md += common.md_table(["rel. azimuth (deg)"] + list(curves), rows)
-    md += ["", "![convergence](exp_convergence.png)", "", "## Paper findings", ""]
+    md += ["", f"![convergence](exp_{common.result_name(args, generator, 'convergence')}.png)", "", "## Paper findings", ""]
     md += [f"- {f}" for f in findings]
     md += ["", "Note: the learned policies ignore the start here only partly: their first observation is the "
            "rendering of the start state, so a start closer to the target still changes their input. ", "",
            "## Honest differences", ""] + [f"- {n}" for n in common.honest_notes(args, generator)]
     result = {"command": command, "settings": vars(args), "angles_deg": angles, "curves": curves, "stats": stats,
               "findings": findings, "final_rotation_spread_deg": spread, "training": training, "eval_seconds": eval_s}
-    common.write_outputs(args, "convergence", result, md, fig)
+    common.write_outputs(args, common.result_name(args, generator, "convergence"), result, md, fig)
     print("\n".join(findings))
     return 0
 

@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from experiments import common  # noqa: E402
 
 PAPER_INFERENCE_S = {"gd": 0.16, "gd16": 2.31, "gd32": 4.68, "rl": 0.007, "bc": 0.0008, "dagger": 0.007,
-                     "bc+gd10": 0.033, "dagger+gd10": 0.033}
+                     "bc+gd10": 0.033, "dagger+gd10": 0.033, "rl+gd10": 0.033}
 PAPER_TRAINING_H = {"rl": 25.0, "bc": 2.0, "dagger": 6.0}
 QUICK = {**common.TRAIN_QUICK, "targets": 12, "gd_images": 3, "multi_images": 1}
 FULL = {**common.TRAIN_FULL, "targets": 50, "gd_images": 10, "multi_images": 3}
@@ -55,6 +55,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         "bc+gd10": (common.with_steps(bc, refine_steps=10), args.gd_images),
         "dagger+gd10": (common.with_steps(dagger, refine_steps=10), args.gd_images),
     }
+    training = {"bc": m_bc, "dagger": m_da}
+    sac = common.trained_sac(args, generator)
+    if sac is not None:  # the paper's "RL": the SAC plugin, T = 10 like DAgger
+        hybrid = common.trained_sac(args, generator, refine_steps=10)
+        assert hybrid is not None
+        policies["rl"], training["rl"] = (sac[0], args.targets), sac[1]
+        policies["rl+gd10"] = (hybrid[0], args.gd_images)
     goals = common.simulator_goals(generator, max(n for _, n in policies.values()), args.seed, args.full_azimuth)
     images = common.render(generator, goals)
     load_before = os.getloadavg()
@@ -78,15 +85,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         v["paper_ratio_to_gd"] = paper / PAPER_INFERENCE_S["gd"] if paper else None
         rows_inf.append([name, f"{s:.4f}", f"{paper:g}" if paper else "–", f"{s / paper:.2g}x" if paper else "–",
                          f"{s / gd_s:.3f}", f"{paper / PAPER_INFERENCE_S['gd']:.3f}" if paper else "–", v["images"]])
-    rows_inf.append(["rl (sac)", "not run", "0.007", "–", "–", f"{0.007 / 0.16:.3f}", 0])
-    training = {"bc": m_bc, "dagger": m_da}
+    if "rl" not in inference:
+        rows_inf.append(["rl (sac)", "not run", "0.007", "–", "–", f"{0.007 / 0.16:.3f}", 0])
     rows_tr = []
     for name, meta in training.items():
         sec = float(meta["train_seconds"])
         paper_h = PAPER_TRAINING_H[name]
+        size = (f"{meta['env_steps']} env steps" if name == "rl"
+                else f"{meta['rounds']} x {meta['samples_per_round']}")
         rows_tr.append([name, f"{sec:.0f}", f"{sec / 3600:.3f}", f"{paper_h:g}", f"1/{paper_h * 3600 / sec:.0f}",
-                        f"{meta['rounds']} x {meta['samples_per_round']}", "yes" if meta.get("cached") else "no"])
-    rows_tr.append(["rl (sac)", "not run", "–", "25", "–", "–", "–"])
+                        size, "yes" if meta.get("cached") else "no"])
+    if "rl" not in training:
+        rows_tr.append(["rl (sac)", "not run", "–", "25", "–", "–", "–"])
     tr_ratio = float(m_da["train_seconds"]) / float(m_bc["train_seconds"])
 
     findings = [
@@ -116,10 +126,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     md += ["", "## Training", ""]
     md += common.md_table(["policy", "seconds (here)", "hours (here)", "paper hours", "here / paper", "rounds x samples",
                            "from cache"], rows_tr)
-    md += ["", "![efficiency](exp_efficiency.png)", "", "## Paper findings", ""] + [f"- {f}" for f in findings]
+    md += ["", f"![efficiency](exp_{common.result_name(args, generator, 'efficiency')}.png)", "", "## Paper findings", ""] + [f"- {f}" for f in findings]
     md += ["", "## Honest differences", ""] + [f"- {n}" for n in common.honest_notes(args, generator)]
-    md += ["- RL (SAC, plugin `policy_sac`) was not trained in this run: its training does not fit the CPU budget "
-           "of this task; the paper's figures are listed for reference.",
+    md += [("- RL is the SAC plugin (`policy_sac`) trained from scratch for "
+            f"{training['rl']['env_steps']} environment steps, T = 10 at inference (the paper: 25 GPU hours)."
+            if "rl" in training else "- RL (SAC, plugin `policy_sac`) was not trained in this run (`--sac-env-steps 0`); "
+            "the paper's figures are listed for reference."),
            "- Training times are the wall time of the shared BC/DAgger runs (`experiments/train_policies.py`), "
            "measured when they were trained on the same shared machine (column 'from cache'); the paper trained to "
            "convergence for hours, here for minutes, so only the DAgger/BC ratio is comparable."]
@@ -149,7 +161,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     result = {"command": command, "settings": vars(args), "inference": inference, "paper_inference_s": PAPER_INFERENCE_S,
               "training": training, "paper_training_h": PAPER_TRAINING_H, "findings": findings,
               "load_average": {"before": load_before, "after": load_after}}
-    common.write_outputs(args, "efficiency", result, md, fig)
+    common.write_outputs(args, common.result_name(args, generator, "efficiency"), result, md, fig)
     print("\n".join(findings))
     return 0
 

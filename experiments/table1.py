@@ -39,22 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gd32-targets", type=int, default=None, help="targets (per test set) for GD-32")
     p.add_argument("--heldout-instances", type=int, default=None)
     p.add_argument("--heldout-views", type=int, default=None)
-    p.add_argument("--sac-env-steps", type=int, default=0, help="train the SAC plugin this long (0: skip SAC)")
     p.add_argument("--gd-steps", type=int, default=50)
     return p
-
-
-def train_sac(args: argparse.Namespace, generator: Any) -> tuple[Any, dict[str, Any]] | None:
-    if args.sac_env_steps <= 0:
-        return None
-    from navpose_core.registry import load_plugin
-
-    cls = load_plugin("policy", "sac")
-    sac = cls(generator, full_azimuth=args.full_azimuth, steps=10)
-    t0 = time.perf_counter()
-    sac.fit_steps(args.sac_env_steps)
-    sac.eval()
-    return sac, {"env_steps": args.sac_env_steps, "train_seconds": time.perf_counter() - t0}
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -74,15 +60,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                                 "gd32": common.gd_policy(generator, starts=32, steps=args.gd_steps, full_azimuth=args.full_azimuth),
                                 "bc": bc, "dagger": dagger, "dagger+gd10": common.with_steps(dagger, refine_steps=10)}
     training: dict[str, Any] = {"bc": m_bc, "dagger": m_da, "regression": m_rg}
-    sac = train_sac(args, generator)
+    sac = common.trained_sac(args, generator)
     if sac is not None:
-        policies["sac"] = sac[0]
-        training["sac"] = sac[1]
-        from navpose_core.registry import load_plugin
-
-        hybrid = load_plugin("policy", "sac")(generator, full_azimuth=args.full_azimuth, steps=10, refine_steps=10)
-        hybrid.network.load_state_dict(sac[0].network.state_dict())
-        policies["sac+gd10"] = hybrid.eval()
+        policies["sac"], training["sac"] = sac
+        hybrid = common.trained_sac(args, generator, refine_steps=10)
+        assert hybrid is not None
+        policies["sac+gd10"] = hybrid[0]
+    # the paper's column order: baselines, GD variants, RL, IL, then the hybrids
+    order = ["regression", f"inerf-gd (patch {patch})", "gd32", "gd", "sac", "bc", "dagger", "sac+gd10", "dagger+gd10"]
+    policies = {k: policies[k] for k in order if k in policies}
     goals = common.simulator_goals(generator, args.targets, args.seed, args.full_azimuth)
     h_images, h_states, h_info = common.heldout_dataset(args, generator, args.heldout_instances, args.heldout_views)
     sets = {"simulator targets": (common.render(generator, goals), goals.pose),
@@ -106,7 +92,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     md = [f"# Table 1 shape: {generator.category}", "", f"Command: `{command}`", "",
           f"Generator `{common.generator_tag(args, generator)}`; BC / DAgger trained {args.rounds} rounds x "
           f"{args.samples_per_round} samples (azimuth {'full circle' if args.full_azimuth else '+-90 deg'}). Test sets: {args.targets} simulator targets (seed "
-          f"{args.seed}) and {int(h_images.shape[0])} renders of {args.heldout_instances} held-out mug instances "
+          f"{args.seed}) and {int(h_images.shape[0])} renders of {args.heldout_instances} held-out {generator.category} instances "
           f"(`{h_info['command']}`). GD-32 runs on the first {args.gd32_targets} targets of each set only (its row "
           f"is noisy). Translation thresholds in normalised image units. Evaluation {eval_s:.0f} s.", ""]
     for set_name in sets:
@@ -136,6 +122,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                         f"**{'held' if t['dagger+gd10']['AP_rot10'] > t['dagger']['AP_rot10'] else 'not held'}**.")
         findings.append(f"[{set_name}] DAgger beats BC (paper's IL_DA over IL_BC): {da:.1f} vs "
                         f"{t['bc']['mean_AP_rot']:.1f} -> **{'held' if da > t['bc']['mean_AP_rot'] else 'not held'}**.")
+        if "sac" in t:
+            sa = t["sac"]["mean_AP_rot"]
+            findings.append(f"[{set_name}] IL_DA performs similar to or better than RL at less training time (paper: "
+                            f"IL_DA 6 h vs RL 25 h): DAgger {da:.1f} ({training['dagger']['train_seconds']:.0f} s) vs "
+                            f"SAC {sa:.1f} ({training['sac']['train_seconds']:.0f} s) -> "
+                            f"**{'held' if da >= sa - 2 else 'not held'}**.")
+            findings.append(f"[{set_name}] GD refinement helps RL too (paper Cars SAC 42.4 -> 62.9 AP10): "
+                            f"{t['sac']['AP_rot10']:.0f} -> {t['sac+gd10']['AP_rot10']:.0f} AP10 -> "
+                            f"**{'held' if t['sac+gd10']['AP_rot10'] > t['sac']['AP_rot10'] else 'not held'}**.")
     held = table["held-out renders"]
     hy, g32 = held["dagger+gd10"], held["gd32"]
     ratio = g32["seconds_per_image"] / max(hy["seconds_per_image"], 1e-9)
@@ -149,7 +144,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 findings.append(f"[{set_name}] {name} collapsed: the same final rotation for every target (final azimuth "
                                 f"spread {v['final_az_spread_deg']:.1f} deg, elevation {v['final_el_spread_deg']:.1f} deg).")
     md += ["## Paper findings", ""] + [f"- {f}" for f in findings]
-    md += ["", "![table1](exp_table1.png)", "", "## Honest differences", ""]
+    md += ["", f"![table1](exp_{common.result_name(args, generator, 'table1')}.png)", "", "## Honest differences", ""]
     md += [f"- {n}" for n in common.honest_notes(args, generator)]
     md += ["- Baselines: `regression` is navpose's policy network trained on (target, start rendering) pairs from the "
            "episode start only (`start_fraction` 1, T = 1), a direct regressor of the state from the target image; the "
@@ -159,10 +154,11 @@ def main(argv: Sequence[str] | None = None) -> int:
            "- The second test set stands in for REAL275 / Cars images: unseen procedural instances rendered by "
            "pybullet, with ground truth from the renderer; the voxel generator only approximates them (z starts at 0, "
            "the shape is never matched exactly), so absolute APs are lower than on simulator targets.",
-           "- SAC / SAC+GD: " + ("trained for %d environment steps" % args.sac_env_steps if sac else
-                                  "not run (`--sac-env-steps 0`): SAC does not learn on the voxel mug within this "
-                                  "CPU budget (the plugin needed ~4000 environment steps on the 16 px TinyGenerator "
-                                  "for 28 % AP30).")]
+           "- SAC / SAC+GD: " + (f"the SAC plugin (privileged state critic, hindsight relabelling, 2 of 16 episodes "
+                                  f"driven by the expert) trained from scratch for {args.sac_env_steps} environment steps "
+                                  f"({training['sac']['train_seconds']:.0f} s, {training['sac'].get('updates', '?')} "
+                                  "updates), T = 10 at inference; the paper trains it for 25 GPU hours."
+                                  if sac else "not run (`--sac-env-steps 0`).")]
     plt = common.pyplot()
     fig, axes = plt.subplots(1, len(sets), figsize=(6 * len(sets), 3.8), sharey=True)
     width = 0.8 / 3
@@ -179,7 +175,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     fig.suptitle(f"Table 1 shape ({generator.category})")
     result = {"command": command, "settings": vars(args), "table": table, "heldout": h_info, "training": training,
               "findings": findings, "paper_cars": PAPER_CARS, "eval_seconds": eval_s}
-    common.write_outputs(args, "table1", result, md, fig)
+    common.write_outputs(args, common.result_name(args, generator, "table1"), result, md, fig)
     print("\n".join(findings))
     return 0
 

@@ -29,7 +29,7 @@ def dirs(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
 def _common(dirs: tuple[Path, Path]) -> list[str]:
     cache, results = dirs
     return ["--generator", "tiny", "--quick", "--rounds", "1", "--samples-per-round", "16", "--initial-samples", "16",
-            "--passes", "1", "--targets", "2",
+            "--passes", "1", "--targets", "2", "--sac-env-steps", "320",
             "--batch", "2", "--cache", str(cache), "--results", str(results)]
 
 
@@ -69,6 +69,11 @@ def test_experiment_runs(dirs: tuple[Path, Path], module, name: str, extra: list
     if name == "table1":
         assert set(data["table"]) == {"simulator targets", "held-out renders"}
         assert data["table"]["simulator targets"]["gd32"]["n"] == 1
+        # the RL columns: the SAC plugin trained for --sac-env-steps, and its GD hybrid
+        assert {"sac", "sac+gd10"} <= set(data["table"]["held-out renders"])
+        assert data["training"]["sac"]["env_steps"] == 320 and data["training"]["sac"]["updates"] > 0
+    if name == "efficiency":
+        assert {"rl", "rl+gd10"} <= set(data["inference"]) and data["training"]["rl"]["env_steps"] == 320
 
 
 def test_convergence_start_is_offset_goal() -> None:
@@ -89,3 +94,15 @@ def test_collapse_detector() -> None:
     same = torch.tensor([[0.5, 1.5, 0, 0, 0, 1.0]] * 5)
     spread = torch.tensor([[a, 0.3 + 0.2 * i, 0, 0, 0, 1.0] for i, a in enumerate([-3.0, -1.0, 0.0, 1.5, 3.0])])
     assert common.collapsed(same)[0] and not common.collapsed(spread)[0]
+
+
+def test_result_name_suffixes_other_categories() -> None:
+    """Every category gets its own results files; the default (mug) and the smoke-test generator keep the plain name."""
+    from types import SimpleNamespace
+
+    from experiments import common
+
+    voxel = SimpleNamespace(generator="voxel", checkpoint="laptop")
+    assert common.result_name(voxel, SimpleNamespace(category="laptop"), "table1") == "table1_laptop"
+    assert common.result_name(voxel, SimpleNamespace(category="mug"), "table1") == "table1"
+    assert common.result_name(SimpleNamespace(generator="tiny", checkpoint="mug"), object(), "table1") == "table1"
