@@ -233,3 +233,29 @@ def test_same_seed_same_policy_and_report(tiny, tmp_path):
             return [strip(v) for v in obj]
         return obj
     assert strip(rep_a) == strip(rep_b)
+
+
+def test_navigation_encodes_the_target_once_and_acts_the_same(tiny):
+    """Within one episode the target's encoder features are computed once (not at every step); the actions, and so
+    the trajectory, are exactly those of the uncached network."""
+    policy = DAggerPolicy(tiny, steps=4, samples_per_round=16, hidden_dim=16).eval()
+    calls = {"n": 0}
+    encode_rotation = policy.network._encode_rotation
+
+    def counting(x):
+        calls["n"] += 1
+        return encode_rotation(x)
+
+    policy.network._encode_rotation = counting
+    goal = tiny.prior().sample(3, tiny.latent_dim, generator=torch.Generator().manual_seed(1))
+    target = tiny.render(goal)
+    with torch.no_grad():
+        cached = policy.navigate(target)
+        assert calls["n"] == 4 + 1  # T renderings + the target once
+        policy.begin_episode = lambda target: None  # switch the cache off
+        calls["n"] = 0
+        uncached = policy.navigate(target)
+        assert calls["n"] == 2 * 4
+    for a, b in zip(cached.states, uncached.states):
+        assert torch.equal(a.as_vector(), b.as_vector())
+    assert policy._episode_target is None  # nothing kept after the episode

@@ -193,11 +193,22 @@ class PolicyNetwork(nn.Module):
         x = F.relu(self.bn3_1(self.conv3_1(x)))
         return self.head_1(x.flatten(1))
 
-    def encode(self, target: Tensor, rendering: Tensor) -> tuple[Tensor, Tensor]:
+    def encode_target(self, target: Tensor) -> tuple[Tensor, Tensor]:
+        """The target's 32-d features of the rotation and the translation encoder.
+
+        They depend on the target alone (each encoder sees the target batch by itself), so a policy that
+        navigates T steps towards the same target can compute them once and pass them to :meth:`encode`.
+        """
+        self._check_image(target, "target")
+        return self._encode_rotation(target), self._encode_translation(target)
+
+    def encode(self, target: Tensor, rendering: Tensor,
+               target_features: tuple[Tensor, Tensor] | None = None) -> tuple[Tensor, Tensor]:
         """The two 64-d states ``[enc(target), enc(rendering)]`` of the rotation and translation encoders.
 
         Each encoder sees the target batch, then the rendering batch, separately (in train mode each
         BatchNorm normalises with the statistics of that batch, as the official code does).
+        ``target_features``: :meth:`encode_target` of this ``target``, computed before (saves half the encoders).
         """
         self._check_image(target, "target")
         self._check_image(rendering, "rendering")
@@ -205,8 +216,9 @@ class PolicyNetwork(nn.Module):
             raise ImageError(
                 f"PolicyNetwork: target batch {target.shape[0]} and rendering batch {rendering.shape[0]} differ"
             )
-        rot_state = torch.cat([self._encode_rotation(target), self._encode_rotation(rendering)], dim=1)
-        trans_state = torch.cat([self._encode_translation(target), self._encode_translation(rendering)], dim=1)
+        rot_target, trans_target = self.encode_target(target) if target_features is None else target_features
+        rot_state = torch.cat([rot_target, self._encode_rotation(rendering)], dim=1)
+        trans_state = torch.cat([trans_target, self._encode_translation(rendering)], dim=1)
         return rot_state, trans_state
 
     def heads(self, rot_state: Tensor, trans_state: Tensor) -> PolicyOutput:
@@ -223,9 +235,10 @@ class PolicyNetwork(nn.Module):
         log_std = torch.cat([log_std_rot, log_std_ip, log_std_sxy, log_std_z], dim=1)
         return PolicyOutput(mean=mean, log_std=log_std.clamp(LOG_STD_MIN, LOG_STD_MAX))
 
-    def forward(self, target: Tensor, rendering: Tensor) -> PolicyOutput:
+    def forward(self, target: Tensor, rendering: Tensor,
+                target_features: tuple[Tensor, Tensor] | None = None) -> PolicyOutput:
         """Gaussian parameters (official action order) for a (target, current rendering) pair."""
-        return self.heads(*self.encode(target, rendering))
+        return self.heads(*self.encode(target, rendering, target_features))
 
     # ----------------------------------------------------------------------------------------------
     def sample(self, target: Tensor, rendering: Tensor, noise: Tensor | None = None,
@@ -256,14 +269,16 @@ class PolicyNetwork(nn.Module):
         return PolicySample(action=y_t, log_prob=log_prob.sum(1, keepdim=True), mean_action=torch.tanh(out.mean),
                             pre_tanh=x_t)
 
-    def raw_action(self, target: Tensor, rendering: Tensor, deterministic: bool = True) -> Tensor:
+    def raw_action(self, target: Tensor, rendering: Tensor, deterministic: bool = True,
+                   target_features: tuple[Tensor, Tensor] | None = None) -> Tensor:
         """(B, 6 + D) squashed action in (-1, 1): ``tanh(mean)`` or a stochastic draw."""
-        out = self(target, rendering)
+        out = self(target, rendering, target_features)
         return out.deterministic() if deterministic else self.sample_from(out).action
 
-    def act(self, target: Tensor, rendering: Tensor, deterministic: bool = True) -> NavState:
+    def act(self, target: Tensor, rendering: Tensor, deterministic: bool = True,
+            target_features: tuple[Tensor, Tensor] | None = None) -> NavState:
         """The NavState increment the network proposes (see :class:`ActionMapping`)."""
-        return self.to_action(self.raw_action(target, rendering, deterministic))
+        return self.to_action(self.raw_action(target, rendering, deterministic, target_features))
 
     def to_action(self, raw: Tensor) -> NavState:
         """(B, 6 + D) raw action -> NavState increment (delegates to ``self.action_mapping``)."""

@@ -153,6 +153,13 @@ class NavPolicyModule(L.LightningModule):
             return action
         return NavState.from_vector(action.as_vector() * self.step_decay ** k)
 
+    def begin_episode(self, target: Tensor) -> None:
+        """Called by :meth:`navigate` before the first :meth:`act` towards ``target`` (e.g. to compute the
+        target's features once); the default does nothing."""
+
+    def end_episode(self) -> None:
+        """Called by :meth:`navigate` after the last :meth:`act` of an episode; the default does nothing."""
+
     def start_state(self, target: Tensor) -> NavState:
         return initial_state(self.generator, target, self.prior, self.use_encoder)
 
@@ -167,14 +174,18 @@ class NavPolicyModule(L.LightningModule):
             traj.frames.append(obs.rendering[:keep_frames].detach().cpu())
         best: tuple[NavState, Tensor] | None = None
         image_loss = loss_by_name(self.refine_loss).to(target.device) if self.select_best else None
-        for k in range(self.steps):
-            if image_loss is not None:
-                best = _keep_best(best, obs.state, image_loss(obs.rendering, target))
-            action = self.damped(self.act(obs, gen), k)
-            obs, _ = sim.step(action.detach())
-            traj.states.append(obs.state)
-            if keep_frames:
-                traj.frames.append(obs.rendering[:keep_frames].detach().cpu())
+        self.begin_episode(obs.target)
+        try:
+            for k in range(self.steps):
+                if image_loss is not None:
+                    best = _keep_best(best, obs.state, image_loss(obs.rendering, target))
+                action = self.damped(self.act(obs, gen), k)
+                obs, _ = sim.step(action.detach())
+                traj.states.append(obs.state)
+                if keep_frames:
+                    traj.frames.append(obs.rendering[:keep_frames].detach().cpu())
+        finally:
+            self.end_episode()
         if image_loss is not None and self.steps:
             best = _keep_best(best, obs.state, image_loss(obs.rendering, target))
             assert best is not None

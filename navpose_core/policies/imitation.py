@@ -160,14 +160,36 @@ class ImitationPolicy(NavPolicyModule):
         self._cache_targets: Tensor | None = None
         self._cache_renderings: Tensor | None = None
         self._cache_key: tuple[float, float] = (0.0, 0.0)
+        self._episode_target: Tensor | None = None
+        self._episode_features: tuple[Tensor, Tensor] | None = None
 
     # --------------------------------------------------------------------------------- inference
+    def begin_episode(self, target: Tensor) -> None:
+        """Remember the episode's target: :meth:`act` encodes it once, not at every step."""
+        self._episode_target = target
+        self._episode_features = None
+
+    def end_episode(self) -> None:
+        self._episode_target = None
+        self._episode_features = None
+
+    def _target_features(self, target: Tensor) -> tuple[Tensor, Tensor] | None:
+        """The episode target's encoder features (eval-mode BatchNorm), computed at the first step; None when
+        ``target`` is not the episode's target or gradients are on (then the network encodes it itself)."""
+        if target is not self._episode_target or torch.is_grad_enabled():
+            return None
+        if self._episode_features is None:
+            self._episode_features = self.network.encode_target(target)
+        return self._episode_features
+
     def act(self, observation: Observation, generator: Generator) -> NavState:
         """The deterministic action tanh(mean), always with eval-mode BatchNorm (stored statistics)."""
         was_training = self.network.training
         self.network.eval()
         try:
-            return self.network.act(observation.target, observation.rendering, deterministic=True)
+            features = self._target_features(observation.target)
+            return self.network.act(observation.target, observation.rendering, deterministic=True,
+                                    target_features=features)
         finally:
             self.network.train(was_training)
 
