@@ -238,7 +238,7 @@ def test_same_seed_same_policy_and_report(tiny, tmp_path):
 def test_navigation_encodes_the_target_once_and_acts_the_same(tiny):
     """Within one episode the target's encoder features are computed once (not at every step); the actions, and so
     the trajectory, are exactly those of the uncached network."""
-    policy = DAggerPolicy(tiny, steps=4, samples_per_round=16, hidden_dim=16).eval()
+    policy = DAggerPolicy(tiny, steps=4, samples_per_round=16, hidden_dim=16).eval()  # TargetFeatureCache
     calls = {"n": 0}
     encode_rotation = policy.network._encode_rotation
 

@@ -37,6 +37,7 @@ from navpose_core.errors import CheckpointError, ConfigError
 from navpose_core.expert import LossWeights, expert_action, imitation_loss
 from navpose_core.networks import ActionMapping, PolicyNetwork
 from navpose_core.policies.base import NavPolicyModule
+from navpose_core.policies.target_features import TargetFeatureCache
 from navpose_core.protocols import Generator, Observation
 from navpose_core.state import NavState
 
@@ -65,7 +66,7 @@ class AggregationCallback(L.Callback):
         pl_module.aggregate_round()
 
 
-class ImitationPolicy(NavPolicyModule):
+class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
     """Imitation-trained navigation policy (base of ``bc`` and ``dagger``).
 
     Args:
@@ -160,34 +161,14 @@ class ImitationPolicy(NavPolicyModule):
         self._cache_targets: Tensor | None = None
         self._cache_renderings: Tensor | None = None
         self._cache_key: tuple[float, float] = (0.0, 0.0)
-        self._episode_target: Tensor | None = None
-        self._episode_features: tuple[Tensor, Tensor] | None = None
 
     # --------------------------------------------------------------------------------- inference
-    def begin_episode(self, target: Tensor) -> None:
-        """Remember the episode's target: :meth:`act` encodes it once, not at every step."""
-        self._episode_target = target
-        self._episode_features = None
-
-    def end_episode(self) -> None:
-        self._episode_target = None
-        self._episode_features = None
-
-    def _target_features(self, target: Tensor) -> tuple[Tensor, Tensor] | None:
-        """The episode target's encoder features (eval-mode BatchNorm), computed at the first step; None when
-        ``target`` is not the episode's target or gradients are on (then the network encodes it itself)."""
-        if target is not self._episode_target or torch.is_grad_enabled():
-            return None
-        if self._episode_features is None:
-            self._episode_features = self.network.encode_target(target)
-        return self._episode_features
-
     def act(self, observation: Observation, generator: Generator) -> NavState:
         """The deterministic action tanh(mean), always with eval-mode BatchNorm (stored statistics)."""
         was_training = self.network.training
         self.network.eval()
         try:
-            features = self._target_features(observation.target)
+            features = self.target_features(observation.target)
             return self.network.act(observation.target, observation.rendering, deterministic=True,
                                     target_features=features)
         finally:

@@ -133,3 +133,20 @@ def test_image_critic_updates() -> None:
     assert any(not torch.equal(a, b) for a, b in zip(before, after))
     assert not torch.equal(actor_before, pol.network.linear1.weight)
     assert before[0].shape[0] == 2  # twin critics, stacked
+
+
+def test_navigation_reuses_the_target_features_without_changing_the_trajectory() -> None:
+    gen = _gen()
+    policy = SACPolicy(gen, steps=3, **SMALL).eval()
+    goal = gen.prior().sample(2, gen.latent_dim, generator=torch.Generator().manual_seed(3))
+    target = gen.render(goal)
+    encoded = []
+    encode_target = policy.network.encode_target
+    policy.network.encode_target = lambda t: encoded.append(t) or encode_target(t)
+    with torch.no_grad():
+        cached = policy.navigate(target)
+        policy.begin_episode = lambda t: None  # cache off: the network encodes the target at every step
+        uncached = policy.navigate(target)
+    assert len(encoded) == 1 + 3  # once with the cache, then at each of the 3 steps
+    for a, b in zip(cached.states, uncached.states):
+        assert torch.equal(a.as_vector(), b.as_vector())

@@ -47,6 +47,7 @@ from navpose_core.errors import CheckpointError, ConfigError, InvalidInputError
 from navpose_core.expert import LossWeights
 from navpose_core.networks import ActionMapping, PolicyNetwork
 from navpose_core.policies.base import NavPolicyModule
+from navpose_core.policies.target_features import TargetFeatureCache
 from navpose_core.protocols import Generator, Observation
 from navpose_core.state import NavState
 from navpose_sac.critic import QNetwork, StateQNetwork
@@ -103,7 +104,7 @@ def _policy_state_dict(path: str | Path) -> dict[str, Tensor]:
     return data
 
 
-class SACPolicy(NavPolicyModule):
+class SACPolicy(TargetFeatureCache, NavPolicyModule):
     """Soft actor-critic navigation policy (entry point ``sac``).
 
     Args:
@@ -256,7 +257,8 @@ class SACPolicy(NavPolicyModule):
         self.network.eval()
         try:
             with torch.no_grad():
-                return self.network.act(observation.target, observation.rendering, deterministic=True)
+                return self.network.act(observation.target, observation.rendering, deterministic=True,
+                                        target_features=self.target_features(observation.target))
         finally:
             self.network.train(was_training)
 
