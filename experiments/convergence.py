@@ -172,7 +172,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     md += ["", f"![convergence](exp_{common.result_name(args, generator, 'convergence')}.png)", "", "## Paper findings", ""]
     md += [f"- {f}" for f in findings]
     md += ["", "Note: the learned policies ignore the start here only partly: their first observation is the "
-           "rendering of the start state, so a start closer to the target still changes their input. ", "",
+           "rendering of the start state, so a start closer to the target still changes their input. "
+           "A policy step turns each angle by at most 90 deg (`ANGLE_ACTION_SCALE`), so BC (T = 1) cannot come within "
+           "30 deg of a target 120 deg or more away: its AP30 there is 0 by construction, not by learning; "
+           "DAgger's T = 10 damped steps (0.6^k) reach 90 x (1 - 0.6^10) / 0.4 = 225 deg at most.", "",
            "## Honest differences", ""] + [f"- {n}" for n in common.honest_notes(args, generator)]
     result = {"command": command, "settings": vars(args), "angles_deg": angles, "curves": curves, "stats": stats,
               "findings": findings, "final_rotation_spread_deg": spread, "training": training, "eval_seconds": eval_s}
