@@ -60,6 +60,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "dagger+gd": common.with_steps(dagger, refine_steps=10),
         "dagger (aug-trained)": common.with_steps(dagger_aug),
     }
+    sac = common.trained_sac(args, generator)
+    if sac is not None:  # the paper's RL, trained without augmentation like DAgger
+        policies["rl (sac)"] = sac[0]
     goals = common.simulator_goals(generator, args.targets, args.seed, args.full_azimuth)
     clean = common.render(generator, goals)
     conditions: list[tuple[str, float]] = [("clean", 0.0)] + [(k, s) for k in KINDS for s in strengths]
@@ -89,6 +92,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         g, d = drop("gd", kind), drop("dagger", kind)
         findings.append(f"GD more robust than DAgger to {kind} (paper): mean AP30 drop from clean GD {g:.0f} vs "
                         f"DAgger {d:.0f} points -> **{'held' if g < d else 'not held'}**.")
+        if "rl (sac)" in policies:
+            r = drop("rl (sac)", kind)
+            findings.append(f"GD more robust than RL to {kind} (paper): drop GD {g:.0f} vs SAC {r:.0f} points -> "
+                            f"**{'held' if g < r else 'not held'}**.")
     occ = {n: drop(n, "occlusion") for n in policies}
     findings.append("All policies suffer from occlusion (paper): AP30 drop " +
                     ", ".join(f"{n} {v:.0f}" for n, v in occ.items()) +

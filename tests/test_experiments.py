@@ -46,7 +46,7 @@ def _check(results: Path, name: str, png: bool = True) -> dict:
 CASES = [
     (convergence, "convergence", ["--angle-step", "90", "--gd-steps", "2"]),
     (ablations, "ablations", ["--heldout-instances", "1", "--heldout-views", "2"]),
-    (robustness, "robustness", ["--strengths", "1.0", "--gd-steps", "2"]),
+    (robustness, "robustness", ["--strengths", "1.0", "--gd-steps", "2"]),  # with the RL (SAC) curve
     (efficiency, "efficiency", ["--gd-images", "1", "--multi-images", "1", "--gd-steps", "2"]),
     (table1, "table1", ["--gd32-targets", "1", "--gd-steps", "2", "--heldout-instances", "1", "--heldout-views", "2"]),
 ]
@@ -72,6 +72,8 @@ def test_experiment_runs(dirs: tuple[Path, Path], module, name: str, extra: list
         # the RL columns: the SAC plugin trained for --sac-env-steps, and its GD hybrid
         assert {"sac", "sac+gd10"} <= set(data["table"]["held-out renders"])
         assert data["training"]["sac"]["env_steps"] == 320 and data["training"]["sac"]["updates"] > 0
+    if name == "robustness":
+        assert "rl (sac)" in data["table"]
     if name == "efficiency":
         assert {"rl", "rl+gd10"} <= set(data["inference"]) and data["training"]["rl"]["env_steps"] == 320
 
