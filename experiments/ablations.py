@@ -65,7 +65,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     results: dict[str, dict[str, dict[str, list[float]]]] = {}
     training: dict[str, Any] = {}
     collapses: list[str] = []
-    t0 = time.perf_counter()
+    t0 = time.perf_counter()  # training of the variants not in the cache included
     for seed in seeds:
         for label, variant, steps in CONFIGS:
             base, meta = common.trained_policy(args, generator, variant, seed=seed)
@@ -143,7 +143,7 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"seed(s) {seeds}. Test sets: {n_sim} simulator targets of `{common.generator_tag(args, generator)}` "
           f"(seed {args.seed}) and {n_held} renders of {args.heldout_instances} held-out procedural {generator.category} instances "
           f"(`{h_info['command']}`). Each row uses the same trained network as its T=1/T=10 twin; 'BC w/o z loss' "
-          f"is a separate BC trained with `include_latent_loss=False`. Evaluation {eval_s:.0f} s.", "",
+          f"is a separate BC trained with `include_latent_loss=False`. Training (what was not cached) and evaluation {eval_s:.0f} s.", "",
           "Rotation AP (%):", ""]
     md += common.md_table(header, rows)
     md += ["", f"![ablations](exp_{common.result_name(args, generator, 'ablations')}.png)", "", "## Paper findings", ""] + [f"- {f}" for f in findings]

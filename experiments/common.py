@@ -455,12 +455,14 @@ def md_table(header: Sequence[str], rows: Sequence[Sequence[Any]], align_first_l
 
 
 def honest_notes(args: argparse.Namespace, generator: Any) -> list[str]:
+    seeds = str(getattr(args, "train_seeds", None) or args.seed).split(",")
+    seed_text = "one training seed" if len(seeds) == 1 else f"{len(seeds)} training seeds"
     return [
         "Differences from the paper (all experiments): the simulator is navpose's CPU-sized voxel generator "
         f"({generator.image_size} px, z = {generator.latent_dim}) trained on procedural synthetic "
         f"{getattr(generator, 'category', 'mug')} instances, not Chen et "
         "al.'s 64 px GPU model on ShapeNet/NOCS renders; the policies are trained for minutes on a shared 2-core "
-        f"CPU ({args.rounds} rounds x {args.samples_per_round} samples, one training seed) instead of hours on a "
+        f"CPU ({args.rounds} rounds x {args.samples_per_round} samples, {seed_text}) instead of hours on a "
         "GPU with 10 seeds; a few dozen targets per condition instead of thousands, so an AP carries a binomial "
         "standard error of several points (quoted where it matters); GD uses navpose's default SSIM+L1 image loss "
         "(no VGG weights can be downloaded here), not the perceptual loss.",
