@@ -17,7 +17,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from experiments import ablations, convergence, efficiency, robustness, table1, train_policies  # noqa: E402
+from experiments import ablations, convergence, efficiency, robustness, summary, table1, train_policies  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -72,6 +72,11 @@ def test_experiment_runs(dirs: tuple[Path, Path], module, name: str, extra: list
         # the RL columns: the SAC plugin trained for --sac-env-steps, and its GD hybrid
         assert {"sac", "sac+gd10"} <= set(data["table"]["held-out renders"])
         assert data["training"]["sac"]["env_steps"] == 320 and data["training"]["sac"]["updates"] > 0
+        # the README's main table collects it
+        assert summary.main(["--results", str(dirs[1])]) == 0
+        rows = [line for line in (dirs[1] / "exp_summary.md").read_text().splitlines() if line.startswith("| mug |")]
+        held = data["table"]["held-out renders"]["dagger+gd10"]["mean_AP_rot"]
+        assert len(rows) == 2 and f"{held:.1f}" in rows[1]
     if name == "robustness":
         assert "rl (sac)" in data["table"]
     if name == "efficiency":
