@@ -116,6 +116,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{m_bc['train_seconds']:.0f} s (x{tr_ratio:.1f}) -> **{'held' if tr_ratio > 1 else 'not held'}**; both "
         "trained with the same number of samples, DAgger's on-policy rollouts add T renders per episode.",
     ]
+    if "rl" in training:
+        rl_s = float(training["rl"]["train_seconds"])
+        findings.append(f"IL trains faster than RL thanks to direct supervision (paper: RL 25 h vs IL_DA 6 h, x4.2): "
+                        f"SAC {rl_s:.0f} s vs DAgger {m_da['train_seconds']:.0f} s (x{rl_s / float(m_da['train_seconds']):.1f}) "
+                        f"-> **{'held' if rl_s > float(m_da['train_seconds']) else 'not held'}**; RL and DAgger cost "
+                        f"about the same at inference (paper 0.007 s each): {inference['rl']['seconds_per_image']:.4f} vs "
+                        f"{inference['dagger']['seconds_per_image']:.4f} s.")
     md = [f"# Efficiency (paper Fig. 3b): {generator.category}", "", f"Command: `{command}`", "",
           f"CPU, {args.threads} thread(s), `{common.generator_tag(args, generator)}`; batch 1, one warm-up image per "
           f"policy; load average {load_before[0]:.1f} before / {load_after[0]:.1f} after (the 2 cores are shared, so "
