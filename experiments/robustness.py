@@ -145,7 +145,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     md += ["", f"![robustness](exp_{common.result_name(args, generator, 'robustness')}.png)", "", "## Paper findings", ""] + [f"- {f}" for f in findings]
     md += ["", "## Honest differences", ""] + [f"- {n}" for n in common.honest_notes(args, generator)]
     md += ["- The paper evaluates laptop renders and a VGG perceptual loss for GD (it attributes GD's robustness to "
-           "VGG's ImageNet features); here mug simulator targets and SSIM+L1. The paper's IL/RL had no augmentation; "
+           f"VGG's ImageNet features); here {generator.category} simulator targets and SSIM+L1. The paper's IL/RL had "
+           "no augmentation; "
            "the aug-trained column is the experiment the paper proposes but did not run."]
     result = {"command": command, "settings": vars(args), "table": table, "findings": findings,
               "training": {"dagger": m_d, "dagger_aug": m_a}, "eval_seconds": eval_s}
