@@ -55,9 +55,9 @@ VARIANTS: dict[str, tuple[type[ImitationPolicy], dict[str, Any]]] = {
 }
 AUGMENT_STRENGTH = 0.5
 # the SAC plugin's settings in the experiments (RL columns): 16 parallel episodes of the official horizon 5, 4 SAC
-# updates per parallel step, discount 0.5 (the eq. 3 reward compares each action with the best one, so the greedy
-# policy is optimal for any discount; measured on the mug, 12000 steps: AP30 59 % with 0.5 vs 64 % with 0.8, critic
-# loss 0.8 vs 2.7); everything else the plugin's defaults (relabelling and demonstrations on)
+# updates per parallel step (the plugin's defaults), discount 0.5 instead of 0.8 (the eq. 3 reward compares each
+# action with the best one, so the greedy policy is optimal for any discount; `benchmarks/sac_learning_curve.py` on
+# the mug, 12000 steps: AP30 73 % vs 66 %, within 1.3 standard errors); relabelling and demonstrations on
 SAC_KWARGS: dict[str, Any] = {"num_envs": 16, "updates_per_step": 4, "horizon": 5, "gamma": 0.5}
 SAC_STEPS = 10  # navigation steps at inference, as DAgger's
 # training sizes shared by every experiment's presets (so the cached policies are shared too)

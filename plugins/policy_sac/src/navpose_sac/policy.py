@@ -122,7 +122,9 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
             ``benchmarks/sac_compare.py``; the official code used 3e-5 for all three).
         alpha_init: initial entropy temperature (official: 1, i.e. log-alpha 0).
         target_entropy: entropy target; None = -(6 + D).
-        updates_per_step: SAC updates per environment step.
+        updates_per_step: SAC updates per parallel environment step (of all ``num_envs`` episodes); 4 by
+            default: on the shipped voxel mug, 12000 steps gave AP30 66 % with 4 vs 17 % with 1 (gamma 0.8)
+            (``benchmarks/results/sac_learning_curve_mug.md``).
         learning_starts: transitions in the buffer before updates begin.
         actor_delay: SAC updates that train only the critics and the temperature before the actor
             starts (so the actor does not climb an untrained critic).
@@ -150,7 +152,7 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
                  grid_samples: int = 4, horizon: int = 5, num_envs: int = 16, buffer_size: int = 20000,
                  batch_size: int = 64, gamma: float = 0.8, tau: float = 0.005, actor_lr: float = 3e-4,
                  critic_lr: float = 1e-3, alpha_lr: float = 3e-3, alpha_init: float = 0.1,
-                 target_entropy: float | None = None, updates_per_step: int = 1, learning_starts: int = 256,
+                 target_entropy: float | None = None, updates_per_step: int = 4, learning_starts: int = 256,
                  actor_delay: int = 100, critic_loss: str = "l2",
                  hindsight: bool = True, success_threshold_deg: float = 10.0, demo_fraction: float = 0.125,
                  demo_noise: float = 0.05, latent_action_scale: float = 3.0, hidden_dim: int = 256,
