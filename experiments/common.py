@@ -156,6 +156,12 @@ def _fit(policy: ImitationPolicy, rounds: int, root: Path) -> float:
     return time.perf_counter() - start
 
 
+def init_seed(variant: str, seed: int) -> int:
+    """The global torch seed set right before a trained variant is built (its initial weights, and SAC's
+    stochastic actions), so a training does not depend on which policies were cached or trained before it."""
+    return int(hashlib.sha1(f"{variant}:{seed}".encode()).hexdigest()[:8], 16)
+
+
 def _cache_stem(args: argparse.Namespace, variant: str, tag: str, key: dict[str, Any]) -> Path:
     digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
     root = Path(args.cache) / "policies"
@@ -171,6 +177,7 @@ def trained_policy(args: argparse.Namespace, generator: Any, variant: str, seed:
     """
     seed = args.seed if seed is None else seed
     kwargs = imitation_kwargs(args, variant, seed)
+    torch.manual_seed(init_seed(variant, seed))  # the network's initial weights: independent of what ran before
     policy = build_policy(generator, variant, kwargs)
     # every hyper-parameter of the built policy (defaults included) is part of the key: a changed default retrains
     hparams = {k: v for k, v in dict(policy.hparams).items() if isinstance(v, (int, float, str, bool, type(None)))}
@@ -221,6 +228,7 @@ def trained_sac(args: argparse.Namespace, generator: Any, seed: int | None = Non
         return None
     seed = args.seed if seed is None else seed
     kwargs = {**SAC_KWARGS, "full_azimuth": bool(args.full_azimuth), "seed": seed}
+    torch.manual_seed(init_seed("sac", seed))
     policy = cls(generator, steps=SAC_STEPS, refine_steps=refine_steps, **kwargs)
     hparams = {k: v for k, v in dict(policy.hparams).items()
                if isinstance(v, (int, float, str, bool, type(None))) and k != "refine_steps"}
@@ -228,7 +236,6 @@ def trained_sac(args: argparse.Namespace, generator: Any, seed: int | None = Non
            "hparams": hparams}
     stem = _cache_stem(args, "sac", f"e{args.sac_env_steps}_s{seed}", key)
     weights, meta_path = stem.with_suffix(".pt"), stem.with_suffix(".json")
-    torch.manual_seed(seed)
     if weights.exists() and meta_path.exists() and not args.retrain:
         policy.network.load_state_dict(torch.load(weights, weights_only=True))
         meta = {**json.loads(meta_path.read_text()), "cached": True}

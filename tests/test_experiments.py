@@ -113,3 +113,19 @@ def test_result_name_suffixes_other_categories() -> None:
     assert common.result_name(voxel, SimpleNamespace(category="laptop"), "table1") == "table1_laptop"
     assert common.result_name(voxel, SimpleNamespace(category="mug"), "table1") == "table1"
     assert common.result_name(SimpleNamespace(generator="tiny", checkpoint="mug"), object(), "table1") == "table1"
+
+
+def test_training_does_not_depend_on_what_ran_before(tmp_path: Path) -> None:
+    """The same variant and seed give the same weights whatever consumed the global RNG before (cached or freshly
+    trained policies ahead of it), so a rerun from a fresh clone reproduces a cached run's training."""
+    from experiments import common
+
+    args = table1.build_parser().parse_args(_common((tmp_path / "cache", tmp_path / "results")) + ["--retrain"])
+    args = common.resolve(args, table1.QUICK, table1.FULL)
+    generator = common.load_generator(args)
+    torch.manual_seed(0)
+    first, _ = common.trained_policy(args, generator, "bc", log=False)
+    torch.randn(1000)  # some other work in between
+    second, _ = common.trained_policy(args, generator, "bc", log=False)
+    for (name, a), b in zip(first.network.state_dict().items(), second.network.state_dict().values()):
+        assert torch.equal(a, b), name
