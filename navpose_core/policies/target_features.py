@@ -5,7 +5,9 @@
 ``begin_episode(target)`` before the first step and ``end_episode()`` after the last; in between,
 :meth:`target_features` returns the target's encoder features, computed at the first step. With gradients on
 (training) or for another tensor than the episode's target it returns None, and the network encodes the target
-itself, so the cache never changes what a policy computes (only how often).
+itself, so the cache never changes what a policy computes (only how often). It saves about a third of a network
+pass; on a CPU, where the voxel rendering dominates a step, that is not measurable in seconds per image
+(``benchmarks/results/target_feature_cache.md``).
 """
 
 from __future__ import annotations
