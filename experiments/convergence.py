@@ -34,7 +34,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     common.add_common_args(p)
     p.add_argument("--angle-step", type=int, default=None, help="degrees between tested relative azimuths")
-    p.add_argument("--policies", default=None, help="comma list of gd, bc, dagger, dagger+gd")
+    p.add_argument("--policies", default=None, help="comma list of gd, bc, dagger, dagger+gd, sac (needs --sac-env-steps)")
     p.add_argument("--gd-steps", type=int, default=50)
     return p
 
@@ -61,6 +61,11 @@ def make_policies(args: argparse.Namespace, generator: Any) -> tuple[dict[str, A
         elif name == "dagger+gd":
             base, training["dagger"] = common.trained_policy(args, generator, "dagger")
             policies[name] = common.with_steps(base, refine_steps=10)
+        elif name == "sac":  # the paper's RL, trained over the full circle like the others here
+            sac = common.trained_sac(args, generator)
+            if sac is None:
+                raise SystemExit("policy 'sac' needs --sac-env-steps > 0 and the SAC plugin (navpose-policy-sac)")
+            policies[name], training[name] = sac
         else:
             raise SystemExit(f"unknown policy {name!r}")
     return policies, training

@@ -44,7 +44,7 @@ def _check(results: Path, name: str, png: bool = True) -> dict:
 
 
 CASES = [
-    (convergence, "convergence", ["--angle-step", "90", "--gd-steps", "2"]),
+    (convergence, "convergence", ["--angle-step", "90", "--gd-steps", "2", "--policies", "gd,bc,dagger,dagger+gd,sac"]),
     (ablations, "ablations", ["--heldout-instances", "1", "--heldout-views", "2"]),
     (robustness, "robustness", ["--strengths", "1.0", "--gd-steps", "2"]),  # with the RL (SAC) curve
     (efficiency, "efficiency", ["--gd-images", "1", "--multi-images", "1", "--gd-steps", "2"]),
@@ -65,7 +65,7 @@ def test_experiment_runs(dirs: tuple[Path, Path], module, name: str, extra: list
     data = _check(dirs[1], name)
     assert data["command"].startswith(f"python experiments/{name}.py")
     if name == "convergence":
-        assert data["angles_deg"] == [90, 180] and set(data["curves"]) == {"gd", "bc", "dagger", "dagger+gd"}
+        assert data["angles_deg"] == [90, 180] and set(data["curves"]) == {"gd", "bc", "dagger", "dagger+gd", "sac"}
     if name == "table1":
         assert set(data["table"]) == {"simulator targets", "held-out renders"}
         assert data["table"]["simulator targets"]["gd32"]["n"] == 1
