@@ -169,6 +169,32 @@ def _cache_stem(args: argparse.Namespace, variant: str, tag: str, key: dict[str,
     return root / f"{variant}_{key['generator']}_{tag}_{digest}"
 
 
+def _load_or_train(args: argparse.Namespace, policy: NavPolicyModule, stem: Path, key: dict[str, Any], label: str,
+                   size: str, train: Any, log: bool = True) -> dict[str, Any]:
+    """Load ``policy.network`` from ``stem.pt`` (+ ``stem.json``, its record) when cached, else ``train()`` it and
+    write both (the weights atomically). Returns the record with ``cached``; leaves the policy in eval mode."""
+    network = policy.network  # type: ignore[attr-defined]
+    weights, meta_path = stem.with_suffix(".pt"), stem.with_suffix(".json")
+    if weights.exists() and meta_path.exists() and not args.retrain:
+        network.load_state_dict(torch.load(weights, weights_only=True))
+        meta = {**json.loads(meta_path.read_text()), "cached": True}
+        if log:
+            print(f"[exp] {label} from cache {weights} (trained in {meta['train_seconds']:.0f} s)")
+    else:
+        if log:
+            print(f"[exp] training {label}: {size}")
+        meta = {**train(), "threads": args.threads, "key": key, "trained_at": time.strftime("%Y-%m-%d %H:%M:%S")}
+        tmp = weights.with_suffix(".pt.tmp")
+        torch.save(network.state_dict(), tmp)
+        tmp.replace(weights)
+        meta_path.write_text(json.dumps(meta, indent=2))
+        meta["cached"] = False
+        if log:
+            print(f"[exp] {label} trained in {meta['train_seconds']:.0f} s -> {weights}")
+    policy.eval()
+    return meta
+
+
 def trained_policy(args: argparse.Namespace, generator: Any, variant: str, seed: int | None = None,
                    log: bool = True) -> tuple[ImitationPolicy, dict[str, Any]]:
     """A trained BC/DAgger variant: from the cache when the same setting was trained before, else trained now.
@@ -184,28 +210,14 @@ def trained_policy(args: argparse.Namespace, generator: Any, variant: str, seed:
     key = {"generator": generator_tag(args, generator), "variant": variant, "rounds": args.rounds, **kwargs,
            "hparams": hparams}
     stem = _cache_stem(args, variant, f"r{args.rounds}x{args.samples_per_round}_s{seed}", key)
-    weights, meta_path = stem.with_suffix(".pt"), stem.with_suffix(".json")
-    if weights.exists() and meta_path.exists() and not args.retrain:
-        policy.network.load_state_dict(torch.load(weights, weights_only=True))
-        meta = json.loads(meta_path.read_text())
-        meta["cached"] = True
-        if log:
-            print(f"[exp] {variant} (seed {seed}) from cache {weights} (trained in {meta['train_seconds']:.0f} s)")
-    else:
-        if log:
-            print(f"[exp] training {variant} (seed {seed}): {args.rounds} rounds x {args.samples_per_round} samples")
+
+    def train() -> dict[str, Any]:
         seconds = _fit(policy, args.rounds, Path(args.cache) / "lightning")
-        tmp = weights.with_suffix(".pt.tmp")
-        torch.save(policy.network.state_dict(), tmp)
-        tmp.replace(weights)
-        meta = {"variant": variant, "train_seconds": seconds, "rounds": args.rounds,
-                "samples_per_round": args.samples_per_round, "aggregate_size": int(policy.goals.shape[0]),
-                "threads": args.threads, "key": key, "trained_at": time.strftime("%Y-%m-%d %H:%M:%S")}
-        meta_path.write_text(json.dumps(meta, indent=2))
-        meta["cached"] = False
-        if log:
-            print(f"[exp] {variant} trained in {seconds:.0f} s -> {weights}")
-    policy.eval()
+        return {"variant": variant, "train_seconds": seconds, "rounds": args.rounds,
+                "samples_per_round": args.samples_per_round, "aggregate_size": int(policy.goals.shape[0])}
+
+    meta = _load_or_train(args, policy, stem, key, f"{variant} (seed {seed})",
+                          f"{args.rounds} rounds x {args.samples_per_round} samples", train, log)
     return policy, meta
 
 
@@ -235,27 +247,16 @@ def trained_sac(args: argparse.Namespace, generator: Any, seed: int | None = Non
     key = {"generator": generator_tag(args, generator), "variant": "sac", "env_steps": args.sac_env_steps,
            "hparams": hparams}
     stem = _cache_stem(args, "sac", f"e{args.sac_env_steps}_s{seed}", key)
-    weights, meta_path = stem.with_suffix(".pt"), stem.with_suffix(".json")
-    if weights.exists() and meta_path.exists() and not args.retrain:
-        policy.network.load_state_dict(torch.load(weights, weights_only=True))
-        meta = {**json.loads(meta_path.read_text()), "cached": True}
-        print(f"[exp] sac (seed {seed}) from cache {weights} (trained in {meta['train_seconds']:.0f} s)")
-    else:
-        print(f"[exp] training sac (seed {seed}): {args.sac_env_steps} environment steps")
+
+    def train() -> dict[str, Any]:
         start = time.perf_counter()
         policy.fit_steps(args.sac_env_steps, progress=True)
-        seconds = time.perf_counter() - start
-        tmp = weights.with_suffix(".pt.tmp")
-        torch.save(policy.network.state_dict(), tmp)
-        tmp.replace(weights)
         last = policy.history[-1] if policy.history else {}
-        meta = {"variant": "sac", "train_seconds": seconds, "env_steps": args.sac_env_steps,
-                "updates": int(policy.updates), "last_training_return": last.get("return"),
-                "threads": args.threads, "key": key, "trained_at": time.strftime("%Y-%m-%d %H:%M:%S")}
-        meta_path.write_text(json.dumps(meta, indent=2))
-        meta["cached"] = False
-        print(f"[exp] sac trained in {seconds:.0f} s -> {weights}")
-    policy.eval()
+        return {"variant": "sac", "train_seconds": time.perf_counter() - start, "env_steps": args.sac_env_steps,
+                "updates": int(policy.updates), "last_training_return": last.get("return")}
+
+    meta = _load_or_train(args, policy, stem, key, f"sac (seed {seed})", f"{args.sac_env_steps} environment steps",
+                          train)
     return policy, meta
 
 
