@@ -32,6 +32,7 @@ import torch
 from tqdm.auto import tqdm
 
 from navpose_core.env import EnvConfig, NavEnv
+from navpose_core.io import atomic_write_text
 from navpose_core.testing.tiny_generator import TinyGenerator
 
 METHODS = ("sb3_sac", "navpose_sac", "navpose_sac_plain")
@@ -179,10 +180,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = p.parse_args(argv)
     if args.markdown_from is not None:
         result = json.loads(args.markdown_from.read_text())
-        path = args.markdown_from.with_suffix(".md")
-        tmp = path.with_suffix(".md.tmp")
-        tmp.write_text(markdown(result))
-        os.replace(tmp, path)
+        atomic_write_text(args.markdown_from.with_suffix(".md"), markdown(result))
         return result
     if args.steps <= 0 or args.eval_every <= 0 or args.steps % args.eval_every:
         p.error("--steps and --eval-every must be > 0 and --steps a multiple of --eval-every")
@@ -210,10 +208,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             result["methods"][method] = run_navpose(gen, args, relabel=method == "navpose_sac")
     args.out.mkdir(parents=True, exist_ok=True)
     for suffix, text in ((".json", json.dumps(result, indent=1)), (".md", markdown(result))):
-        path = args.out / f"{args.name}{suffix}"
-        tmp = path.with_suffix(suffix + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+        atomic_write_text(args.out / f"{args.name}{suffix}", text)
     print(markdown(result))
     return result
 

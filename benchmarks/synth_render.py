@@ -19,9 +19,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from navpose_core.data.camera import Intrinsics
+from navpose_core.data.synth_camera import Intrinsics
 from navpose_core.data.categories import CATEGORIES, category_spec
-from navpose_core.data.files import atomic_write_bytes, atomic_write_json
+from navpose_core.io import atomic_write_bytes, atomic_write_json
 from navpose_core.data.render import PyBulletRenderer
 from navpose_core.data.shapes import make_instance
 from navpose_core.data.synth import SynthConfig, synthesize

@@ -35,6 +35,7 @@ import torch
 from torch import Tensor
 
 from navpose_core.geometry import state_rotation_error
+from navpose_core.io import atomic_torch_save, atomic_write_json
 from navpose_core.policies.base import NavPolicyModule
 from navpose_core.policies.gd import GDPolicy
 from navpose_core.policies.imitation import BCPolicy, DAggerPolicy, ImitationPolicy
@@ -184,10 +185,8 @@ def _load_or_train(args: argparse.Namespace, policy: NavPolicyModule, stem: Path
         if log:
             print(f"[exp] training {label}: {size}")
         meta = {**train(), "threads": args.threads, "key": key, "trained_at": time.strftime("%Y-%m-%d %H:%M:%S")}
-        tmp = weights.with_suffix(".pt.tmp")
-        torch.save(network.state_dict(), tmp)
-        tmp.replace(weights)
-        meta_path.write_text(json.dumps(meta, indent=2))
+        atomic_torch_save(network.state_dict(), weights)
+        atomic_write_json(meta_path, meta, sort_keys=False)
         meta["cached"] = False
         if log:
             print(f"[exp] {label} trained in {meta['train_seconds']:.0f} s -> {weights}")

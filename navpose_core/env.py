@@ -24,6 +24,7 @@ from torch import Tensor
 from navpose_core.errors import InvalidInputError
 from navpose_core.expert import LossWeights, expert_action, reward
 from navpose_core.geometry import state_rotation_error
+from navpose_core.io import tensor_to_image
 from navpose_core.protocols import Generator, LatentEncoder, Observation
 from navpose_core.state import POSE_DIM, NavState, StatePrior
 from navpose_core.validation import check_image_batch
@@ -215,7 +216,7 @@ class NavEnv(gym.Env):
         if self.sim.rendering is None:
             return None
         pair = torch.cat([self.sim.target[0], self.sim.rendering[0]], dim=2)  # type: ignore[index]
-        return ((pair.permute(1, 2, 0).cpu().numpy() + 1.0) * 127.5).clip(0, 255).astype(np.uint8)
+        return tensor_to_image(pair)
 
 
 def _module_device(module: object) -> torch.device:

@@ -14,8 +14,6 @@ files, non-zero = object; boxes as ``y1,x1,y2,x2`` pixels; intrinsics as ``fx,fy
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -23,30 +21,11 @@ from typing import Any
 import numpy as np
 
 from navpose_core.errors import CheckpointError, ConfigError, ImageError, NavposeError
-
-
-def _read_image(path: str) -> np.ndarray:
-    import cv2
-
-    p = Path(path)
-    if p.is_dir():
-        raise ImageError(f"{path} is a directory; give an image file")
-    if not p.is_file():
-        raise ImageError(f"image {path} does not exist")
-    bgr = cv2.imread(str(p), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise ImageError(f"image {path} cannot be decoded (not an image, or a format OpenCV cannot read)")
-    return bgr[:, :, ::-1].copy()
+from navpose_core.io import atomic_write_json, read_image, tensor_to_image
 
 
 def _read_mask(path: str, shape: tuple[int, int]) -> np.ndarray:
-    import cv2
-
-    m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if m is None:
-        raise ImageError(f"mask {path} cannot be decoded")
-    if m.ndim == 3:
-        m = m[..., 0]
+    m = read_image(path, "gray")
     if m.shape[:2] != shape:
         raise ImageError(f"mask {path} is {m.shape[1]}x{m.shape[0]} but its image is {shape[1]}x{shape[0]}; "
                          "give the mask of that image")
@@ -106,7 +85,7 @@ def _run(args: argparse.Namespace) -> int:
     import cv2
     import torch
 
-    from navpose_core.camera import CATEGORY_MEAN_SCALES, REAL275_INTRINSICS, crop_object, state_to_camera_pose
+    from navpose_core.crop_camera import CATEGORY_MEAN_SCALES, REAL275_INTRINSICS, crop_object, crop_state_to_camera_pose
     from navpose_core.cli import HYBRID
     from navpose_core.registry import load_plugin
 
@@ -142,7 +121,7 @@ def _run(args: argparse.Namespace) -> int:
     mean_scale = args.mean_scale or CATEGORY_MEAN_SCALES.get(generator.category, 1.0)
     crops, infos, originals = [], [], []
     for i, path in enumerate(args.images):
-        image = _read_image(path)
+        image = read_image(path, "rgb")
         if args.cropped:
             image = cv2.resize(image, (generator.image_size, generator.image_size), interpolation=cv2.INTER_AREA)
             mask, box = None, (0, 0, image.shape[0], image.shape[1])
@@ -156,7 +135,7 @@ def _run(args: argparse.Namespace) -> int:
         originals.append(image)
     target = torch.stack(crops)
     states = policy.predict_states(target)
-    R, t = state_to_camera_pose(states, infos, K, mean_scale)
+    R, t = crop_state_to_camera_pose(states, infos, K, mean_scale)
     records = []
     for i, path in enumerate(args.images):
         vec = states.as_vector()[i].tolist()
@@ -167,10 +146,7 @@ def _run(args: argparse.Namespace) -> int:
             "R": R[i].tolist(), "t": t[i].tolist(), "category": generator.category, "policy": policy.display_name,
         })
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_suffix(out.suffix + ".tmp")
-    tmp.write_text(json.dumps({"intrinsics": K.tolist(), "mean_scale": mean_scale, "predictions": records}, indent=2))
-    os.replace(tmp, out)
+    atomic_write_json(out, {"intrinsics": K.tolist(), "mean_scale": mean_scale, "predictions": records}, sort_keys=False)
     print(f"wrote {len(records)} predictions to {out}")
     if args.overlays:
         _write_overlays(Path(args.overlays), args.images, originals, target, generator, states, R, t, K, mean_scale)
@@ -186,8 +162,7 @@ def _write_overlays(folder: Path, paths: list[str], originals: list[np.ndarray],
     with torch.no_grad():
         render = generator.render(states)
     for i, path in enumerate(paths):
-        crop = ((target[i].permute(1, 2, 0).numpy() + 1) * 127.5).clip(0, 255).astype(np.uint8)
-        ren = ((render[i].permute(1, 2, 0).cpu().numpy() + 1) * 127.5).clip(0, 255).astype(np.uint8)
+        crop, ren = tensor_to_image(target[i]), tensor_to_image(render[i])
         blend = cv2.addWeighted(crop, 0.5, ren, 0.5, 0)
         image = originals[i].copy()
         axes = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=np.float64) * 0.5 * mean_scale

@@ -33,7 +33,7 @@ def check_image_batch(image: object, size: int | None = None, what: str = "image
     if size is not None and (image.shape[2] != size or image.shape[3] != size):
         raise ImageError(
             f"{what} is {image.shape[2]}x{image.shape[3]} but the generator renders {size}x{size}; "
-            f"resize or crop it to {size}x{size} (navpose_core.camera.crop_object does this)"
+            f"resize or crop it to {size}x{size} (navpose_core.crop_camera.crop_object does this)"
         )
     if not bool(torch.isfinite(image).all()):
         raise ImageError(f"{what} contains NaN or inf values")

@@ -1,7 +1,8 @@
 """Synthetic posed category data: procedural instances, headless rendering, the dataset format.
 
 Submodules (imported on demand so ``import navpose_core.data`` stays light):
-``categories`` (pose table), ``shapes`` (procedural instances), ``camera`` (intrinsics, state -> R, t),
+``categories`` (pose table), ``shapes`` (procedural instances), ``synth_camera`` (intrinsics, state -> R, t of a
+synthetic render),
 ``render`` (pybullet TinyRenderer), ``format`` (navpose dataset v1), ``chen_hdf5`` (Chen et al.'s layout),
 ``synth`` (the synthesis pipeline), ``datamodule`` (NavposeDataset, NavposeDataModule),
 ``augment`` (kornia augmentations), ``cli`` (``navpose data ...``).
@@ -14,7 +15,8 @@ from typing import Any
 
 _EXPORTS = {
     "CATEGORIES": "categories", "CATEGORY_TABLE": "categories", "CategorySpec": "categories", "category_spec": "categories",
-    "make_instance": "shapes", "Instance": "shapes", "Intrinsics": "camera", "state_to_camera_pose": "camera",
+    "make_instance": "shapes", "Instance": "shapes", "Intrinsics": "synth_camera",
+    "synth_state_to_camera_pose": "synth_camera",
     "SynthConfig": "synth", "synthesize": "synth", "read_dataset": "format", "Record": "format",
     "NavposeDataset": "datamodule", "NavposeDataModule": "datamodule",
 }

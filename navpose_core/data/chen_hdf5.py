@@ -11,15 +11,17 @@ navpose's azimuth is the same angle in radians wrapped to [-pi, pi) (both feed
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import h5py
 import numpy as np
 import torch
 
+from navpose_core.data.categories import category_spec
+from navpose_core.data.format import DatasetWriter, Record, read_dataset, split_ids
+from navpose_core.data.synth_camera import Intrinsics, synth_state_to_camera_pose
 from navpose_core.errors import DatasetError, InvalidInputError
+from navpose_core.io import atomic_path, read_image
 
 CHANNEL_ORDERS: tuple[str, ...] = ("bgr", "rgb")
 
@@ -45,21 +47,9 @@ def write_chen_hdf5(path: Path, images_rgb: np.ndarray, elevation_azimuth_deg: n
     if poses.shape != (images_rgb.shape[0], 2):
         raise InvalidInputError(f"poses must be (N, 2) (elevation, azimuth) degrees, got {poses.shape} for {images_rgb.shape[0]} images")
     data = _swap(images_rgb) if channel_order == "bgr" else images_rgb
-    path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        os.close(fd)
-        try:
-            with h5py.File(tmp, "w") as f:
-                f.create_dataset("images", data=data)
-                f.create_dataset("poses", data=poses)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-    except OSError as exc:
-        raise DatasetError(f"cannot write {path}: {exc}; check free disk space and permissions") from exc
+    with atomic_path(path, DatasetError) as tmp, h5py.File(tmp, "w") as f:
+        f.create_dataset("images", data=data)
+        f.create_dataset("poses", data=poses)
 
 
 def read_chen_hdf5(path: Path, channel_order: str = "bgr") -> tuple[np.ndarray, np.ndarray]:
@@ -93,9 +83,6 @@ def azimuth_from_chen(azimuth_deg: float) -> float:
 
 def navpose_to_chen(root: Path, out: Path, channel_order: str = "bgr", require_complete: bool = True) -> Path:
     """Convert a complete centred navpose dataset to ``out`` (a .hdf5 file), instances contiguous."""
-    from navpose_core.data.files import read_png
-    from navpose_core.data.format import read_dataset
-
     meta, records = read_dataset(root, require_complete=require_complete)
     records = sorted(records, key=lambda r: (r.instance, r.view))
     counts = np.bincount([r.instance for r in records])
@@ -108,7 +95,7 @@ def navpose_to_chen(root: Path, out: Path, channel_order: str = "bgr", require_c
         if abs(r.state[2]) > 1e-9 or abs(r.state[3]) > 1e-9 or abs(r.state[4]) > 1e-9 or abs(r.state[5] - 1) > 1e-9:
             raise DatasetError(f"{root}: record {r.image} is not a centred view (ip, tx, ty, s = {r.state[2:]}); "
                                "Chen's layout holds centred renders only: use a --purpose generator dataset")
-        img = read_png(Path(root) / r.image)
+        img = read_image(Path(root) / r.image)
         images.append(img)
         poses.append((math.degrees(r.state[1]), azimuth_to_chen(r.state[0])))
     write_chen_hdf5(out, np.stack(images), np.asarray(poses), channel_order)
@@ -119,11 +106,6 @@ def chen_to_navpose(path: Path, out: Path, category: str, views_per_model: int, 
                     split: tuple[float, float, float] = (0.8, 0.1, 0.1), seed: int = 0,
                     distance: float | None = None) -> Path:
     """Convert Chen's hdf5 to a navpose dataset (masks from alpha, else from non-white pixels)."""
-    from navpose_core.data.camera import Intrinsics, state_to_camera_pose
-    from navpose_core.data.categories import category_spec
-    from navpose_core.data.format import DatasetWriter, Record
-    from navpose_core.data.synth import split_ids
-
     spec = category_spec(category)
     images, poses = read_chen_hdf5(path, channel_order)
     n, size = images.shape[0], images.shape[1]
@@ -145,7 +127,7 @@ def chen_to_navpose(path: Path, out: Path, category: str, views_per_model: int, 
     state[:, 0] = [azimuth_from_chen(a) for a in poses[:, 1]]
     state[:, 1] = np.radians(poses[:, 0])
     state[:, 5] = 1.0
-    rot, t = state_to_camera_pose(torch.from_numpy(state), intr, d)
+    rot, t = synth_state_to_camera_pose(torch.from_numpy(state), intr, d)
     for m in range(n_models):
         recs = []
         for v in range(views_per_model):

@@ -17,18 +17,12 @@ import torch
 from torch import Tensor, nn
 from torch.utils.data import DataLoader, Dataset
 
-from navpose_core.data.files import read_png
 from navpose_core.data.format import SPLITS, Record, read_dataset, split_instances
 from navpose_core.errors import ImageError, InvalidInputError
+from navpose_core.io import image_to_tensor, read_image
 
 
-def image_to_tensor(image: np.ndarray) -> Tensor:
-    """uint8 RGB(A) (H, W, 3|4) -> (3, H, W) float32 in [-1, 1], an alpha composited on white."""
-    rgb = image[..., :3].astype(np.float32) / 255.0
-    if image.shape[-1] == 4:
-        a = image[..., 3:4].astype(np.float32) / 255.0
-        rgb = rgb * a + (1.0 - a)
-    return torch.from_numpy(rgb).permute(2, 0, 1).contiguous() * 2.0 - 1.0
+DATASET_HINT = "is the dataset complete? re-create it or replace the file"
 
 
 class NavposeDataset(Dataset[dict[str, Any]]):
@@ -52,8 +46,8 @@ class NavposeDataset(Dataset[dict[str, Any]]):
 
     def __getitem__(self, index: int) -> dict[str, Any]:
         r = self.records[index]
-        image = read_png(self.root / r.image)
-        mask = read_png(self.root / r.mask)
+        image = read_image(self.root / r.image, hint=DATASET_HINT)
+        mask = read_image(self.root / r.mask, hint=DATASET_HINT)
         if image.ndim != 3 or image.shape[:2] != (self.size, self.size):
             raise ImageError(f"{self.root / r.image} has shape {image.shape}, meta says {self.size}x{self.size} RGB")
         if mask.ndim != 2 or mask.shape != (self.size, self.size):

@@ -21,14 +21,34 @@ from typing import Any, Callable
 
 import numpy as np
 
-from navpose_core.data.files import atomic_write_bytes, atomic_write_json, encode_png
-from navpose_core.errors import DatasetError
+from navpose_core.errors import DatasetError, InvalidInputError
+from navpose_core.io import atomic_write_bytes, atomic_write_json, encode_png
 
 FORMAT_NAME = "navpose-dataset"
 FORMAT_VERSION = 1
 COMPLETE = "COMPLETE"
 SPLITS: tuple[str, ...] = ("train", "val", "test")
 
+
+
+def check_split(split: tuple[float, ...]) -> tuple[float, float, float]:
+    if len(split) != 3 or any(not np.isfinite(f) or f < 0 for f in split) or abs(sum(split) - 1.0) > 1e-6:
+        raise InvalidInputError(f"split {tuple(split)} must be three non-negative fractions (train, val, test) "
+                                "summing to 1, e.g. 0.8,0.1,0.1")
+    return (float(split[0]), float(split[1]), float(split[2]))
+
+
+def split_ids(n: int, split: tuple[float, float, float], seed: int) -> dict[str, list[int]]:
+    """Instance ids per split: a seeded permutation cut by the fractions (train takes the rounding rest)."""
+    check_split(split)
+    perm = np.random.default_rng(np.random.SeedSequence([seed, 0x5EED])).permutation(n)
+    n_val = int(round(split[1] * n))
+    n_test = int(round(split[2] * n))
+    n_train = n - n_val - n_test
+    if n_train < 0 or (split[0] > 0 and n_train == 0):
+        raise InvalidInputError(f"{n} instances are too few for the split {split}; make more instances")
+    cuts = {"train": perm[:n_train], "val": perm[n_train:n_train + n_val], "test": perm[n_train + n_val:]}
+    return {k: sorted(int(i) for i in cuts[k]) for k in SPLITS}
 
 @dataclass(frozen=True)
 class Record:
@@ -115,7 +135,7 @@ class DatasetWriter:
             except OSError as exc:
                 raise DatasetError(f"cannot create {root / sub}: {exc.strerror or exc}; check permissions") from exc
         if existing is None:
-            atomic_write_json(root / "meta.json", self.meta)
+            atomic_write_json(root / "meta.json", self.meta, DatasetError)
 
     @property
     def complete(self) -> bool:
@@ -127,14 +147,14 @@ class DatasetWriter:
     def write_view(self, instance: int, view: int, image: np.ndarray, mask: np.ndarray) -> tuple[str, str]:
         """Write one view's image (uint8 RGB/RGBA) and mask (uint8 0/255); returns their relative paths."""
         name = image_name(instance, view)
-        atomic_write_bytes(self.root / "images" / name, encode_png(image))
-        atomic_write_bytes(self.root / "masks" / name, encode_png(mask))
+        atomic_write_bytes(self.root / "images" / name, encode_png(image), DatasetError)
+        atomic_write_bytes(self.root / "masks" / name, encode_png(mask), DatasetError)
         return f"images/{name}", f"masks/{name}"
 
     def finish_instance(self, instance: int, records: list[Record]) -> None:
         """Mark an instance done (its records file is written last, atomically)."""
         data = "".join(r.to_json() + "\n" for r in records).encode()
-        atomic_write_bytes(self.root / "parts" / f"{instance:05d}.jsonl", data)
+        atomic_write_bytes(self.root / "parts" / f"{instance:05d}.jsonl", data, DatasetError)
 
     def finalise(self, instances: list[int], before_complete: Callable[[], None] | None = None) -> None:
         """Join the per-instance records into records.jsonl, run ``before_complete`` (an export),
@@ -145,11 +165,11 @@ class DatasetWriter:
             if not path.exists():
                 raise DatasetError(f"instance {i} of {self.root} was never finished; run the same command again to resume")
             lines.append(path.read_text())
-        atomic_write_bytes(self.root / "records.jsonl", "".join(lines).encode())
+        atomic_write_bytes(self.root / "records.jsonl", "".join(lines).encode(), DatasetError)
         if before_complete is not None:
             before_complete()
         shutil.rmtree(self.root / "parts", ignore_errors=True)
-        atomic_write_bytes(self.root / COMPLETE, b"")
+        atomic_write_bytes(self.root / COMPLETE, b"", DatasetError)
 
 
 def read_dataset(root: Path, require_complete: bool = True) -> tuple[dict[str, Any], list[Record]]:

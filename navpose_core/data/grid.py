@@ -12,9 +12,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from navpose_core.data.camera import Intrinsics
+from navpose_core.data.synth_camera import Intrinsics
 from navpose_core.data.categories import CATEGORIES, category_spec
-from navpose_core.data.files import atomic_write_bytes, encode_png
+from navpose_core.errors import DatasetError
+from navpose_core.io import atomic_write_bytes, encode_png
 from navpose_core.data.render import PyBulletRenderer
 from navpose_core.data.shapes import make_instance
 from navpose_core.data.synth import instance_seed
@@ -45,5 +46,5 @@ def grid_image(instances: int = 4, size: int = 64, seed: int = 0, categories: tu
 
 def save_grid(out: Path, instances: int = 4, size: int = 64, seed: int = 0) -> Path:
     out = Path(out)
-    atomic_write_bytes(out, encode_png(grid_image(instances, size, seed)))
+    atomic_write_bytes(out, encode_png(grid_image(instances, size, seed)), DatasetError)
     return out

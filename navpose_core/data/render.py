@@ -10,7 +10,7 @@ area-averaged down (the mask becomes a coverage alpha).
 
 Convention: the pybullet world frame IS the OpenCV camera frame (x right, y down, z forward); the
 view matrix flips it to OpenGL's eye frame (diag(1, -1, -1)); the projection is built from
-:class:`~navpose_core.data.camera.Intrinsics` (principal point at the image centre). The object
+:class:`~navpose_core.data.synth_camera.Intrinsics` (principal point at the image centre). The object
 sits at (0, 0, distance) with rotation ``state_rotation_matrix(az, el, 0)``. Output RGB is uint8
 HxWx3 in RGB order, alpha float32 HxW in [0, 1].
 """
@@ -25,10 +25,11 @@ import pybullet as pb
 import torch
 from scipy.spatial.transform import Rotation
 
-from navpose_core.data.camera import Intrinsics
+from navpose_core.data.synth_camera import Intrinsics
 from navpose_core.data.shapes import Instance
 from navpose_core.errors import InvalidInputError
 from navpose_core.geometry import state_rotation_matrix
+from navpose_core.io import tensor_to_image, uint8_to_signed
 from navpose_core.warp import similarity_warp
 
 NEAR, FAR = 0.05, 20.0
@@ -164,10 +165,9 @@ def warp_view(rgb: np.ndarray, alpha: np.ndarray, pose: np.ndarray | list[float]
         return rgb, alpha
     ip = torch.tensor([float(pose[2])], dtype=torch.float32)
     tr = torch.tensor([[float(pose[3]), float(pose[4]), float(pose[5])]], dtype=torch.float32)
-    img = torch.from_numpy(rgb).permute(2, 0, 1)[None].float() / 127.5 - 1.0
-    out = similarity_warp(img, ip, tr, fill=1.0)[0].permute(1, 2, 0).numpy()
+    img = uint8_to_signed(torch.from_numpy(rgb).permute(2, 0, 1)[None])
+    out_rgb = tensor_to_image(similarity_warp(img, ip, tr, fill=1.0)[0])
     a = similarity_warp(torch.from_numpy(alpha)[None, None].float(), ip, tr, fill=0.0)[0, 0].numpy()
-    out_rgb = np.clip(np.rint((out + 1.0) * 127.5), 0, 255).astype(np.uint8)
     return out_rgb, np.clip(a, 0.0, 1.0)
 
 

@@ -5,7 +5,7 @@ Convention: instance i of category c under seed k is drawn from
 lights), so an instance does not depend on how many others are made, and the same seed gives
 bitwise the same files. Views are sampled uniformly in the category's pose range for the purpose
 (:mod:`navpose_core.data.categories`); the record's state, R and t follow
-:mod:`navpose_core.data.camera`. Splits are by instance, from a permutation under the seed.
+:mod:`navpose_core.data.synth_camera`. Splits are by instance, from a permutation under the seed.
 """
 
 from __future__ import annotations
@@ -19,9 +19,10 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from navpose_core.data.camera import Intrinsics, state_to_camera_pose
+from navpose_core.data.synth_camera import Intrinsics, synth_state_to_camera_pose
 from navpose_core.data.categories import category_spec, check_purpose
-from navpose_core.data.format import SPLITS, DatasetWriter, Record, read_dataset
+from navpose_core.data.chen_hdf5 import navpose_to_chen
+from navpose_core.data.format import SPLITS, DatasetWriter, Record, check_split, read_dataset, split_ids
 from navpose_core.data.render import Lighting, PyBulletRenderer, warp_view
 from navpose_core.data.shapes import make_instance
 from navpose_core.errors import InvalidInputError
@@ -71,26 +72,6 @@ class SynthConfig:
         check_split(self.split)
 
 
-def check_split(split: tuple[float, ...]) -> tuple[float, float, float]:
-    if len(split) != 3 or any(not np.isfinite(f) or f < 0 for f in split) or abs(sum(split) - 1.0) > 1e-6:
-        raise InvalidInputError(f"split {tuple(split)} must be three non-negative fractions (train, val, test) "
-                                "summing to 1, e.g. 0.8,0.1,0.1")
-    return (float(split[0]), float(split[1]), float(split[2]))
-
-
-def split_ids(n: int, split: tuple[float, float, float], seed: int) -> dict[str, list[int]]:
-    """Instance ids per split: a seeded permutation cut by the fractions (train takes the rounding rest)."""
-    check_split(split)
-    perm = np.random.default_rng(np.random.SeedSequence([seed, 0x5EED])).permutation(n)
-    n_val = int(round(split[1] * n))
-    n_test = int(round(split[2] * n))
-    n_train = n - n_val - n_test
-    if n_train < 0 or (split[0] > 0 and n_train == 0):
-        raise InvalidInputError(f"{n} instances are too few for the split {split}; make more instances")
-    cuts = {"train": perm[:n_train], "val": perm[n_train:n_train + n_val], "test": perm[n_train + n_val:]}
-    return {k: sorted(int(i) for i in cuts[k]) for k in SPLITS}
-
-
 def instance_seed(seed: int, category: str, instance: int) -> np.random.SeedSequence:
     return np.random.SeedSequence([int(seed), zlib.crc32(category.encode()), int(instance)])
 
@@ -131,7 +112,7 @@ def render_instance(config: SynthConfig, renderer: PyBulletRenderer, writer: Dat
     renderer.load(make_instance(config.category, shape_ss))
     rng = np.random.default_rng(view_ss)
     poses = sample_views(config, rng)
-    rot, t = state_to_camera_pose(torch.from_numpy(poses), renderer.intrinsics, renderer.distance)
+    rot, t = synth_state_to_camera_pose(torch.from_numpy(poses), renderer.intrinsics, renderer.distance)
     records = []
     for v in range(config.views):
         light = Lighting.sample(rng, config.lighting)
@@ -172,7 +153,6 @@ def synthesize(config: SynthConfig, progress: bool = True) -> Path:
 
 def export_chen(root: Path, config: SynthConfig) -> Path:
     """Write ``<root>/<category>.hdf5`` in Chen et al.'s layout from the (joined) records."""
-    from navpose_core.data.chen_hdf5 import navpose_to_chen
     return navpose_to_chen(root, root / f"{config.category}.hdf5", config.channel_order, require_complete=False)
 
 

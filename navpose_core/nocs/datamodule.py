@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
-from navpose_core.camera import CATEGORY_MEAN_SCALES, REAL275_INTRINSICS, pose_matrix, state_to_camera_pose
+from navpose_core.crop_camera import CATEGORY_MEAN_SCALES, REAL275_INTRINSICS, crop_state_to_camera_pose, pose_matrix
 from navpose_core.errors import ConfigError
 from navpose_core.nocs.real275 import Detection, Real275Dataset
 from navpose_core.report import PolicyEvaluation
@@ -95,7 +95,7 @@ class Real275DataModule(L.LightningDataModule):
         for k, idx in enumerate(indices.tolist()):
             det = self.detections[idx]
             scale = CATEGORY_MEAN_SCALES[det.category]
-            R, t = state_to_camera_pose(states.index(k), det.crop_info, REAL275_INTRINSICS, scale)
+            R, t = crop_state_to_camera_pose(states.index(k), det.crop_info, REAL275_INTRINSICS, scale)
             name = det.image.name
             poses.setdefault(name, {})[det.det_index] = pose_matrix(R, t)[0].detach().cpu().numpy()
             records[name] = det.image.record

@@ -8,20 +8,20 @@ the reference scorer counts their NaN errors as matches, see :mod:`navpose_core.
 
 Convention: poses are camera-from-object ``[[R, t], [0, 0, 0, 1]]`` with a pure rotation R and t in
 metres (OpenCV camera); files are pickle protocol 4 of numpy arrays and builtins only, written
-atomically (temp file in the same folder, then ``os.replace``).
+atomically (:func:`navpose_core.io.atomic_path`).
 """
 
 from __future__ import annotations
 
 import os
 import pickle
-import tempfile
 from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 
 from navpose_core.errors import DatasetError, InvalidInputError
+from navpose_core.io import atomic_path
 
 REQUIRED_KEYS = ("gt_class_ids", "gt_RTs", "gt_scales", "pred_bboxes", "pred_class_ids", "pred_scores",
                  "pred_RTs", "pred_scales")
@@ -73,12 +73,6 @@ def write_result(record: Mapping[str, Any], poses: Mapping[int, np.ndarray], out
     d = Path(out_dir)
     d.mkdir(parents=True, exist_ok=True)
     path = d / name
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=f".{name}.")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            pickle.dump(out, f, protocol=4)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        pickle.dump(out, f, protocol=4)
     return path

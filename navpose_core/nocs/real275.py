@@ -11,7 +11,7 @@ The image of a detection file is ``image_path`` with its ``data/real/test`` pref
 ``ROOT/real_test`` plus ``_color.png`` (vnav ``runner.py`` l.118); without ``image_path`` it is
 derived from the file name. Files are read in sorted order, optionally every ``skip``-th (vnav's
 default config uses 20; navpose's default is 1, every image). Each detection is cropped with
-:func:`navpose_core.camera.crop_object` (its predicted mask, its box).
+:func:`navpose_core.crop_camera.crop_object` (its predicted mask, its box).
 
 Bad input: a missing or unreadable file, a corrupt pickle, an undecodable image or a mask of the
 wrong size raise an error naming the file (``on_error="raise"``, the default) or, with
@@ -19,7 +19,7 @@ wrong size raise an error naming the file (``on_error="raise"``, the default) or
 problems (empty mask, unknown class id) are handled the same way. Nothing is dropped silently.
 
 Convention: class ids 1..6 = bottle, bowl, camera, can, laptop, mug; images RGB; boxes
-(y1, x1, y2, x2) pixels; the NOCS REAL275 intrinsics apply (:data:`navpose_core.camera.REAL275_INTRINSICS`).
+(y1, x1, y2, x2) pixels; the NOCS REAL275 intrinsics apply (:data:`navpose_core.crop_camera.REAL275_INTRINSICS`).
 """
 
 from __future__ import annotations
@@ -29,12 +29,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
-import cv2
 import numpy as np
 from torch import Tensor
 
-from navpose_core.camera import RENDER_SIZE, CropInfo, crop_object
+from navpose_core.crop_camera import RENDER_SIZE, CropInfo, crop_object
 from navpose_core.errors import ConfigError, DatasetError, ImageError, NavposeError
+from navpose_core.io import read_image
 from navpose_core.metrics.nocs_scorer import CATEGORIES, SYNSET_NAMES
 from navpose_core.nocs.safe_pickle import safe_load
 
@@ -163,10 +163,7 @@ class Real275Dataset:
             image_path = self.image_path_of(det_file, record)
             if not image_path.is_file():
                 raise DatasetError(f"{image_path}: image not found (for {det_file.name}); check ROOT/real_test")
-            bgr = cv2.imread(str(image_path), cv2.IMREAD_COLOR)
-            if bgr is None:
-                raise ImageError(f"{image_path}: cannot decode the image; the file is corrupt or not an image")
-            image = np.ascontiguousarray(bgr[:, :, ::-1])
+            image = read_image(image_path, "rgb")
             masks = np.asarray(record["pred_mask"])
             ids = np.asarray(record["pred_class_ids"]).reshape(-1)
             boxes = np.asarray(record["pred_bboxes"]).reshape(-1, 4) if len(ids) else np.zeros((0, 4))

@@ -1,13 +1,11 @@
 """Report plots (matplotlib, Agg): AP-vs-threshold curves and the trajectory image grid (Fig. 4 style).
 
 Convention: images (3, H, W) RGB in [-1, 1] are shown as ``(x + 1) / 2`` clipped to [0, 1].
-Figures are written atomically (temp file in the same folder, then ``os.replace``).
+Figures are written atomically (:func:`navpose_core.io.atomic_path`).
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Sequence
 
@@ -18,21 +16,17 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from torch import Tensor  # noqa: E402
 
+from navpose_core.io import atomic_path  # noqa: E402
 from navpose_core.metrics.pose_summary import ap_grid  # noqa: E402
 from navpose_core.report.evaluation import PolicyEvaluation, TrajectoryStrip  # noqa: E402
 
 
 def _save(fig: "plt.Figure", path: Path) -> Path:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".png")
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=100, format="png")
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=100, format="png")
     finally:
         plt.close(fig)
-        if os.path.exists(tmp):
-            os.remove(tmp)
     return path
 
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -25,6 +24,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from navpose_core.errors import ConfigError
+from navpose_core.io import atomic_write_text
 from navpose_core.metrics.pose_summary import PoseSummary, summarize
 from navpose_core.report.evaluation import PolicyEvaluation, TrajectoryStrip
 
@@ -249,18 +249,6 @@ def _tables(summaries: dict[str, dict[str, _Entry]], category: str | None) -> st
     return "\n".join(f"### {c}\n\n{_table(summaries, c)}" for c in cats)
 
 
-def _atomic_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-
-
 def write_report(evaluations: Sequence[PolicyEvaluation], out_dir: str | os.PathLike[str],
                  rotation_thresholds: Sequence[float] = ROTATION_THRESHOLDS,
                  translation_thresholds: TranslationThresholds = None,
@@ -284,10 +272,10 @@ def write_report(evaluations: Sequence[PolicyEvaluation], out_dir: str | os.Path
         "results": {p: {c: _entry_json(e) for c, e in cats.items()} for p, cats in summaries.items()},
     }
     paths_json = out / "report.json"
-    _atomic_text(paths_json, json.dumps(_clean(doc), indent=1, allow_nan=False) + "\n")
+    atomic_write_text(paths_json, json.dumps(_clean(doc), indent=1, allow_nan=False) + "\n")
     md = f"# {title}\n\n" + _tables(summaries, None)
     paths_md = out / "report.md"
-    _atomic_text(paths_md, md)
+    atomic_write_text(paths_md, md)
     max_t = max(max(_translation_thresholds(u, translation_thresholds)) for u in units)
     rot_plot = plot_ap_curves(evaluations, "rot", np.arange(0.0, 61.0), out / "ap_rotation.png", "rotation threshold (°)")
     trans_plot = plot_ap_curves(evaluations, "trans", np.linspace(0.0, max_t, 31), out / "ap_translation.png",

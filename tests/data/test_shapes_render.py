@@ -9,7 +9,7 @@ import pytest
 import torch
 import trimesh
 
-from navpose_core.data.camera import Intrinsics, project, state_to_camera_pose
+from navpose_core.data.synth_camera import Intrinsics, project, synth_state_to_camera_pose
 from navpose_core.data.categories import CATEGORIES, CATEGORY_TABLE, CategorySpec, category_spec
 from navpose_core.data.render import PyBulletRenderer, warp_view
 from navpose_core.data.shapes import Instance, Part, make_instance
@@ -96,7 +96,7 @@ def test_recorded_pose_reprojects_object_centre_within_one_pixel() -> None:
         for _ in range(12):
             pose = np.array(pr.low()) + (np.array(pr.high()) - np.array(pr.low())) * rng.uniform(size=6)
             rgb, alpha = warp_view(*r.render_centred(pose[0], pose[1]), pose)
-            rot, t = state_to_camera_pose(torch.from_numpy(pose[None]), intr, spec.distance)
+            rot, t = synth_state_to_camera_pose(torch.from_numpy(pose[None]), intr, spec.distance)
             uv = project(torch.zeros(1, 1, 3, dtype=torch.float64), rot, t, intr)[0, 0].numpy()
             assert np.linalg.norm(_centroid(alpha) - uv) < 1.0, (pose, _centroid(alpha), uv)
 
@@ -110,6 +110,6 @@ def test_rotation_convention_matches_renderer() -> None:
             for az, el in ((0.0, 0.0), (math.radians(70), math.radians(30)), (math.radians(-150), math.radians(80))):
                 pose = np.array([az, el, 0.0, 0.0, 0.0, 1.0])
                 _, alpha = r.render_centred(az, el)
-                rot, t = state_to_camera_pose(torch.from_numpy(pose[None]), intr, 1.25)
+                rot, t = synth_state_to_camera_pose(torch.from_numpy(pose[None]), intr, 1.25)
                 uv = project(torch.tensor([[point]], dtype=torch.float64), rot, t, intr)[0, 0].numpy()
                 assert np.linalg.norm(_centroid(alpha) - uv) < 1.0, (point, az, el)

@@ -13,16 +13,16 @@ import numpy as np
 import pytest
 import torch
 
-from navpose_core.data import files as data_files
 from navpose_core.data import synth as synth_mod
 from navpose_core.data.chen_hdf5 import read_chen_hdf5
 from navpose_core.data.cli import main
 from navpose_core.data.datamodule import NavposeDataModule, NavposeDataset
-from navpose_core.data.files import read_png
-from navpose_core.data.format import COMPLETE, read_dataset
-from navpose_core.data.synth import SynthConfig, split_ids, synthesize
+from navpose_core.data.format import COMPLETE, read_dataset, split_ids
+from navpose_core.data.synth import SynthConfig, synthesize
 from navpose_core.errors import DatasetError, InvalidInputError
 from navpose_core.geometry import state_rotation_matrix
+from navpose_core import io as navpose_io
+from navpose_core.io import read_image
 
 
 def _config(out: Path, **kw) -> SynthConfig:
@@ -48,8 +48,8 @@ def test_dataset_records_are_consistent(dataset: Path) -> None:
         state = torch.tensor([r.state], dtype=torch.float64)
         np.testing.assert_allclose(r.R, state_rotation_matrix(state[:, :3])[0].numpy(), atol=1e-12)
         assert r.t[2] == pytest.approx(meta["distance"] * r.state[5])
-        mask = read_png(dataset / r.mask)
-        img = read_png(dataset / r.image)
+        mask = read_image(dataset / r.mask)
+        img = read_image(dataset / r.image)
         assert mask.shape == (32, 32) and set(np.unique(mask)) <= {0, 255} and (mask > 0).sum() > 10
         assert img.shape == (32, 32, 3)
         assert (img[mask == 0] > 200).all(axis=-1).mean() > 0.95  # white background around the object
@@ -128,7 +128,7 @@ def test_write_errors_surface_and_leave_no_complete_marker(tmp_path: Path, monke
             raise OSError(errno.ENOSPC, "No space left on device")
         return real_replace(src, dst)
 
-    monkeypatch.setattr(data_files.os, "replace", full_disk)
+    monkeypatch.setattr(navpose_io.os, "replace", full_disk)
     with pytest.raises(DatasetError, match="No space left on device.*free disk space"):
         synthesize(_config(tmp_path / "full"), progress=False)
     assert not (tmp_path / "full" / COMPLETE).exists()
@@ -154,7 +154,7 @@ def test_cli_synth_info_convert_roundtrip(tmp_path: Path, capsys) -> None:
         raw = f["images"][()]
         poses = f["poses"][()]
     assert raw.shape == (6, 32, 32, 3) and poses.shape == (6, 2)
-    first = read_png(out / records[0].image)
+    first = read_image(out / records[0].image)
     np.testing.assert_array_equal(raw[0], first[..., ::-1])  # stored BGR as Chen's files
     assert ((poses[:, 1] >= 0) & (poses[:, 1] < 360)).all() and ((poses[:, 0] >= 0) & (poses[:, 0] <= 90)).all()
 
@@ -171,8 +171,8 @@ def test_cli_synth_info_convert_roundtrip(tmp_path: Path, capsys) -> None:
         np.testing.assert_allclose(a.state, b.state, atol=1e-9)
         np.testing.assert_allclose(a.R, b.R, atol=1e-9)
         np.testing.assert_allclose(a.t, b.t, atol=1e-9)
-        np.testing.assert_array_equal(read_png(out / a.image), read_png(back / b.image))
-        assert (read_png(back / b.mask) > 0).sum() > 0
+        np.testing.assert_array_equal(read_image(out / a.image), read_image(back / b.image))
+        assert (read_image(back / b.mask) > 0).sum() > 0
     rgb, _ = read_chen_hdf5(out / "bowl.hdf5")
     np.testing.assert_array_equal(rgb[0], first)
     assert main(["convert", "--to", "chen-hdf5", str(back), str(tmp_path / "again.hdf5"), "--channel-order", "rgb"]) == 0
@@ -192,8 +192,8 @@ def test_cli_errors_are_one_line(tmp_path: Path, capsys) -> None:
 def test_transparent_background(tmp_path: Path) -> None:
     root = synthesize(_config(tmp_path / "t", instances=3, views=1, background="transparent"), progress=False)
     _, records = read_dataset(root)
-    img = read_png(root / records[0].image)
-    mask = read_png(root / records[0].mask)
+    img = read_image(root / records[0].image)
+    mask = read_image(root / records[0].mask)
     assert img.shape == (32, 32, 4)
     assert (img[..., 3][mask == 0] < 128).all() and (img[..., 3][mask > 0] >= 128).all()
     item = NavposeDataset(root, "train")[0]

@@ -21,13 +21,10 @@ import cv2
 import numpy as np
 import torch
 
+from navpose_core.io import read_image, tensor_to_image
 from navpose_core.state import NavState, wrap_angle
-from navpose_graf.data import load_rgb, to_tensor
+from navpose_graf.data import to_tensor
 from navpose_graf.generator import GrafGenerator
-
-
-def _to_uint8(img: torch.Tensor) -> np.ndarray:
-    return ((img.clamp(-1, 1) + 1) * 127.5).round().byte().permute(1, 2, 0).numpy()
 
 
 def main() -> None:
@@ -51,7 +48,7 @@ def main() -> None:
     ident = torch.tensor([[0.0, 0.0, 1.0]])
     for k in pick:
         inst, view, az, el = poses[k]
-        target = to_tensor(load_rgb(args.images / f"car_{int(inst):05d}_{int(view):02d}.png"), size).unsqueeze(0)
+        target = to_tensor(read_image(args.images / f"car_{int(inst):05d}_{int(view):02d}.png", "rgb"), size).unsqueeze(0)
         z = gen.encode(target) if hasattr(gen, "encode") else torch.zeros(1, gen.latent_dim)
         rot = torch.stack([grid, torch.full_like(grid, float(el)), torch.zeros_like(grid)], 1)
         with torch.no_grad():
@@ -78,9 +75,9 @@ def main() -> None:
         rot = torch.stack([az, torch.full_like(az, math.radians(30)), torch.zeros_like(az)], 1)
         with torch.no_grad():
             imgs = gen.render(NavState(rot, ident.expand(8, 3), z))
-        samples.append(np.concatenate([_to_uint8(i) for i in imgs], 1))
-    pairs_t = np.concatenate([_to_uint8(t) for t, _ in rows[:8]], 1)
-    pairs_b = np.concatenate([_to_uint8(b) for _, b in rows[:8]], 1)
+        samples.append(np.concatenate([tensor_to_image(i) for i in imgs], 1))
+    pairs_t = np.concatenate([tensor_to_image(t) for t, _ in rows[:8]], 1)
+    pairs_b = np.concatenate([tensor_to_image(b) for _, b in rows[:8]], 1)
     pic = np.concatenate(samples + [pairs_t, pairs_b], 0)
     pic = cv2.resize(pic, (pic.shape[1] * 3, pic.shape[0] * 3), interpolation=cv2.INTER_NEAREST)
     cv2.imwrite(str(args.out / "samples.png"), cv2.cvtColor(pic, cv2.COLOR_RGB2BGR))

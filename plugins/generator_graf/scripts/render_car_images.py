@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from navpose_core.data.camera import Intrinsics
+from navpose_core.data.synth_camera import Intrinsics
 from navpose_core.data.render import Lighting, PyBulletRenderer
 from navpose_core.data.shapes import make_instance
 from navpose_graf.config import preset

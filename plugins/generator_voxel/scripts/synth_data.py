@@ -26,7 +26,7 @@ import torch
 from PIL import Image
 from tqdm import tqdm
 
-from navpose_core.data.camera import Intrinsics
+from navpose_core.data.synth_camera import Intrinsics
 from navpose_core.data.categories import category_spec
 from navpose_core.data.render import PyBulletRenderer
 from navpose_core.data.shapes import make_instance

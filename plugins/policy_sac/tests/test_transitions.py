@@ -13,11 +13,10 @@ from navpose_core.expert import reward
 from navpose_core.networks import ActionMapping
 from navpose_core.state import NavState
 from navpose_core.testing.tiny_generator import TinyGenerator
+from navpose_core.io import signed_to_uint8, uint8_to_signed
 from navpose_sac.replay import NavReplayBuffer
 from navpose_sac.transitions import (
     EpisodeBatch,
-    decode_images,
-    encode_images,
     episode_rewards,
     hindsight_relabel,
     to_transitions,
@@ -96,7 +95,7 @@ def test_hindsight_relabelling_targets_and_rewards() -> None:
     td = to_transitions(relabelled)
     n = relabelled.batch_size
     torch.testing.assert_close(td["goal"], relabelled.goal.repeat(3, 1))
-    torch.testing.assert_close(decode_images(td["target"][:n]), relabelled.target, atol=1 / 127.5, rtol=0)
+    torch.testing.assert_close(uint8_to_signed(td["target"][:n]), relabelled.target, atol=1 / 127.5, rtol=0)
     torch.testing.assert_close(td["next", "reward"].view(3, n), relabelled.rewards)
     # nothing to relabel when every trial succeeded
     assert hindsight_relabel(ep, prior, MAPPING, success_threshold_deg=360.0) is None
@@ -107,12 +106,12 @@ def test_transitions_layout() -> None:
     td = to_transitions(ep)
     assert td.batch_size == torch.Size([6])
     assert td["target"].dtype == torch.uint8 and td["rendering"].shape == (6, 3, 16, 16)
-    torch.testing.assert_close(decode_images(td["next", "rendering"][2 + 1]), ep.renderings[2, 1], atol=1 / 127.5, rtol=0)
+    torch.testing.assert_close(uint8_to_signed(td["next", "rendering"][2 + 1]), ep.renderings[2, 1], atol=1 / 127.5, rtol=0)
     torch.testing.assert_close(td["next", "reward"].view(3, 2), ep.rewards)
     assert td["next", "done"].view(3, 2)[-1].all() and not td["next", "done"].view(3, 2)[:-1].any()
     assert not td["next", "terminated"].any()
     x = torch.rand(2, 3, 4, 4) * 2 - 1
-    assert (decode_images(encode_images(x)) - x).abs().max() <= 0.5 / 127.5 + 1e-6
+    assert (uint8_to_signed(signed_to_uint8(x)) - x).abs().max() <= 0.5 / 127.5 + 1e-6
 
 
 def test_replay_buffer_rejects_nan_and_round_trips() -> None:

@@ -6,13 +6,12 @@ state dicts ``generator`` (NeRF), ``generator_test`` (its EMA, used for renderin
 ``kid_best``; no config (the architecture is read from the weights, the scene from a preset).
 navpose's layout adds ``format = "navpose-graf"``, ``version``, ``config`` (a :class:`GrafConfig` dict),
 and optionally ``encoder`` + ``encoder_config`` (the z encoder) and the training state.
-Files are written atomically (temporary file in the same folder, then ``os.replace``).
+Files are written atomically (:func:`navpose_core.io.atomic_torch_save`).
 """
 
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -21,6 +20,7 @@ import torch
 from torch import Tensor
 
 from navpose_core.errors import CheckpointError
+from navpose_core.io import atomic_torch_save as atomic_save  # noqa: F401  (the core's one atomic write)
 from navpose_graf.config import ARCHITECTURE_FIELDS, SCENE_FIELDS, GrafConfig, preset
 from navpose_graf.nerf import infer_architecture
 
@@ -37,23 +37,6 @@ class ParsedCheckpoint:
     layout: str  # "original" or "navpose"
     encoder_state: dict[str, Tensor] | None = None
     encoder_config: dict[str, Any] | None = None
-
-
-def atomic_save(obj: Any, path: str | os.PathLike[str]) -> None:
-    """``torch.save`` to a temporary file beside ``path``, then rename over it (never a half-written file)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
 
 
 def read_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:

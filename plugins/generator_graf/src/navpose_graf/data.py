@@ -21,25 +21,10 @@ from torch import Tensor
 from torch.utils.data import Dataset
 
 from navpose_core.errors import DatasetError, ImageError
+from navpose_core.io import read_image, uint8_to_signed
 
 LAYOUTS: tuple[str, ...] = ("carla", "celeba", "navpose")
 _IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg"}
-
-
-def load_rgb(path: Path) -> np.ndarray:
-    """An image file as RGB uint8 (H, W, 3); alpha composited onto white; grey expanded."""
-    data = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if data is None:
-        raise ImageError(f"cannot decode image {path}; is it a PNG/JPG file?")
-    if data.ndim == 2:
-        data = cv2.cvtColor(data, cv2.COLOR_GRAY2BGR)
-    if data.dtype != np.uint8:
-        data = (data.astype(np.float32) / np.iinfo(data.dtype).max * 255.0).round().astype(np.uint8)
-    if data.shape[2] == 4:
-        alpha = data[..., 3:4].astype(np.float32) / 255.0
-        bgr = data[..., :3].astype(np.float32) * alpha + 255.0 * (1.0 - alpha)
-        data = bgr.round().astype(np.uint8)
-    return cv2.cvtColor(data, cv2.COLOR_BGR2RGB)
 
 
 def centre_crop(image: np.ndarray, crop: int | None) -> np.ndarray:
@@ -56,7 +41,7 @@ def to_tensor(image: np.ndarray, size: int) -> Tensor:
     if image.shape[0] != size or image.shape[1] != size:
         interp = cv2.INTER_AREA if image.shape[0] > size else cv2.INTER_LINEAR
         image = cv2.resize(image, (size, size), interpolation=interp)
-    return torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float().div(127.5).sub(1.0)
+    return uint8_to_signed(torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1))
 
 
 class ImageFolderDataset(Dataset[Tensor]):
@@ -89,7 +74,7 @@ class ImageFolderDataset(Dataset[Tensor]):
         self.paths = paths
         images = []
         for p in paths:
-            img = load_rgb(p)
+            img = read_image(p, "rgb")
             img = centre_crop(img, crop if layout == "celeba" else None) if (layout == "celeba" or img.shape[0] != img.shape[1]) else img
             images.append(to_tensor(img, self.image_size))
         self.images = torch.stack(images)

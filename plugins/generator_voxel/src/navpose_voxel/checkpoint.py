@@ -7,7 +7,7 @@ Convention: a navpose voxel checkpoint is ``torch.save`` of a dict::
 
 The original layout (Chen et al. ``BaseModel.save_networks``) is ``{"netG": ..., "netE": ...}`` with
 float16-stored weights and torch ``_metadata``; its config is read from the tensor shapes. Every
-load uses ``torch.load(weights_only=True)``; every write is atomic (temp file + ``os.replace``).
+load uses ``torch.load(weights_only=True)``; every write is atomic (:func:`navpose_core.io.atomic_torch_save`).
 Unlike the original loader, a missing, truncated or mismatched file is an error, never random weights.
 """
 
@@ -16,7 +16,6 @@ from __future__ import annotations
 import os
 import pickle
 import re
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,6 +25,7 @@ import torch
 from torch import Tensor, nn
 
 from navpose_core.errors import CheckpointError, UnsafeFileError
+from navpose_core.io import atomic_torch_save
 from navpose_voxel.config import VoxelConfig
 
 FORMAT = "navpose-voxel"
@@ -201,18 +201,3 @@ def save_checkpoint(path: str | os.PathLike[str], generator_state: dict[str, Ten
             "provenance": provenance or {}}
     atomic_torch_save(data, path)
     return path
-
-
-def atomic_torch_save(obj: Any, path: Path) -> None:
-    """``torch.save`` to a temp file in the same folder, then ``os.replace`` onto ``path``."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file ordinary permissions
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)

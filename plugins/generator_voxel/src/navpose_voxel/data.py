@@ -21,6 +21,7 @@ from torch.utils.data import Dataset
 from tqdm import tqdm
 
 from navpose_core.errors import DatasetError
+from navpose_core.io import read_image
 from navpose_voxel.mapping import chen_pose_to_rotation
 
 Split = Literal["train", "val", "test"]
@@ -72,8 +73,6 @@ class NavposePairDataset(_PairDataset):
     """
 
     def __init__(self, root: str | Path, split: Split = "train", image_size: int = 32) -> None:
-        from PIL import Image
-
         self.root = Path(root)
         meta_path = self.root / "meta.json"
         if not meta_path.is_file():
@@ -99,12 +98,9 @@ class NavposePairDataset(_PairDataset):
             if abs(state[2]) > 1e-6 or abs(state[3]) > 1e-6 or abs(state[4]) > 1e-6 or abs(state[5] - 1) > 1e-6:
                 raise DatasetError(f"record {r['image']!r} has state {state}: generator training needs centred renders "
                                    "(in-plane = tx = ty = 0, s = 1)")
-            with Image.open(self.root / r["image"]) as im:
-                rgba = np.asarray(im.convert("RGBA"))
+            rgba = read_image(self.root / r["image"], "rgba")
             if meta.get("background") == "transparent" and r.get("mask"):
-                with Image.open(self.root / r["mask"]) as mk:
-                    rgba = rgba.copy()
-                    rgba[..., 3] = np.asarray(mk.convert("L"))
+                rgba[..., 3] = read_image(self.root / r["mask"], "gray")
             arrays.append(rgba)
             rots.append([state[0], state[1], 0.0])
             insts.append(int(r["instance"]))

@@ -21,7 +21,7 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.data.replay_buffers.samplers import RandomSampler
 
 from navpose_core.errors import CheckpointError, ConfigError, InvalidInputError
-from navpose_sac.transitions import decode_images
+from navpose_core.io import uint8_to_signed
 
 FLOAT_KEYS: tuple[tuple[str, ...], ...] = (("action",), ("state",), ("goal",), ("next", "reward"), ("next", "state"))
 IMAGE_KEYS: tuple[tuple[str, ...], ...] = (("target",), ("rendering",), ("next", "rendering"))
@@ -59,7 +59,7 @@ class NavReplayBuffer:
                 )
         for key in IMAGE_KEYS:
             if transitions.get(key).dtype != torch.uint8:
-                raise InvalidInputError(f"replay buffer: {'/'.join(key)} must be uint8 (encode_images), "
+                raise InvalidInputError(f"replay buffer: {'/'.join(key)} must be uint8 (navpose_core.io.signed_to_uint8), "
                                         f"got {transitions.get(key).dtype}")
         n = int(transitions.batch_size[0])
         if n == 0:
@@ -78,7 +78,7 @@ class NavReplayBuffer:
             raise InvalidInputError("the replay buffer is empty: collect transitions before sampling")
         td = self._rb.sample(batch_size).to(device)
         for key in IMAGE_KEYS:
-            td.set(key, decode_images(td.get(key), dtype))
+            td.set(key, uint8_to_signed(td.get(key), dtype))
         td.set(("next", "target"), td.get("target"))
         td.set(("next", "goal"), td.get("goal"))
         return td

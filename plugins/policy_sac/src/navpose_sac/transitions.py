@@ -10,7 +10,7 @@ NavState vectors (azimuth, elevation, in-plane, tx, ty, s, z...), ``renderings``
 their images in [-1, 1], ``actions`` (T, B, 6 + D) raw network actions in the official order
 (see :class:`navpose_core.networks.ActionMapping`), ``rewards`` (T, B) eq. (3), ``goal`` (B, 6 + D)
 and ``target`` (B, 3, H, W) the goal's image. Transitions are time-major flattened (index t * B + b).
-Images are stored in the replay buffer as uint8 ``round((x + 1) * 127.5)``.
+Images are stored in the replay buffer as uint8 ``round((x + 1) * 127.5)`` (:mod:`navpose_core.io`).
 """
 
 from __future__ import annotations
@@ -24,18 +24,9 @@ from torch import Tensor
 from navpose_core.errors import InvalidInputError
 from navpose_core.expert import LossWeights, expert_action, reward
 from navpose_core.geometry import state_rotation_error
+from navpose_core.io import signed_to_uint8
 from navpose_core.networks import ActionMapping
 from navpose_core.state import NavState, StatePrior
-
-
-def encode_images(images: Tensor) -> Tensor:
-    """Float images in [-1, 1] -> uint8 (storage)."""
-    return ((images.clamp(-1.0, 1.0) + 1.0) * 127.5).round().to(torch.uint8)
-
-
-def decode_images(images: Tensor, dtype: torch.dtype = torch.float32) -> Tensor:
-    """uint8 storage -> float images in [-1, 1]."""
-    return images.to(dtype) / 127.5 - 1.0
 
 
 @dataclass(frozen=True)
@@ -123,18 +114,18 @@ def to_transitions(episode: EpisodeBatch) -> TensorDict:
     t, b = episode.actions.shape[:2]
     n = t * b
     image_shape = episode.renderings.shape[2:]
-    target = encode_images(episode.target).unsqueeze(0).expand(t, *episode.target.shape).reshape(n, *image_shape)
+    target = signed_to_uint8(episode.target).unsqueeze(0).expand(t, *episode.target.shape).reshape(n, *image_shape)
     done = torch.zeros(t, b, 1, dtype=torch.bool)
     done[-1] = True
     td = TensorDict(
         {
             "target": target,
-            "rendering": encode_images(episode.renderings[:-1]).reshape(n, *image_shape),
+            "rendering": signed_to_uint8(episode.renderings[:-1]).reshape(n, *image_shape),
             "action": episode.actions.reshape(n, -1).float(),
             "state": episode.states[:-1].reshape(n, -1).float(),
             "goal": episode.goal.unsqueeze(0).expand(t, *episode.goal.shape).reshape(n, -1).float(),
             "next": {
-                "rendering": encode_images(episode.renderings[1:]).reshape(n, *image_shape),
+                "rendering": signed_to_uint8(episode.renderings[1:]).reshape(n, *image_shape),
                 "state": episode.states[1:].reshape(n, -1).float(),
                 "reward": episode.rewards.reshape(n, 1).float(),
                 "done": done.reshape(n, 1),

@@ -10,13 +10,13 @@ import torch
 import torch.nn.functional as F
 from scipy.spatial.transform import Rotation
 
-from navpose_core.camera import (
+from navpose_core.crop_camera import (
     CATEGORY_MEAN_SCALES,
     REAL275_INTRINSICS,
     CropInfo,
     crop_object,
     pose_matrix,
-    state_to_camera_pose,
+    crop_state_to_camera_pose,
 )
 from navpose_core.errors import ImageError, InvalidInputError
 from navpose_core.state import NavState
@@ -106,7 +106,7 @@ def test_pose_matches_reference(category):
              for c in infos]
     k = np.array(REAL275_INTRINSICS)
     scale = CATEGORY_MEAN_SCALES[category]
-    r, t = state_to_camera_pose(state, infos, k, scale)
+    r, t = crop_state_to_camera_pose(state, infos, k, scale)
     rt = pose_matrix(r, t)
     for i in range(b):
         deg = np.degrees([-az[i].item() - math.pi / 2, el[i].item() + math.pi, -ip[i].item()])
@@ -119,13 +119,13 @@ def test_pose_is_differentiable_and_validates():
     state = NavState(torch.zeros(1, 3, requires_grad=True), torch.tensor([[0.1, -0.1, 1.0]], requires_grad=True),
                      torch.zeros(1, 4))
     info = CropInfo((10, 10, 50, 70), 90, (15, 15, 25, 25), (40, 60), 64, (480, 640))
-    r, t = state_to_camera_pose(state, info, REAL275_INTRINSICS, 0.3)
+    r, t = crop_state_to_camera_pose(state, info, REAL275_INTRINSICS, 0.3)
     t.sum().backward()
     assert state.translation.grad is not None and torch.isfinite(state.translation.grad).all()
     with pytest.raises(InvalidInputError, match="intrinsics"):
-        state_to_camera_pose(state, info, np.eye(2), 0.3)
+        crop_state_to_camera_pose(state, info, np.eye(2), 0.3)
     with pytest.raises(InvalidInputError, match="crop_info"):
-        state_to_camera_pose(state, [info, info], REAL275_INTRINSICS, 0.3)
+        crop_state_to_camera_pose(state, [info, info], REAL275_INTRINSICS, 0.3)
 
 
 def test_crop_bad_inputs(scene):

@@ -1,4 +1,6 @@
-"""The synthetic camera: intrinsics and the exact state -> camera-frame pose (R, t) of a record.
+"""The synthetic camera (renders of :mod:`navpose_core.data.synth`): intrinsics and the exact state -> pose of a record.
+
+Not the camera of a real photo seen through a detection crop: that is :mod:`navpose_core.crop_camera`.
 
 Convention: OpenCV pinhole camera (x right, y down, z forward), pixel coordinates with the centre
 of pixel (0, 0) at (0, 0) and the principal point at the image centre ((S - 1) / 2, (S - 1) / 2).
@@ -18,6 +20,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+from kornia.geometry.camera import project_points
+from kornia.geometry.conversions import denormalize_pixel_coordinates
 from torch import Tensor
 
 from navpose_core.errors import InvalidInputError
@@ -60,15 +64,6 @@ class Intrinsics:
         return torch.tensor(self.matrix(), dtype=dtype)
 
 
-def normalised_to_pixel(p: Tensor, size: int) -> Tensor:
-    """Normalised image coordinates in [-1, 1] (align_corners=True) -> pixel coordinates."""
-    return (p + 1.0) * (size - 1) / 2.0
-
-
-def pixel_to_normalised(u: Tensor, size: int) -> Tensor:
-    return u * 2.0 / (size - 1) - 1.0
-
-
 def warped_centre(pose: Tensor) -> Tensor:
     """(B, 6) states -> (B, 2) normalised output position of the centred image's centre.
 
@@ -83,7 +78,7 @@ def warped_centre(pose: Tensor) -> Tensor:
     return torch.stack([px, py], dim=1)
 
 
-def state_to_camera_pose(pose: Tensor, intrinsics: Intrinsics, distance: float) -> tuple[Tensor, Tensor]:
+def synth_state_to_camera_pose(pose: Tensor, intrinsics: Intrinsics, distance: float) -> tuple[Tensor, Tensor]:
     """(B, 6) states (az, el, ip, tx, ty, s) -> R (B, 3, 3), t (B, 3) of the warped image.
 
     Convention: see the module docstring; t in bounding-box diagonals, float64.
@@ -94,7 +89,7 @@ def state_to_camera_pose(pose: Tensor, intrinsics: Intrinsics, distance: float) 
     if bool((pose[:, 5] <= 0).any()):
         raise InvalidInputError("state scale s must be > 0")
     rot = state_rotation_matrix(pose[:, 0:3])
-    uv = normalised_to_pixel(warped_centre(pose), intrinsics.size)
+    uv = denormalize_pixel_coordinates(warped_centre(pose), intrinsics.size, intrinsics.size)  # align_corners=True
     depth = distance * pose[:, 5]
     c, f = intrinsics.principal, intrinsics.focal
     t = torch.stack([(uv[:, 0] - c) / f * depth, (uv[:, 1] - c) / f * depth, depth], dim=1)
@@ -103,7 +98,6 @@ def state_to_camera_pose(pose: Tensor, intrinsics: Intrinsics, distance: float) 
 
 def project(points: Tensor, rot: Tensor, t: Tensor, intrinsics: Intrinsics) -> Tensor:
     """Object points (B, N, 3) -> pixels (B, N, 2) by the pinhole model, float64."""
-    k = intrinsics.tensor(torch.float64)
     cam = points.to(torch.float64) @ rot.to(torch.float64).transpose(1, 2) + t.to(torch.float64)[:, None, :]
-    uvw = cam @ k.T
-    return uvw[..., :2] / uvw[..., 2:3]
+    k = intrinsics.tensor(torch.float64).expand(*cam.shape[:-1], 3, 3)
+    return project_points(cam, k)

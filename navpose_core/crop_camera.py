@@ -1,4 +1,7 @@
-"""From a detection in a real image to the generator's target crop, and from a final state to a camera pose.
+"""The camera of a real photo seen through a detection crop: the generator's target crop, and the final state's
+camera pose.
+
+Not the camera of navpose's own synthetic renders: that is :mod:`navpose_core.data.synth_camera`.
 
 Both follow the reference code exactly (Chen et al. ``eval.py`` l.115-143 = vnav ``runner.py``
 l.139-186; ``reference/official_code_facts.md`` §1.3):
@@ -24,10 +27,12 @@ from typing import Sequence
 import numpy as np
 import torch
 import torch.nn.functional as F
+from kornia.geometry.conversions import Rt_to_matrix4x4
 from torch import Tensor
 
 from navpose_core.errors import ImageError, InvalidInputError
 from navpose_core.geometry import state_rotation_matrix
+from navpose_core.io import uint8_to_signed
 from navpose_core.state import NavState
 
 #: Average NOCS object scales per category, from the synthetic CAMERA training set (metres).
@@ -136,8 +141,7 @@ def crop_object(image: np.ndarray, mask: np.ndarray | None = None,
     h, w = cut.shape[:2]
     side = max(h, w) + margin
     pad = ((side - w) // 2, (side - w) - (side - w) // 2, (side - h) // 2, (side - h) - (side - h) // 2)
-    t = torch.from_numpy(np.ascontiguousarray(cut).astype(np.float32)).permute(2, 0, 1).unsqueeze(0)
-    t = t / 255 * 2 - 1
+    t = uint8_to_signed(torch.from_numpy(np.ascontiguousarray(cut)).permute(2, 0, 1).unsqueeze(0))
     t = F.pad(t, list(pad), value=1.0)
     t = F.interpolate(t, size=(size, size), mode="bilinear", align_corners=False)
     info = CropInfo(box=(y1, x1, y2, x2), side=side, pad=pad, crop_hw=(h, w), size=size, image_hw=(height, width))
@@ -153,7 +157,7 @@ def _as_batch(values: float | Sequence[float] | Tensor, batch: int, ref: Tensor,
     return t
 
 
-def state_to_camera_pose(state: NavState, crop_info: CropInfo | Sequence[CropInfo],
+def crop_state_to_camera_pose(state: NavState, crop_info: CropInfo | Sequence[CropInfo],
                          intrinsics: Sequence[Sequence[float]] | np.ndarray | Tensor,
                          mean_scale: float | Sequence[float] | Tensor,
                          render_focal: float = RENDER_FOCAL,
@@ -202,8 +206,4 @@ def pose_matrix(rotation: Tensor, translation: Tensor) -> Tensor:
     if rotation.ndim != 3 or rotation.shape[1:] != (3, 3) or translation.shape != (rotation.shape[0], 3):
         raise InvalidInputError(
             f"pose_matrix expects R (B, 3, 3) and t (B, 3), got {tuple(rotation.shape)} and {tuple(translation.shape)}")
-    out = torch.zeros(rotation.shape[0], 4, 4, dtype=rotation.dtype, device=rotation.device)
-    out[:, :3, :3] = rotation
-    out[:, :3, 3] = translation
-    out[:, 3, 3] = 1
-    return out
+    return Rt_to_matrix4x4(rotation, translation[:, :, None])
