@@ -18,7 +18,7 @@ from pathlib import Path
 
 import torch
 
-from navpose_core.expert import LossWeights, imitation_loss
+from navpose_core.expert import LossWeights, expert_action, imitation_loss
 from navpose_core.geometry import state_rotation_error
 from navpose_core.policies.imitation import DAggerPolicy
 from navpose_core.registry import load_plugin
@@ -38,7 +38,7 @@ def train_and_evaluate(generator, targets: torch.Tensor, goals: NavState, n_trai
         idx = torch.randint(0, n_train, (64,), generator=order)
         start = prior.initial_state(64, generator.latent_dim)
         action = net.to_action(net.raw_action(targets[idx], start_image.expand(64, -1, -1, -1), deterministic=True))
-        label = policy.expert_label(goals.index(idx), start)
+        label = expert_action(prior, goals.index(idx), start, policy.label_clip)
         loss = imitation_loss(action, label, LossWeights(), prior.symmetric, True)
         opt.zero_grad()
         loss.backward()

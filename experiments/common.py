@@ -213,7 +213,7 @@ def trained_policy(args: argparse.Namespace, generator: Any, variant: str, seed:
     def train() -> dict[str, Any]:
         seconds = _fit(policy, args.rounds, Path(args.cache) / "lightning")
         return {"variant": variant, "train_seconds": seconds, "rounds": args.rounds,
-                "samples_per_round": args.samples_per_round, "aggregate_size": int(policy.goals.shape[0])}
+                "samples_per_round": args.samples_per_round, "aggregate_size": len(policy.aggregate)}
 
     meta = _load_or_train(args, policy, stem, key, f"{variant} (seed {seed})",
                           f"{args.rounds} rounds x {args.samples_per_round} samples", train, log)

@@ -110,11 +110,6 @@ class NavSimulator:
         assert self.target is not None and self.state is not None and self.rendering is not None
         return Observation(self.target, self.rendering, self.state, self.step_count)
 
-    def expert_action(self) -> NavState:
-        if self.goal is None or self.state is None:
-            raise InvalidInputError("the expert action needs a goal state: reset(goal=...) first")
-        return expert_action(self.prior, self.goal, self.state)
-
     def step(self, action: NavState) -> tuple[Observation, Tensor | None]:
         """Apply an action; returns the new observation and the reward (None without a goal)."""
         if self.state is None:
@@ -122,7 +117,7 @@ class NavSimulator:
         action.check_finite("action")
         rew = None
         if self.goal is not None:
-            rew = reward(action, self.expert_action(), self.weights, self.prior.symmetric)
+            rew = reward(action, expert_action(self.prior, self.goal, self.state), self.weights, self.prior.symmetric)
         self.state = self.prior.clamp(self.state + action.to(self.state.rotation.device, self.state.rotation.dtype))
         self.rendering = self.render(self.state)
         self.step_count += 1

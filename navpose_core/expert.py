@@ -11,12 +11,16 @@ about the symmetry axis) is not penalised: its component is zeroed before the qu
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor
 
 from navpose_core.geometry import euler_to_quaternion
-from navpose_core.state import NavState, StatePrior
+from navpose_core.state import NavState, StatePrior, wrap_angle
+
+if TYPE_CHECKING:  # the mapping is only called, never imported: expert stays below networks
+    from navpose_core.networks.action_mapping import ActionMapping
 
 
 @dataclass(frozen=True)
@@ -28,9 +32,18 @@ class LossWeights:
     latent: float = 1.0
 
 
-def expert_action(prior: StatePrior, goal: NavState, state: NavState) -> NavState:
-    """The residual to the goal (see module convention)."""
-    return prior.residual(goal, state)
+def expert_action(prior: StatePrior, goal: NavState, state: NavState, clip_to: ActionMapping | None = None
+                  ) -> NavState:
+    """The expert's action, the one place it is defined: the residual ``goal - state`` (see module convention).
+
+    With ``clip_to``, the residual is clipped to what one network action under that mapping can take
+    (:meth:`ActionMapping.clip`): the imitation label of the official code; larger residuals take several steps.
+    """
+    diff = goal - state
+    if prior.periodic_azimuth:
+        rotation = torch.cat([wrap_angle(diff.rotation[:, :1]), diff.rotation[:, 1:]], dim=1)
+        diff = NavState(rotation, diff.translation, diff.latent)
+    return clip_to.clip(diff) if clip_to is not None else diff
 
 
 def _rotation_for_loss(rotation: Tensor, symmetric: bool) -> Tensor:

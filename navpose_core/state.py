@@ -247,14 +247,6 @@ class StatePrior:
         latent = state.latent.clamp(-self.latent_limit, self.latent_limit)
         return NavState(clamped[:, 0:3], clamped[:, 3:6], latent)
 
-    def residual(self, goal: NavState, state: NavState) -> NavState:
-        """The expert action: goal - state (azimuth the short way round when periodic)."""
-        diff = goal - state
-        if self.periodic_azimuth:
-            rot = torch.cat([wrap_angle(diff.rotation[:, :1]), diff.rotation[:, 1:]], dim=1)
-            diff = NavState(rot, diff.translation, diff.latent)
-        return diff
-
     def initial_state(self, batch_size: int, latent_dim: int, device: torch.device | str | None = None,
                       dtype: torch.dtype = torch.float32) -> NavState:
         pose = torch.tensor(self.initial, device=device, dtype=dtype).expand(batch_size, POSE_DIM).clone()

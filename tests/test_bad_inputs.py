@@ -26,6 +26,7 @@ from navpose_core.errors import (
 from navpose_core.policies.gd import GDConfig, GDPolicy
 from navpose_core.policies.imitation import BCPolicy, DAggerPolicy
 from navpose_core.registry import resolve
+from navpose_core.expert import expert_action
 from navpose_core.state import NavState, PoseRange, StatePrior
 from navpose_core.testing import TinyGenerator
 from navpose_core.validation import check_image_batch
@@ -260,7 +261,7 @@ def test_clamp_always_lands_inside_the_limits_and_is_idempotent(prior, values):
 def test_one_expert_step_reaches_any_goal_inside_the_limits(prior, seed, values):
     goal = prior.sample(1, 2, generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
     state = prior.clamp(NavState.from_vector(torch.tensor([values], dtype=torch.float64)))
-    reached = prior.clamp(state + prior.residual(goal, state))
+    reached = prior.clamp(state + expert_action(prior, goal, state))
     diff = (reached - goal).as_vector()
     if prior.periodic_azimuth:  # same angle up to a full turn
         diff[:, 0] = torch.remainder(diff[:, 0] + math.pi, 2 * math.pi) - math.pi

@@ -39,7 +39,7 @@ def test_dagger_ddp_aggregates_per_rank_and_checkpoints_once(tmp_path):
     # resuming on one process keeps every sample
     resumed = DAggerPolicy(gen, steps=2, samples_per_round=24, batch_size=12, hidden_dim=16)
     resumed.on_load_checkpoint(ckpt)
-    assert resumed.goals.shape[0] == 2 * 24 * 3
+    assert len(resumed.aggregate) == 2 * 24 * 3
 
 
 @pytest.mark.slow

@@ -5,7 +5,7 @@ from gymnasium.utils.env_checker import check_env
 
 from navpose_core.env import EnvConfig, NavEnv, NavSimulator
 from navpose_core.errors import InvalidInputError
-from navpose_core.expert import imitation_loss_per_sample, reward
+from navpose_core.expert import expert_action, imitation_loss_per_sample, reward
 
 
 def test_check_env(tiny):
@@ -21,7 +21,7 @@ def test_expert_reaches_goal_in_one_step(tiny):
         state = prior.sample(6, tiny.latent_dim, generator=g)
         sim = NavSimulator(tiny, prior)
         sim.reset(goal=goal, initial=state)
-        expert = sim.expert_action()
+        expert = expert_action(prior, goal, state)
         assert torch.allclose((state + expert).as_vector(),
                               goal.as_vector(), atol=1e-6)
         _, rew = sim.step(expert)
@@ -35,7 +35,7 @@ def test_reward_is_negative_loss_and_penalises_wrong_actions(tiny):
     g = torch.Generator().manual_seed(1)
     goal = prior.sample(4, 4, generator=g)
     state = prior.sample(4, 4, generator=g)
-    expert = prior.residual(goal, state)
+    expert = expert_action(prior, goal, state)
     zero = expert - expert
     r = reward(zero, expert)
     assert bool((r < 0).all())

@@ -8,6 +8,7 @@ from navpose_core.errors import CheckpointError, ConfigError
 from navpose_core.policies.base import NavPolicyModule
 from navpose_core.policies.gd import GDConfig, GDPolicy, gradient_descent, vote
 from navpose_core.policies.imitation import BCPolicy, DAggerPolicy
+from navpose_core.expert import expert_action
 from navpose_core.state import NavState
 from navpose_core.testing import TinyGenerator, check_policy
 
@@ -83,10 +84,10 @@ def test_dagger_aggregate_grows_and_is_used(tiny, tmp_path):
                         inference_mode=False)
     trainer.fit(policy)
     assert seen == [3, 6, 9]  # 48, 96, 144 samples in batches of 16: the new round is used in the next epoch
-    assert policy.round == 3 and policy.goals.shape[0] == 48 * 4
+    assert policy.aggregate.round == 3 and len(policy.aggregate) == 48 * 4
     # the on-policy samples start at the mean pose
     init = tiny.prior().initial
-    first_visit = policy.states[48, :6]
+    first_visit = policy.aggregate.states[48, :6]
     assert torch.allclose(first_visit, torch.tensor(init), atol=1e-6)
 
 
@@ -98,13 +99,13 @@ def test_dagger_checkpoint_round_trip(tiny, tmp_path):
     fresh = DAggerPolicy(tiny, steps=2, samples_per_round=32, batch_size=16, hidden_dim=32)
     ckpt = torch.load(path, weights_only=True)
     fresh.on_load_checkpoint(ckpt)
-    assert fresh.round == policy.round == 2
-    assert torch.equal(fresh.goals, policy.goals) and torch.equal(fresh.states, policy.states)
+    assert fresh.aggregate.round == policy.aggregate.round == 2
+    assert torch.equal(fresh.aggregate.goals, policy.aggregate.goals) and torch.equal(fresh.aggregate.states, policy.aggregate.states)
     # resuming continues with exactly the same data, and trains on
     resumed = DAggerPolicy(tiny, steps=2, samples_per_round=32, batch_size=16, hidden_dim=32)
     _fit(resumed, 3, tmp_path, ckpt=str(path))
-    assert resumed.round == 3
-    assert torch.equal(resumed.goals[: policy.goals.shape[0]], policy.goals)
+    assert resumed.aggregate.round == 3
+    assert torch.equal(resumed.aggregate.goals[: len(policy.aggregate)], policy.aggregate.goals)
 
 
 def test_checkpoint_from_other_latent_size_is_refused(tiny, tmp_path):
@@ -131,7 +132,7 @@ def test_bc_improves_over_untrained(tiny, tmp_path):
         with torch.no_grad():
             start = initial_state(tiny, target, prior)
             act = policy.network.act(target, tiny.render(start))
-            return float(imitation_loss(act, prior.residual(goal, start)))
+            return float(imitation_loss(act, expert_action(prior, goal, start)))
 
     before = loss()
     _fit(policy, 4, tmp_path)
@@ -142,18 +143,18 @@ def test_expert_label_is_clipped_to_one_action_and_start_fraction(tiny):
     prior = tiny.prior()
     goal = NavState(torch.tensor([[3.0, 0.0, 0.0]]), torch.zeros(1, 3), torch.zeros(1, 4))
     state = NavState(torch.zeros(1, 3), torch.zeros(1, 3), torch.zeros(1, 4))
-    clipped = DAggerPolicy(tiny).expert_label(goal, state)
+    clipped = expert_action(prior, goal, state, DAggerPolicy(tiny).label_clip)
     assert math.isclose(float(clipped.rotation[0, 0]), math.pi / 2, rel_tol=1e-6)  # ANGLE_ACTION_SCALE
-    unclipped = DAggerPolicy(tiny, clip_expert=False).expert_label(goal, state)
-    torch.testing.assert_close(unclipped.rotation, prior.residual(goal, state).rotation)
+    unclipped = expert_action(prior, goal, state, DAggerPolicy(tiny, clip_expert=False).label_clip)
+    torch.testing.assert_close(unclipped.rotation, expert_action(prior, goal, state).rotation)
     start = torch.tensor(prior.initial)
-    _, all_start = BCPolicy(tiny, start_fraction=1.0)._off_policy_samples(32, salt=0)
+    _, all_start = BCPolicy(tiny, start_fraction=1.0)._new_samples(32, salt=0, on_policy=False)
     torch.testing.assert_close(all_start[:, :6], start.expand(32, 6))
     assert (all_start[:, 6:] == 0).all()
-    _, mixed = BCPolicy(tiny, start_fraction=0.5)._off_policy_samples(400, salt=0)
+    _, mixed = BCPolicy(tiny, start_fraction=0.5)._new_samples(400, salt=0, on_policy=False)
     share = float((mixed[:, :6] == start).all(dim=1).float().mean())
     assert 0.4 < share < 0.6
-    _, random = BCPolicy(tiny, start_fraction=0.0)._off_policy_samples(32, salt=0)
+    _, random = BCPolicy(tiny, start_fraction=0.0)._new_samples(32, salt=0, on_policy=False)
     assert not (random[:, :6] == start).all(dim=1).any()
     with pytest.raises(ConfigError):
         BCPolicy(tiny, start_fraction=1.5)
@@ -221,7 +222,7 @@ def test_same_seed_same_policy_and_report(tiny, tmp_path):
         trainer.fit(policy, datamodule=data)
         trainer.test(policy, datamodule=data, verbose=False)
         report = json.loads((tmp_path / f"r{run}" / "report.json").read_text())
-        results.append((policy.state_dict(), policy.goals.clone(), report))
+        results.append((policy.state_dict(), policy.aggregate.goals.clone(), report))
     (sd_a, goals_a, rep_a), (sd_b, goals_b, rep_b) = results
     assert all(torch.equal(sd_a[k], sd_b[k]) for k in sd_a)
     assert torch.equal(goals_a, goals_b)

@@ -4,6 +4,7 @@ import pytest
 import torch
 
 from navpose_core.errors import InvalidInputError
+from navpose_core.expert import expert_action
 from navpose_core.state import NavState, PoseRange, StatePrior, wrap_angle
 
 
@@ -52,7 +53,7 @@ def test_periodic_residual_takes_short_way():
     prior = StatePrior().with_full_azimuth()
     a = NavState(torch.tensor([[math.radians(170), 0.5, 0.0]]), torch.tensor([[0.0, 0.0, 1.0]]), torch.zeros(1, 1))
     b = NavState(torch.tensor([[math.radians(-170), 0.5, 0.0]]), torch.tensor([[0.0, 0.0, 1.0]]), torch.zeros(1, 1))
-    r = prior.residual(b, a)
+    r = expert_action(prior, b, a)
     assert math.isclose(math.degrees(float(r.rotation[0, 0])), 20.0, abs_tol=1e-4)
     reached = prior.clamp(a + r)
     assert torch.allclose(wrap_angle(reached.rotation - b.rotation), torch.zeros(1, 3), atol=1e-5)

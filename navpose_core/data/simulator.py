@@ -8,11 +8,21 @@ split across DDP ranks is by index).
 
 from __future__ import annotations
 
+from typing import Protocol, runtime_checkable
+
 import lightning as L
 import torch
 from torch.utils.data import DataLoader, TensorDataset
 
 from navpose_core.errors import ConfigError
+
+
+@runtime_checkable
+class TrainingData(Protocol):
+    """What a trainable policy trains on, as its ``training_data`` attribute; the trainer asks for a fresh
+    loader every epoch (the imitation aggregate grows each round: :mod:`navpose_core.data.aggregate`)."""
+
+    def dataloader(self, epoch: int) -> DataLoader: ...
 
 
 class SimulatorTargets(L.LightningDataModule):
@@ -56,11 +66,15 @@ class SimulatorTargets(L.LightningDataModule):
         return _DictDataset(goals)  # type: ignore[return-value]
 
     def train_dataloader(self) -> DataLoader:
-        """Training data belongs to the policy (its aggregate): delegate to the module."""
+        """The loader of the policy's :class:`TrainingData` for this epoch (e.g. DAgger's aggregate)."""
         model = self.trainer.lightning_module if self.trainer is not None else None
-        if model is None or not hasattr(model, "train_dataloader"):
-            raise ConfigError("SimulatorTargets has no training data of its own; use a trainable policy")
-        return model.train_dataloader()
+        data = getattr(model, "training_data", None)
+        if not isinstance(data, TrainingData):
+            raise ConfigError(
+                f"SimulatorTargets has no training data of its own and policy {type(model).__name__} declares none "
+                "(a `training_data` with dataloader(epoch)); train a learned policy (bc, dagger, sac)"
+            )
+        return data.dataloader(self.trainer.current_epoch)
 
     def val_dataloader(self) -> DataLoader | list:
         if self.num_val_targets == 0:

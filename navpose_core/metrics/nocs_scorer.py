@@ -40,7 +40,7 @@ import numpy as np
 
 from navpose_core.errors import DatasetError, InvalidInputError
 from navpose_core.metrics.ap import APGrid, sort_by_score, voc_ap_from_ranked
-from navpose_core.nocs.safe_pickle import safe_load
+from navpose_core.safe_pickle import safe_load
 
 SYNSET_NAMES: tuple[str, ...] = ("BG", "bottle", "bowl", "camera", "can", "laptop", "mug")
 CATEGORIES: tuple[str, ...] = SYNSET_NAMES[1:]

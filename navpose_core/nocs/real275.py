@@ -36,7 +36,7 @@ from navpose_core.crop_camera import RENDER_SIZE, CropInfo, crop_object
 from navpose_core.errors import ConfigError, DatasetError, ImageError, NavposeError
 from navpose_core.io import read_image
 from navpose_core.metrics.nocs_scorer import CATEGORIES, SYNSET_NAMES
-from navpose_core.nocs.safe_pickle import safe_load
+from navpose_core.safe_pickle import safe_load
 
 DET_DIR = "nocs_det"
 IMAGE_DIR = "real_test"

@@ -17,6 +17,13 @@ The label is the expert residual clipped to what one action can do (``clip_exper
 (goal, state) vectors; images are rendered from them on the fly, so the aggregate is small, exact
 and saved in every checkpoint with the round counter: ``--ckpt_path`` resumes with the same data.
 
+The parts, as imitation's DAgger and Lightning's DQN example separate them: the aggregate (goals, states,
+render cache, trimming, state dict, epoch loader) is :class:`navpose_core.data.aggregate.ImitationAggregate`;
+the beta schedule, the off-policy sampler and the rollout collector that drives
+:class:`~navpose_core.env.NavSimulator` are in :mod:`navpose_core.policies.rollouts`; the expert is
+:func:`navpose_core.expert.expert_action`. This module keeps the network, the loss, ``training_step``, the
+round hook (:class:`AggregationCallback`) and the checkpoint layout.
+
 Convention: the network's raw actions map to state increments by
 :class:`navpose_core.networks.ActionMapping` (angles x ANGLE_ACTION_SCALE = pi/2, translation x 1,
 z x latent_action_scale); the k-th inference step is scaled by ``step_decay ** k``.
@@ -30,13 +37,14 @@ from typing import Any
 import lightning as L
 import torch
 from torch import Tensor
-from torch.utils.data import DataLoader, TensorDataset
+from torch.utils.data import DataLoader
 
-from navpose_core.env import initial_state
+from navpose_core.data.aggregate import ImitationAggregate, LoaderConfig
 from navpose_core.errors import CheckpointError, ConfigError
 from navpose_core.expert import LossWeights, expert_action, imitation_loss
 from navpose_core.networks import ActionMapping, PolicyNetwork
 from navpose_core.policies.base import NavPolicyModule
+from navpose_core.policies.rollouts import BetaSchedule, RolloutCollector, off_policy_samples
 from navpose_core.policies.target_features import TargetFeatureCache
 from navpose_core.protocols import Generator, Observation
 from navpose_core.state import NavState
@@ -119,16 +127,11 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
         for name, value in (("lr", lr), ("batch_size", batch_size), ("samples_per_round", samples_per_round)):
             if value <= 0:
                 raise ConfigError(f"{name} must be > 0, got {value}")
-        if not 0.0 <= beta <= 1.0 or not 0.0 <= beta_decay <= 1.0:
-            raise ConfigError(f"beta ({beta}) and beta_decay ({beta_decay}) must lie in [0, 1]")
+        self.beta_schedule = BetaSchedule(beta, beta_decay)
         self.save_hyperparameters(ignore=["generator"])
         self.lr = lr
-        self.batch_size = int(batch_size)
         self.samples_per_round = int(samples_per_round)
         self.rollout_steps = int(rollout_steps) if rollout_steps else max(2, self.steps)
-        self.beta = float(beta)
-        self.beta_decay = float(beta_decay)
-        self.max_aggregate = int(max_aggregate)
         self.include_latent_loss = bool(include_latent_loss)
         self.augment = bool(augment)
         self.augment_strength = float(augment_strength)
@@ -142,15 +145,7 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
         for name, param in self.network.named_parameters():
             if "log_std" in name:
                 param.requires_grad_(False)
-        self.round = 0
-        dim = 6 + generator.latent_dim
-        self.goals = torch.zeros(0, dim)
-        self.states = torch.zeros(0, dim)
         self._augmenter: Any = None
-        self.cache_renderings = bool(cache_renderings)
-        if passes_per_round <= 0:
-            raise ConfigError(f"passes_per_round must be > 0, got {passes_per_round}")
-        self.passes_per_round = int(passes_per_round)
         self.clip_expert = bool(clip_expert)
         if not 0.0 <= start_fraction <= 1.0:
             raise ConfigError(f"start_fraction must lie in [0, 1], got {start_fraction}")
@@ -158,9 +153,10 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
         if initial_samples is not None and initial_samples <= 0:
             raise ConfigError(f"initial_samples must be > 0 (or unset: samples_per_round), got {initial_samples}")
         self.initial_samples = int(initial_samples) if initial_samples else self.samples_per_round
-        self._cache_targets: Tensor | None = None
-        self._cache_renderings: Tensor | None = None
-        self._cache_key: tuple[float, float] = (0.0, 0.0)
+        self.aggregate = ImitationAggregate(
+            generator.latent_dim, self._render_for_aggregate,
+            LoaderConfig(batch_size=int(batch_size), passes=int(passes_per_round), seed=self.seed),
+            max_size=int(max_aggregate), cache_renderings=cache_renderings)
 
     # --------------------------------------------------------------------------------- inference
     def act(self, observation: Observation, generator: Generator) -> NavState:
@@ -174,140 +170,57 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
         finally:
             self.network.train(was_training)
 
-    def expert_label(self, goal: NavState, state: NavState) -> NavState:
-        """The expert action the policy imitates (clipped to one action's range unless ``clip_expert`` is off)."""
-        expert = expert_action(self.prior, goal, state)
-        return self.network.action_mapping.clip(expert) if self.clip_expert else expert
+    @property
+    def label_clip(self) -> ActionMapping | None:
+        """The mapping the expert's label is clipped to (``clip_expert``), or None for the unclipped residual."""
+        return self.network.action_mapping if self.clip_expert else None
 
     # -------------------------------------------------------------------------------------- data
+    @property
+    def training_data(self) -> ImitationAggregate:
+        """What this policy trains on (:class:`navpose_core.data.simulator.SimulatorTargets` serves it)."""
+        return self.aggregate
+
     def _rng(self, salt: int) -> torch.Generator:
         rank = self.global_rank if self._trainer is not None else 0
         return torch.Generator().manual_seed(self.seed * 1_000_003 + salt * 7919 + rank)
 
-    def _off_policy_samples(self, n: int, salt: int) -> tuple[Tensor, Tensor]:
-        """n (goal, state) pairs from the prior; a fraction ``start_fraction`` of the states is the episode start."""
-        rng = self._rng(salt)
-        d = self._generator.latent_dim
-        goals = self.prior.sample(n, d, generator=rng).as_vector()
-        states = self.prior.sample(n, d, generator=rng).as_vector()
-        at_start = torch.rand(n, generator=rng) < self.start_fraction
-        if at_start.any():
-            start = self.prior.initial_state(int(at_start.sum()), d).as_vector()
-            if self.use_encoder:  # the encoder's z is unknown before rendering: keep the sampled z as its stand-in
-                start[:, 6:] = states[at_start, 6:]
-            states[at_start] = start
-        return goals, states
+    def _render_for_aggregate(self, vectors: Tensor) -> Tensor:
+        with torch.no_grad():
+            return self.generator.render(NavState.from_vector(vectors.to(self.device))).to("cpu", torch.float16)
 
-    @torch.no_grad()
-    def _on_policy_samples(self, n: int, salt: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """n (goal, state) pairs visited by rollouts, with the target and current renderings the rollouts made."""
+    def _learner(self, observation: Observation, k: int) -> NavState:
+        """The learner's rollout action at step k: the network's deterministic action, damped as at inference."""
+        return self.damped(self.network.act(observation.target, observation.rendering, deterministic=True), k)
+
+    def _new_samples(self, n: int, salt: int, on_policy: bool) -> tuple[Tensor, ...]:
         rng = self._rng(salt)
-        gen = self.generator
-        episodes = max(1, -(-n // self.rollout_steps))
-        goal = self.prior.sample(episodes, gen.latent_dim, generator=rng).to(self.device)
-        target = gen.render(goal)
-        state = initial_state(gen, target, self.prior, self.use_encoder)
-        beta_r = self.beta * self.beta_decay ** self.round
-        goals, states, renderings = [], [], []
+        if not on_policy:
+            return off_policy_samples(self.prior, self._generator.latent_dim, n, rng, self.start_fraction,
+                                      self.use_encoder)
+        collector = RolloutCollector(self.generator, self.prior, self.rollout_steps, self.use_encoder, self.label_clip)
         was_training = self.network.training
         self.network.eval()
-        for k in range(self.rollout_steps):
-            goals.append(goal.as_vector().cpu())
-            states.append(state.as_vector().cpu())
-            rendering = gen.render(state)
-            renderings.append(rendering.to("cpu", torch.float16))
-            learner = self.damped(self.network.act(target, rendering, deterministic=True), k)
-            expert = self.expert_label(goal, state)
-            use_expert = (torch.rand(episodes, 1, generator=rng) < beta_r).to(self.device)
-            mixed = NavState.from_vector(torch.where(use_expert, expert.as_vector(), learner.as_vector()))
-            state = self.prior.clamp(state + mixed)
-        self.network.train(was_training)
-        targets = target.to("cpu", torch.float16).repeat(self.rollout_steps, 1, 1, 1)
-        return torch.cat(goals)[:n], torch.cat(states)[:n], targets[:n], torch.cat(renderings)[:n]
-
-    def _cache_is_complete(self) -> bool:
-        return (self._cache_targets is not None and self._cache_targets.shape[0] == self.goals.shape[0]
-                and self._cache_key == (self.goals.sum().item(), self.states.sum().item()))
-
-    def _append(self, goals: Tensor, states: Tensor, targets: Tensor | None = None,
-                renderings: Tensor | None = None) -> None:
-        """Grow the aggregate; renderings made while collecting go straight into the render cache."""
-        extend_cache = (self.cache_renderings and targets is not None and renderings is not None
-                        and (self.goals.shape[0] == 0 or self._cache_is_complete()))
-        self.goals = torch.cat([self.goals, goals.cpu().float()])
-        self.states = torch.cat([self.states, states.cpu().float()])
-        if extend_cache:
-            assert targets is not None and renderings is not None
-            if self._cache_targets is None or self._cache_renderings is None or self._cache_targets.shape[0] == 0:
-                self._cache_targets, self._cache_renderings = targets, renderings
-            else:
-                self._cache_targets = torch.cat([self._cache_targets, targets])
-                self._cache_renderings = torch.cat([self._cache_renderings, renderings])
-        if self.max_aggregate and self.goals.shape[0] > self.max_aggregate:
-            self.goals = self.goals[-self.max_aggregate:]
-            self.states = self.states[-self.max_aggregate:]
-            if extend_cache and self._cache_targets is not None and self._cache_renderings is not None:
-                self._cache_targets = self._cache_targets[-self.max_aggregate:]
-                self._cache_renderings = self._cache_renderings[-self.max_aggregate:]
-        if extend_cache:
-            self._cache_key = (self.goals.sum().item(), self.states.sum().item())
+        try:
+            new = collector.collect(n, self._learner, self.beta_schedule(self.aggregate.round), rng, self.device)
+        finally:
+            self.network.train(was_training)
+        return new.goals, new.states, new.targets, new.renderings
 
     def setup(self, stage: str) -> None:
-        if stage == "fit" and self.goals.shape[0] == 0:
-            self._append(*self._off_policy_samples(self.initial_samples, salt=0))
+        if stage == "fit" and len(self.aggregate) == 0:
+            self.aggregate.append(*self._new_samples(self.initial_samples, salt=0, on_policy=False))
 
     def aggregate_round(self) -> None:
         """End of round r: add r+1's samples (on-policy for DAgger, off-policy for BC)."""
-        salt = self.round + 1
-        if self.on_policy:
-            new = self._on_policy_samples(self.samples_per_round, salt)
-        else:
-            new = self._off_policy_samples(self.samples_per_round, salt)
-        self._append(*new)
-        self.round += 1
-        self.log("train/aggregate_size", float(self.goals.shape[0]), rank_zero_only=True)
-        self.log("train/round", float(self.round), rank_zero_only=True)
-
-    @torch.no_grad()
-    def _render_cache(self) -> tuple[Tensor, Tensor]:
-        """Target and current renderings of every aggregated sample, rendered once (not checkpointed).
-
-        Renderings are a deterministic function of the stored states, so a resumed run rebuilds the
-        same cache; it only saves re-rendering the whole aggregate every round.
-        """
-        n = self.goals.shape[0]
-        done = self._cache_targets.shape[0] if self._cache_targets is not None else 0
-        if done > n or (done and self._cache_key != (self.goals[:done].sum().item(), self.states[:done].sum().item())):
-            done, self._cache_targets, self._cache_renderings = 0, None, None  # the aggregate was trimmed/replaced
-        if done < n:
-            gen = self.generator
-            targets, renderings = [], []
-            for start in range(done, n, 256):
-                goal = NavState.from_vector(self.goals[start:start + 256].to(self.device))
-                state = NavState.from_vector(self.states[start:start + 256].to(self.device))
-                targets.append(gen.render(goal).to("cpu", torch.float16))
-                renderings.append(gen.render(state).to("cpu", torch.float16))
-            new_t, new_r = torch.cat(targets), torch.cat(renderings)
-            if self._cache_targets is None:
-                self._cache_targets, self._cache_renderings = new_t, new_r
-            else:
-                self._cache_targets = torch.cat([self._cache_targets, new_t])
-                self._cache_renderings = torch.cat([self._cache_renderings, new_r])
-            self._cache_key = (self.goals.sum().item(), self.states.sum().item())
-        assert self._cache_targets is not None and self._cache_renderings is not None
-        return self._cache_targets, self._cache_renderings
+        self.aggregate.append(*self._new_samples(self.samples_per_round, self.aggregate.round + 1, self.on_policy))
+        self.aggregate.round += 1
+        self.log("train/aggregate_size", float(len(self.aggregate)), rank_zero_only=True)
+        self.log("train/round", float(self.aggregate.round), rank_zero_only=True)
 
     def train_dataloader(self) -> DataLoader:
-        if self.cache_renderings:
-            targets, renderings = self._render_cache()
-            data = TensorDataset(self.goals.clone(), self.states.clone(), targets, renderings)
-        else:
-            data = TensorDataset(self.goals.clone(), self.states.clone())
-        order = torch.Generator().manual_seed(self.seed + 104729 * (self.current_epoch + 1))
-        n = len(data)
-        index = torch.cat([torch.randperm(n, generator=order) for _ in range(self.passes_per_round)])
-        return DataLoader(torch.utils.data.Subset(data, index.tolist()), batch_size=self.batch_size, shuffle=False,
-                          drop_last=False)
+        """Without a data module (``trainer.fit(policy)``): the aggregate's loader for this epoch."""
+        return self.aggregate.dataloader(self.current_epoch)
 
     def configure_callbacks(self) -> list[L.Callback]:
         return [AggregationCallback()]
@@ -336,7 +249,7 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
             target = self._augment(target)
         raw = self.network.raw_action(target, rendering, deterministic=True)
         action = self.network.to_action(raw)
-        expert = self.expert_label(goal, state)
+        expert = expert_action(self.prior, goal, state, self.label_clip)
         loss = imitation_loss(action, expert, LossWeights(), self.prior.symmetric, self.include_latent_loss)
         self.log("train/loss", loss, prog_bar=True, batch_size=goals.shape[0])
         return loss
@@ -348,13 +261,12 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         """The aggregate of every rank goes into the checkpoint: (world, N, 6 + D) under DDP."""
         super().on_save_checkpoint(checkpoint)
-        goals, states = self.goals.clone(), self.states.clone()
+        data = self.aggregate.state_dict()
         world = self.trainer.world_size if self._trainer is not None else 1
         if world > 1:  # every rank runs this hook; all ranks hold the same number of samples
-            goals = self.all_gather(goals.to(self.device)).cpu()
-            states = self.all_gather(states.to(self.device)).cpu()
-        checkpoint["imitation"] = {"round": self.round, "goals": goals, "states": states, "world_size": world,
-                                   "on_policy": self.on_policy}
+            for key in ("goals", "states"):
+                data[key] = self.all_gather(data[key].to(self.device)).cpu()  # type: ignore[union-attr]
+        checkpoint["imitation"] = {**data, "world_size": world, "on_policy": self.on_policy}
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         super().on_load_checkpoint(checkpoint)
@@ -377,9 +289,7 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
         if goals.shape[-1] != dim:
             raise CheckpointError(f"checkpoint aggregate has states of size {goals.shape[-1]}, the generator "
                                   f"needs {dim} (6 + latent {self._generator.latent_dim})")
-        self.round = int(data["round"])
-        self.goals = goals.float()
-        self.states = states.float()
+        self.aggregate.load_state_dict({"round": data["round"], "goals": goals, "states": states})
 
 
 class BCPolicy(ImitationPolicy):

@@ -14,7 +14,7 @@ from navpose_core.metrics.nocs_scorer import SYNSET_NAMES, pose_error, score_fol
 from navpose_core.metrics.pose_summary import summarize
 from navpose_core.nocs.export import results_name, write_result
 from navpose_core.nocs.real275 import Real275Dataset
-from navpose_core.nocs.safe_pickle import safe_load
+from navpose_core.safe_pickle import safe_load
 
 H, W = 96, 128
 # per image: [(class name, box y1 x1 y2 x2, score)]

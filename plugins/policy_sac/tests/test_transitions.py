@@ -9,7 +9,7 @@ import torch
 
 from navpose_core.env import NavSimulator
 from navpose_core.errors import ConfigError, InvalidInputError
-from navpose_core.expert import reward
+from navpose_core.expert import expert_action, reward
 from navpose_core.networks import ActionMapping
 from navpose_core.state import NavState
 from navpose_core.testing.tiny_generator import TinyGenerator
@@ -36,7 +36,7 @@ def _episode(b: int = 3, horizon: int = 3, seed: int = 0, expert_first: bool = F
     for _ in range(horizon):
         raw = (torch.rand(b, 8, generator=g) * 2 - 1) * 0.3
         if expert_first:
-            raw[0] = MAPPING.from_action(sim.expert_action(), clamp=False)[0]
+            raw[0] = MAPPING.from_action(expert_action(sim.prior, sim.goal, sim.state), clamp=False)[0]
         obs, r = sim.step(MAPPING.to_action(raw))
         states.append(obs.state.as_vector())
         renders.append(obs.rendering)

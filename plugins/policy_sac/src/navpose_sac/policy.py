@@ -44,7 +44,7 @@ from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 from navpose_core.policies.imitation import ANGLE_ACTION_SCALE  # +-90 deg per step (see there)
 from navpose_core.env import NavSimulator
 from navpose_core.errors import CheckpointError, ConfigError, InvalidInputError
-from navpose_core.expert import LossWeights
+from navpose_core.expert import LossWeights, expert_action
 from navpose_core.networks import ActionMapping, PolicyNetwork
 from navpose_core.policies.base import NavPolicyModule
 from navpose_core.policies.target_features import TargetFeatureCache
@@ -68,7 +68,8 @@ class _ActorParams(nn.Module):
 
 
 class _Steps(Dataset):
-    """``length`` placeholder items: a training step draws its own data from the simulator."""
+    """``length`` placeholder items: a training step draws its own data from the simulator (the Lightning DQN
+    example's shape: the replay buffer is filled and sampled inside ``training_step``)."""
 
     def __init__(self, length: int) -> None:
         self.length = length
@@ -78,6 +79,10 @@ class _Steps(Dataset):
 
     def __getitem__(self, index: int) -> Tensor:
         return torch.tensor(index)
+
+    def dataloader(self, epoch: int) -> DataLoader:
+        """The same ``length`` steps every epoch (navpose_core.data.simulator.TrainingData)."""
+        return DataLoader(self, batch_size=None, shuffle=False)
 
 
 def _policy_state_dict(path: str | Path) -> dict[str, Tensor]:
@@ -291,7 +296,8 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
             raw = self.network.sample_from(out, noise=noise).action
             n_demo = self._num_demos()
             if n_demo:
-                expert = self.network.from_action(sim.expert_action(), clamp=False)[:n_demo]
+                assert sim.goal is not None and sim.state is not None
+                expert = self.network.from_action(expert_action(sim.prior, sim.goal, sim.state), clamp=False)[:n_demo]
                 jitter = self.demo_noise * torch.randn(expert.shape, generator=self._rng).to(expert)
                 raw = torch.cat([(expert + jitter).clamp(-1.0, 1.0), raw[n_demo:]], dim=0)
         self.network.train(was_training)
@@ -362,8 +368,13 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
                 "rotation_error_mean_deg": float(err.mean())}
 
     # ---------------------------------------------------------------------------------- training
+    @property
+    def training_data(self) -> _Steps:
+        """What SAC trains on per epoch: ``steps_per_epoch`` environment steps + updates."""
+        return _Steps(self.steps_per_epoch)
+
     def train_dataloader(self) -> DataLoader:
-        return DataLoader(_Steps(self.steps_per_epoch), batch_size=None, shuffle=False)
+        return self.training_data.dataloader(self.current_epoch)
 
     def configure_optimizers(self) -> list[torch.optim.Optimizer]:
         actor_lr, critic_lr, alpha_lr = self.lrs

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from navpose_core.errors import DatasetError, UnsafeFileError
-from navpose_core.nocs.safe_pickle import safe_load, safe_loads
+from navpose_core.safe_pickle import safe_load, safe_loads
 
 
 class _Evil:

@@ -1,0 +1,148 @@
+"""The imitation aggregate D: every labelled sample BC and DAgger train on, its render cache and its loader.
+
+The aggregate is DAgger's data set (imitation's ``DAggerTrainer`` keeps it as round shards, Lightning's DQN
+example as a replay buffer): it grows by one round of samples at the end of every epoch and is served whole,
+freshly shuffled, in the next epoch. Samples are stored as (goal, state) vectors only; the images are a
+deterministic function of them, rendered once into a cache that is never checkpointed (a resumed run rebuilds
+the same cache), so the aggregate stays small and exact in every checkpoint.
+
+Convention: ``goals`` and ``states`` are (N, 6 + D) float32 state vectors on the CPU
+(:meth:`navpose_core.state.NavState.as_vector`), oldest first; the cache holds float16 CPU images
+(N, 3, S, S) RGB in [-1, 1], targets rendered from ``goals`` and current renderings from ``states``.
+Epoch ``e`` serves ``passes`` shuffled passes under ``torch.Generator().manual_seed(seed + 104729 (e + 1))``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+from torch import Tensor
+from torch.utils.data import DataLoader, Subset, TensorDataset
+
+from navpose_core.errors import ConfigError
+
+RENDER_CHUNK = 256
+"""Samples rendered per generator call when the cache is (re)built."""
+
+
+@dataclass(frozen=True)
+class LoaderConfig:
+    """How the aggregate is served each epoch: batch size, passes per epoch, shuffling seed."""
+
+    batch_size: int = 64
+    passes: int = 1
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.batch_size <= 0:
+            raise ConfigError(f"batch_size must be > 0, got {self.batch_size}")
+        if self.passes <= 0:
+            raise ConfigError(f"passes_per_round must be > 0, got {self.passes}")
+
+
+class ImitationAggregate:
+    """Goals, states, round counter, render cache and trimming of the imitation data set.
+
+    Args:
+        render: renders (n, 6 + D) state vectors into (n, 3, S, S) float16 CPU images (the policy's
+            generator on its device, gradients off).
+        loader: batch size, passes and seed of the epoch loaders.
+        max_size: keep at most this many samples, the oldest dropped first; 0 keeps all.
+        cache_renderings: keep the rendered images between epochs instead of re-rendering the whole
+            aggregate every epoch.
+    """
+
+    def __init__(self, latent_dim: int, render: Callable[[Tensor], Tensor], loader: LoaderConfig = LoaderConfig(),
+                 max_size: int = 0, cache_renderings: bool = True) -> None:
+        dim = 6 + int(latent_dim)
+        self.goals = torch.zeros(0, dim)
+        self.states = torch.zeros(0, dim)
+        self.round = 0
+        self.render = render
+        self.loader = loader
+        self.max_size = int(max_size)
+        self.cache_renderings = bool(cache_renderings)
+        self._cache_targets: Tensor | None = None
+        self._cache_renderings: Tensor | None = None
+        self._cache_key: tuple[float, float] = (0.0, 0.0)
+
+    def __len__(self) -> int:
+        return int(self.goals.shape[0])
+
+    # ------------------------------------------------------------------------------------ growing
+    def _cache_is_complete(self) -> bool:
+        return (self._cache_targets is not None and self._cache_targets.shape[0] == self.goals.shape[0]
+                and self._cache_key == (self.goals.sum().item(), self.states.sum().item()))
+
+    def append(self, goals: Tensor, states: Tensor, targets: Tensor | None = None,
+               renderings: Tensor | None = None) -> None:
+        """Add samples (then trim to ``max_size``); images rendered while collecting go straight into the cache."""
+        extend_cache = (self.cache_renderings and targets is not None and renderings is not None
+                        and (len(self) == 0 or self._cache_is_complete()))
+        self.goals = torch.cat([self.goals, goals.cpu().float()])
+        self.states = torch.cat([self.states, states.cpu().float()])
+        if extend_cache:
+            assert targets is not None and renderings is not None
+            if self._cache_targets is None or self._cache_renderings is None or self._cache_targets.shape[0] == 0:
+                self._cache_targets, self._cache_renderings = targets, renderings
+            else:
+                self._cache_targets = torch.cat([self._cache_targets, targets])
+                self._cache_renderings = torch.cat([self._cache_renderings, renderings])
+        if self.max_size and len(self) > self.max_size:
+            self.goals = self.goals[-self.max_size:]
+            self.states = self.states[-self.max_size:]
+            if extend_cache and self._cache_targets is not None and self._cache_renderings is not None:
+                self._cache_targets = self._cache_targets[-self.max_size:]
+                self._cache_renderings = self._cache_renderings[-self.max_size:]
+        if extend_cache:
+            self._cache_key = (self.goals.sum().item(), self.states.sum().item())
+
+    # ------------------------------------------------------------------------------------ serving
+    @torch.no_grad()
+    def rendered(self) -> tuple[Tensor, Tensor]:
+        """Target and current renderings of every sample, rendering only what the cache lacks."""
+        n = len(self)
+        done = self._cache_targets.shape[0] if self._cache_targets is not None else 0
+        if done > n or (done and self._cache_key != (self.goals[:done].sum().item(), self.states[:done].sum().item())):
+            done, self._cache_targets, self._cache_renderings = 0, None, None  # the aggregate was trimmed/replaced
+        if done < n:
+            targets, renderings = [], []
+            for start in range(done, n, RENDER_CHUNK):
+                targets.append(self.render(self.goals[start:start + RENDER_CHUNK]))
+                renderings.append(self.render(self.states[start:start + RENDER_CHUNK]))
+            new_t, new_r = torch.cat(targets), torch.cat(renderings)
+            if self._cache_targets is None or self._cache_renderings is None:
+                self._cache_targets, self._cache_renderings = new_t, new_r
+            else:
+                self._cache_targets = torch.cat([self._cache_targets, new_t])
+                self._cache_renderings = torch.cat([self._cache_renderings, new_r])
+            self._cache_key = (self.goals.sum().item(), self.states.sum().item())
+        assert self._cache_targets is not None and self._cache_renderings is not None
+        return self._cache_targets, self._cache_renderings
+
+    def dataloader(self, epoch: int) -> DataLoader:
+        """Epoch ``epoch``'s loader over the whole aggregate: batches (goals, states[, targets, renderings])."""
+        if self.cache_renderings:
+            targets, renderings = self.rendered()
+            data = TensorDataset(self.goals.clone(), self.states.clone(), targets, renderings)
+        else:
+            data = TensorDataset(self.goals.clone(), self.states.clone())
+        order = torch.Generator().manual_seed(self.loader.seed + 104729 * (epoch + 1))
+        n = len(data)
+        index = torch.cat([torch.randperm(n, generator=order) for _ in range(self.loader.passes)])
+        return DataLoader(Subset(data, index.tolist()), batch_size=self.loader.batch_size, shuffle=False,
+                          drop_last=False)
+
+    # -------------------------------------------------------------------------------- checkpoints
+    def state_dict(self) -> dict[str, object]:
+        """Round counter and samples (the cache is rebuilt from them)."""
+        return {"round": self.round, "goals": self.goals.clone(), "states": self.states.clone()}
+
+    def load_state_dict(self, state: dict[str, object]) -> None:
+        goals, states = state["goals"], state["states"]
+        assert isinstance(goals, Tensor) and isinstance(states, Tensor)
+        self.round = int(state["round"])  # type: ignore[call-overload]
+        self.goals = goals.float()
+        self.states = states.float()

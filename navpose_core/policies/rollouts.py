@@ -1,0 +1,108 @@
+"""Where imitation samples come from: the beta schedule, off-policy draws from the prior, on-policy rollouts.
+
+Shaped as imitation's ``algorithms/dagger.py`` splits DAgger: a :class:`BetaSchedule` (its
+``ExponentialBetaSchedule``), a :class:`RolloutCollector` (its ``InteractiveTrajectoryCollector``) that
+drives :class:`~navpose_core.env.NavSimulator` with the learner's actions, the expert's taking over per
+episode and step with probability beta; the aggregate they feed is :mod:`navpose_core.data.aggregate`.
+
+Convention: samples are (goal, state) state vectors (N, 6 + D) on the CPU; every sampled state is labelled
+later by :func:`navpose_core.expert.expert_action`; rollout images are float16 CPU (N, 3, S, S) in [-1, 1].
+All randomness comes from the ``torch.Generator`` passed in (CPU), so a seed gives the same samples on
+every device.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+from torch import Tensor
+
+from navpose_core.env import NavSimulator
+from navpose_core.errors import ConfigError
+from navpose_core.expert import expert_action
+from navpose_core.networks import ActionMapping
+from navpose_core.protocols import Generator, Observation
+from navpose_core.state import NavState, StatePrior
+
+Learner = Callable[[Observation, int], NavState]
+"""The learner's action for an observation at step k (already damped for step k)."""
+
+
+@dataclass(frozen=True)
+class BetaSchedule:
+    """DAgger's expert-mixing probability in round r: ``beta_r = beta * decay ** r``."""
+
+    beta: float = 0.5
+    decay: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.beta <= 1.0 or not 0.0 <= self.decay <= 1.0:
+            raise ConfigError(f"beta ({self.beta}) and beta_decay ({self.decay}) must lie in [0, 1]")
+
+    def __call__(self, round_index: int) -> float:
+        return self.beta * self.decay ** round_index
+
+
+def off_policy_samples(prior: StatePrior, latent_dim: int, n: int, rng: torch.Generator, start_fraction: float,
+                       use_encoder: bool = False) -> tuple[Tensor, Tensor]:
+    """n (goal, state) pairs from the prior; a fraction ``start_fraction`` of the states is the episode start."""
+    goals = prior.sample(n, latent_dim, generator=rng).as_vector()
+    states = prior.sample(n, latent_dim, generator=rng).as_vector()
+    at_start = torch.rand(n, generator=rng) < start_fraction
+    if at_start.any():
+        start = prior.initial_state(int(at_start.sum()), latent_dim).as_vector()
+        if use_encoder:  # the encoder's z is unknown before rendering: keep the sampled z as its stand-in
+            start[:, 6:] = states[at_start, 6:]
+        states[at_start] = start
+    return goals, states
+
+
+@dataclass(frozen=True)
+class RolloutSamples:
+    """What one collection returns: the visited (goal, state) pairs and the images the rollouts rendered."""
+
+    goals: Tensor
+    states: Tensor
+    targets: Tensor
+    renderings: Tensor
+
+
+class RolloutCollector:
+    """Episodes of ``steps`` steps in a :class:`NavSimulator` from the start state towards goals from the prior.
+
+    At every step the state is recorded, then the expert's action (clipped by ``clip_to`` when given) replaces
+    the learner's with probability beta, per episode and step.
+    """
+
+    def __init__(self, generator: Generator, prior: StatePrior, steps: int, use_encoder: bool = False,
+                 clip_to: ActionMapping | None = None) -> None:
+        if steps <= 0:
+            raise ConfigError(f"rollout_steps must be > 0, got {steps}")
+        self.generator = generator
+        self.prior = prior
+        self.steps = int(steps)
+        self.use_encoder = bool(use_encoder)
+        self.clip_to = clip_to
+
+    @torch.no_grad()
+    def collect(self, n: int, learner: Learner, beta: float, rng: torch.Generator,
+                device: torch.device | str = "cpu") -> RolloutSamples:
+        """n samples from ``ceil(n / steps)`` parallel episodes (the last episode's tail is dropped)."""
+        episodes = max(1, -(-n // self.steps))
+        goal = self.prior.sample(episodes, self.generator.latent_dim, generator=rng).to(device)
+        sim = NavSimulator(self.generator, self.prior, use_encoder=self.use_encoder)
+        obs = sim.reset(goal=goal)
+        goals, states, renderings = [], [], []
+        for k in range(self.steps):
+            goals.append(goal.as_vector().cpu())
+            states.append(obs.state.as_vector().cpu())
+            renderings.append(obs.rendering.to("cpu", torch.float16))
+            action = learner(obs, k)
+            expert = expert_action(self.prior, goal, obs.state, self.clip_to)
+            use_expert = (torch.rand(episodes, 1, generator=rng) < beta).to(device)
+            mixed = NavState.from_vector(torch.where(use_expert, expert.as_vector(), action.as_vector()))
+            obs, _ = sim.step(mixed)
+        targets = obs.target.to("cpu", torch.float16).repeat(self.steps, 1, 1, 1)
+        return RolloutSamples(torch.cat(goals)[:n], torch.cat(states)[:n], targets[:n], torch.cat(renderings)[:n])
