@@ -4,7 +4,7 @@ camera pose.
 Not the camera of navpose's own synthetic renders: that is :mod:`navpose_core.data.synth_camera`.
 
 Both follow the reference code exactly (Chen et al. ``eval.py`` l.115-143 = vnav ``runner.py``
-l.139-186; ``reference/official_code_facts.md`` §1.3):
+l.139-186; ``docs/original_code.md`` §1.3):
 
 * crop: the mask is applied with a white background, the box ``(y1, x1, y2, x2)`` is cut out
   (``image[y1:y2, x1:x2]``), padded with white to a square of side ``s_c = max(h, w) + 30``

@@ -2,7 +2,7 @@
 
 Convention: the state's Euler angles are (azimuth, elevation, in-plane) in radians (see
 :mod:`navpose_core.state`). The camera-frame object rotation of a state follows Chen et al.'s
-NOCS conversion (``reference/official_code_facts.md`` §1.3)::
+NOCS conversion (``docs/original_code.md`` §1.3)::
 
     R_cam_obj = Rz(-inplane) @ Rx(elevation + pi) @ Ry(-azimuth - pi/2)
 

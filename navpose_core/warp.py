@@ -1,6 +1,6 @@
 """The 2D similarity warp that applies in-plane rotation, scale and shift to a centred rendering.
 
-Convention (Chen et al. 2020, ``reference/official_code_facts.md`` §1.3): with normalised output
+Convention (Chen et al. 2020, ``docs/original_code.md`` §1.3): with normalised output
 pixel coordinates p in [-1, 1] (x right, y down, ``align_corners=True``), the output samples the
 input at ``s * (R(a) p + t)`` where ``R(a) = [[cos a, -sin a], [sin a, cos a]]``, a = in-plane angle
 in radians, t = (tx, ty). Samples whose source coordinate leaves [-1, 1] (strictly) are set to the

@@ -1,4 +1,4 @@
-"""Chen et al.'s generator-training hdf5 layout (``reference/official_code_facts.md`` §1.2): writer, reader, converters.
+"""Chen et al.'s generator-training hdf5 layout (``docs/original_code.md`` §1.2): writer, reader, converters.
 
 Convention: one file ``<category>.hdf5`` with datasets ``images`` (N, H, W, 3 or 4) uint8 and
 ``poses`` (N, 2) float, (elevation, azimuth) in DEGREES, azimuth in [0, 360); the views of one

@@ -2,10 +2,11 @@
 
 Why this renderer: pybullet ``ER_TINY_RENDERER`` in ``p.DIRECT`` mode needs no GL context or
 display, is a pip wheel already required by navpose, renders a mesh with RGB and a segmentation
-mask in one call at ~400 img/s at 64x64 on this CPU (``reference/cpu_facts.md``), and is
-deterministic (same inputs -> same pixels). pyrender/EGL is ~2x slower and breaks under numpy 2;
-moderngl is faster but not installed and needs hand-written shaders; mitsuba is 6-50x slower.
-TinyRenderer has no anti-aliasing, so images are rendered ``supersample`` times larger and
+mask in one call, and is deterministic (same inputs -> same pixels). A probe of the candidates on a
+2-core CPU (raw render calls at 64x64) measured TinyRenderer at ~400 img/s, pyrender/EGL at ~200
+(and broken under numpy 2), mitsuba 3 at ~67; moderngl reached ~1000 but is not installed and needs
+hand-written shaders. Measured in navpose: 113 img/s render only at 64x64, 51 with 2x supersampling
+(``benchmarks/results/synth_render.md``). TinyRenderer has no anti-aliasing, so images are rendered ``supersample`` times larger and
 area-averaged down (the mask becomes a coverage alpha).
 
 Convention: the pybullet world frame IS the OpenCV camera frame (x right, y down, z forward); the

@@ -1,6 +1,6 @@
 """The one place where the policy network's raw 6 + D action vector meets the core's :class:`NavState`.
 
-Convention (the official vnav layout, ``reference/official_code_facts.md`` §3.2, §3.5): a raw action
+Convention (the official vnav layout, ``docs/original_code.md`` §3.2, §3.3): a raw action
 is (B, 6 + D) in the network's head order::
 
     index  0      1      2      3    4     5     6 ... 6+D-1

@@ -1,6 +1,6 @@
 """Training GRAF from unposed images (Lightning), command ``navpose-graf-train``.
 
-GRAF's recipe (``reference/official_code_facts.md`` §2): poses drawn only from the known pose distribution
+GRAF's recipe (``docs/original_code.md`` §2): poses drawn only from the known pose distribution
 (u, v of the config, uniform on the sphere), z ~ N(0, I); fake 32 x 32 patches rendered through the
 scale-annealed patch sampler with stratified depths and annealed density noise; real patches from the same
 sampler; non-saturating GAN loss, R1 penalty 10 on real patches; RMSprop (alpha 0.99, eps 1e-8, lr_g 5e-4,

@@ -1,6 +1,6 @@
 """Chen et al.'s (ECCV 2020) voxel generator and spectral-norm VAE encoder, with the original key names.
 
-Convention (the original's inputs, ``reference/official_code_facts.md`` §1.1/§1.3):
+Convention (the original's inputs, ``docs/original_code.md`` §1.1/§1.3):
 
 * ``angle_deg`` (B, 3) degrees, columns (x, y, z) = (elevation, azimuth, 0); the rotation is
   ``R = Rz(z) Ry(y) Rx(x)`` (``euler_seq='zyx'``) with right-handed elementary matrices.

@@ -1,6 +1,6 @@
 """The SAC critic: one soft Q-function Q(target, rendering, action) (torchrl builds the twin).
 
-The layout follows the official vnav ``QNetwork`` (``reference/official_code_facts.md`` §3.2): a
+The layout follows the official vnav ``QNetwork`` (``docs/original_code.md`` §3.2): a
 Siamese convolutional encoder applied to the target and the current rendering with shared weights
 (64-d state), a rotation branch ``linear1([state, a_rot]) -> 256`` and a rest branch
 ``linear1_([state, a_rest]) -> 256``, merged by ``linear2_(512 -> 256)`` and ``linear3 (-> 1)``.
