@@ -1,0 +1,64 @@
+"""Where imitation samples come from: the beta schedule, off-policy draws, rollouts through NavSimulator."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from navpose_core.errors import ConfigError
+from navpose_core.expert import expert_action
+from navpose_core.networks import ActionMapping
+from navpose_core.policies.rollouts import BetaSchedule, RolloutCollector, off_policy_samples
+from navpose_core.state import NavState
+
+
+def test_beta_schedule() -> None:
+    schedule = BetaSchedule(0.5, 0.5)
+    assert [schedule(r) for r in range(3)] == [0.5, 0.25, 0.125]
+    with pytest.raises(ConfigError, match=r"beta \(1.5\) and beta_decay \(0.5\) must lie in \[0, 1\]"):
+        BetaSchedule(1.5, 0.5)
+
+
+def test_off_policy_samples_start_fraction(tiny) -> None:
+    prior = tiny.prior()
+    goals, states = off_policy_samples(prior, tiny.latent_dim, 64, torch.Generator().manual_seed(0), 1.0)
+    assert goals.shape == states.shape == (64, 6 + tiny.latent_dim)
+    torch.testing.assert_close(states[:, :6], torch.tensor(prior.initial).expand(64, 6))
+    again, _ = off_policy_samples(prior, tiny.latent_dim, 64, torch.Generator().manual_seed(0), 1.0)
+    assert torch.equal(goals, again)
+
+
+def test_collector_with_beta_one_follows_the_clipped_expert(tiny) -> None:
+    prior = tiny.prior()
+    clip = ActionMapping(angle_scale=0.1, latent_scale=0.1)
+    collector = RolloutCollector(tiny, prior, steps=3, clip_to=clip)
+
+    def never(observation, k):  # the learner must not be followed when beta = 1
+        return NavState.from_vector(torch.full_like(observation.state.as_vector(), float("nan")))
+
+    out = collector.collect(7, never, beta=1.0, rng=torch.Generator().manual_seed(1))
+    assert out.goals.shape == out.states.shape == (7, 6 + tiny.latent_dim)
+    assert out.targets.shape == out.renderings.shape == (7, 3, tiny.image_size, tiny.image_size)
+    assert out.renderings.dtype == torch.float16
+    episodes = 3  # ceil(7 / 3); sample i is episode i % 3 at step i // 3
+    goal, first, second = (NavState.from_vector(v) for v in (out.goals[:episodes], out.states[:episodes],
+                                                             out.states[episodes:2 * episodes]))
+    expected = prior.clamp(first + expert_action(prior, goal, first, clip))
+    torch.testing.assert_close(second.as_vector(), expected.as_vector())
+    torch.testing.assert_close(out.renderings[:episodes].float(), tiny.render(first), atol=2e-3, rtol=0)
+    torch.testing.assert_close(out.targets[:episodes].float(), tiny.render(goal), atol=2e-3, rtol=0)
+
+
+def test_collector_with_beta_zero_follows_the_learner(tiny) -> None:
+    prior = tiny.prior()
+    collector = RolloutCollector(tiny, prior, steps=2)
+    seen = []
+
+    def still(observation, k):
+        seen.append(k)
+        return NavState.from_vector(torch.zeros_like(observation.state.as_vector()))
+
+    out = collector.collect(4, still, beta=0.0, rng=torch.Generator().manual_seed(2))
+    assert seen == [0, 1] and torch.equal(out.states[:2], out.states[2:])
+    with pytest.raises(ConfigError, match="rollout_steps must be > 0"):
+        RolloutCollector(tiny, prior, steps=0)
