@@ -35,9 +35,9 @@ import kornia
 import numpy as np
 import torch
 import torch.nn.functional as F
-from PIL import Image
 from tqdm import tqdm
 
+from navpose_core.io import read_image
 from navpose_core.losses import L1Loss, SSIML1Loss
 from navpose_core.state import NavState
 from navpose_voxel.config import VoxelConfig
@@ -56,8 +56,8 @@ def load_test_split(root: Path, size: int) -> tuple[torch.Tensor, torch.Tensor, 
     test = set(meta["splits"]["test"])
     recs = [json.loads(x) for x in (root / "records.jsonl").read_text().splitlines() if x.strip()]
     recs = [r for r in recs if r["instance"] in test]
-    imgs = np.stack([np.asarray(Image.open(root / r["image"]).convert("RGB")) for r in recs])
-    masks = np.stack([np.asarray(Image.open(root / r["mask"]).convert("L")) for r in recs])[..., None]
+    imgs = np.stack([read_image(root / r["image"], "rgba")[..., :3] for r in recs])  # alpha dropped, as before
+    masks = np.stack([read_image(root / r["mask"], "gray") for r in recs])[..., None]
     images = to_model_images(imgs, size)
     m = torch.from_numpy(masks).permute(0, 3, 1, 2).float() / 255.0
     m = F.interpolate(m, size=(size, size), mode="bilinear", align_corners=False, antialias=True)

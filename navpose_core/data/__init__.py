@@ -2,7 +2,7 @@
 
 Submodules (imported on demand so ``import navpose_core.data`` stays light):
 ``categories`` (pose table), ``shapes`` (procedural instances), ``synth_camera`` (intrinsics, state -> R, t of a
-synthetic render),
+synthetic render), ``aggregate`` (the imitation data set),
 ``render`` (pybullet TinyRenderer), ``format`` (navpose dataset v1), ``chen_hdf5`` (Chen et al.'s layout),
 ``synth`` (the synthesis pipeline), ``datamodule`` (NavposeDataset, NavposeDataModule),
 ``augment`` (kornia augmentations), ``cli`` (``navpose data ...``).

@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 
 import torch
+from kornia.geometry.conversions import denormalize_pixel_coordinates
 from torch import Tensor
 
 from navpose_core.errors import InvalidInputError
@@ -119,10 +120,9 @@ def pixel_directions(cols: Tensor, rows: Tensor, width: int, height: int, focal:
 
 
 def normalised_to_pixels(points: Tensor, size: int) -> tuple[Tensor, Tensor]:
-    """Normalised (x, y) in [-1, 1] (align_corners=True) -> (column, row) pixel coordinates."""
-    cols = (points[..., 0] + 1) * 0.5 * (size - 1)
-    rows = (points[..., 1] + 1) * 0.5 * (size - 1)
-    return cols, rows
+    """Normalised (x, y) in [-1, 1] (align_corners=True) -> (column, row) pixel coordinates (kornia's op)."""
+    pixels = denormalize_pixel_coordinates(points, size, size)
+    return pixels[..., 0], pixels[..., 1]
 
 
 def rays_for_points(cam_to_world: Tensor, position: Tensor, points: Tensor, size: int, focal: float) -> tuple[Tensor, Tensor]:
