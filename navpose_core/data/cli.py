@@ -5,7 +5,7 @@ Convention: ``main(argv)`` takes the arguments after ``navpose data`` and return
 
     navpose data synth --category mug --instances 200 --views 100 --size 64 --out DIR
                        [--seed 0] [--split 0.8,0.1,0.1] [--purpose generator|navigation]
-                       [--format navpose|chen-hdf5] [--background white|transparent]
+                       [--format navpose|chen-hdf5] [--background white|transparent] [--workers N]
     navpose data info DIR
     navpose data convert --to chen-hdf5 SRC_DIR OUT.hdf5 [--channel-order bgr|rgb]
     navpose data convert --to navpose SRC.hdf5 OUT_DIR --category mug --views-per-model 2592
@@ -53,6 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--supersample", type=int, default=2, help="anti-aliasing factor (render larger, area-average)")
     s.add_argument("--lighting", type=float, default=1.0, help="lighting variation strength in [0, 1]")
     s.add_argument("--channel-order", default="bgr", help="channel order of a chen-hdf5 export (bgr as Chen et al.)")
+    s.add_argument("--workers", type=int, default=1,
+                   help="render processes (the dataset is bitwise the same for any number)")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
 
     i = sub.add_parser("info", help="summarise a dataset folder")
@@ -84,7 +86,7 @@ def _run(args: argparse.Namespace) -> int:
                              size=args.size, seed=args.seed, split=args.split, purpose=args.purpose,
                              background=args.background, supersample=args.supersample, lighting=args.lighting,
                              output_format=args.output_format, channel_order=args.channel_order)
-        root = synthesize(config, progress=not args.quiet)
+        root = synthesize(config, progress=not args.quiet, workers=args.workers)
         summary = dataset_summary(root)
         print(f"wrote {summary['images']} images of {summary['instances']} {summary['category']} instances to {root}")
         return 0

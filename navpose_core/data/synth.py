@@ -6,14 +6,25 @@ lights), so an instance does not depend on how many others are made, and the sam
 bitwise the same files. Views are sampled uniformly in the category's pose range for the purpose
 (:mod:`navpose_core.data.categories`); the record's state, R and t follow
 :mod:`navpose_core.data.synth_camera`. Splits are by instance, from a permutation under the seed.
+
+Workers: ``synthesize(config, workers=N)`` renders whole instances in N spawned processes, each with
+its own pybullet client; a worker writes its instance's images and, last, its ``parts/`` file, exactly
+as one process does, and the parent joins the parts in instance order. Since an instance's files depend
+only on the config and the instance id, any number of workers writes bitwise the same dataset, and a
+run interrupted under one worker count resumes under any other. The worker count is not part of the
+dataset's meta.
 """
 
 from __future__ import annotations
 
+import multiprocessing
+import signal
 import zlib
+from concurrent.futures import FIRST_EXCEPTION, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -25,7 +36,7 @@ from navpose_core.data.chen_hdf5 import navpose_to_chen
 from navpose_core.data.format import SPLITS, DatasetWriter, Record, check_split, read_dataset, split_ids
 from navpose_core.data.render import Lighting, PyBulletRenderer, warp_view
 from navpose_core.data.shapes import make_instance
-from navpose_core.errors import InvalidInputError
+from navpose_core.errors import DatasetError, InvalidInputError
 
 BACKGROUNDS: tuple[str, ...] = ("white", "transparent")
 OUTPUT_FORMATS: tuple[str, ...] = ("navpose", "chen-hdf5")
@@ -127,21 +138,33 @@ def render_instance(config: SynthConfig, renderer: PyBulletRenderer, writer: Dat
     return records
 
 
-def synthesize(config: SynthConfig, progress: bool = True) -> Path:
-    """Write (or resume) the dataset of ``config`` into ``config.out``; returns the folder."""
+def synthesize(config: SynthConfig, progress: bool = True, workers: int = 1) -> Path:
+    """Write (or resume) the dataset of ``config`` into ``config.out`` with ``workers`` processes; returns the folder.
+
+    The files do not depend on ``workers`` (see the module docstring).
+    """
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise InvalidInputError(f"--workers {workers!r} must be an integer >= 1 (the number of render processes), "
+                                "e.g. --workers 2")
     out = Path(config.out)
     writer = DatasetWriter(out, build_meta(config))
     if writer.complete:
         return out
+    _remove_stale_temporaries(out)
     done = writer.finished_instances()
-    spec = category_spec(config.category)
     todo = [i for i in range(config.instances) if i not in done]
-    with PyBulletRenderer(Intrinsics.chen(config.size), spec.distance, config.supersample) as renderer:
-        bar = tqdm(total=config.instances * config.views, initial=len(done) * config.views, unit="img",
-                   desc=f"synth {config.category}", disable=not progress)
-        for i in todo:
-            writer.finish_instance(i, render_instance(config, renderer, writer, i))
-            bar.update(config.views)
+    bar = tqdm(total=config.instances * config.views, initial=len(done) * config.views, unit="img",
+               desc=f"synth {config.category}", disable=not progress)
+    try:
+        if workers == 1 or len(todo) <= 1:
+            spec = category_spec(config.category)
+            with PyBulletRenderer(Intrinsics.chen(config.size), spec.distance, config.supersample) as renderer:
+                for i in todo:
+                    writer.finish_instance(i, render_instance(config, renderer, writer, i))
+                    bar.update(config.views)
+        else:
+            _render_in_workers(config, todo, min(workers, len(todo)), lambda: bar.update(config.views))
+    finally:
         bar.close()
     hook = None
     if config.output_format == "chen-hdf5":
@@ -149,6 +172,51 @@ def synthesize(config: SynthConfig, progress: bool = True) -> Path:
             export_chen(out, config)
     writer.finalise(list(range(config.instances)), before_complete=hook)
     return out
+
+
+def _remove_stale_temporaries(root: Path) -> None:
+    """Delete the temporary files a killed run left (``navpose_core.io.atomic_path``'s ``.<name>.<random>.tmp``),
+    so that a resumed dataset holds exactly the files of an uninterrupted one."""
+    for folder in (root, root / "images", root / "masks", root / "parts"):
+        for path in folder.glob(".*.tmp"):
+            path.unlink(missing_ok=True)
+
+
+def _ignore_interrupts() -> None:
+    """Worker initialiser: Ctrl-C is the parent's to handle (it cancels the pending instances)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    torch.set_num_threads(1)
+
+
+def _render_task(config: SynthConfig, instance: int) -> int:
+    """One worker task: render, write and finish ``instance`` in a private renderer; returns its id."""
+    writer = DatasetWriter(Path(config.out), build_meta(config))
+    spec = category_spec(config.category)
+    with PyBulletRenderer(Intrinsics.chen(config.size), spec.distance, config.supersample) as renderer:
+        writer.finish_instance(instance, render_instance(config, renderer, writer, instance))
+    return instance
+
+
+def _render_in_workers(config: SynthConfig, todo: list[int], workers: int, on_done: Callable[[], None]) -> None:
+    """Render the ``todo`` instances in ``workers`` spawned processes; the first failure cancels the rest."""
+    context = multiprocessing.get_context("spawn")  # no forked pybullet or torch state; the same on every OS
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_ignore_interrupts)
+    futures: list[Future[int]] = []
+    try:
+        futures = [pool.submit(_render_task, config, i) for i in todo]
+        pending = set(futures)
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_EXCEPTION)
+            for future in finished:
+                future.result()  # re-raises a worker's error here
+                on_done()
+    except BrokenProcessPool as exc:
+        raise DatasetError(f"a synthesis worker process died ({exc}); finished instances are kept: run the same "
+                           "command again to resume (with fewer --workers if memory ran out)") from None
+    finally:
+        for future in futures:
+            future.cancel()
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def export_chen(root: Path, config: SynthConfig) -> Path:
