@@ -22,6 +22,23 @@ Checkpoints hold the networks, the target networks, log-alpha, the optimisers, t
 (with ``save_replay``, default) the replay buffer, so ``--ckpt_path`` resumes training with the same
 data. The episodes in progress at save time are not saved: a resumed run starts new episodes.
 
+Under DDP (``--trainer.strategy ddp``, ``ddp_spawn``; any process count, CPU gloo or GPU NCCL):
+
+* every rank runs its own ``num_envs`` episodes with its own replay buffer; rank 0 keeps the
+  single-process random stream of ``seed``, rank r > 0 draws goals and exploration noise from
+  :func:`rank_seed` (``seed``, r);
+* gradients are averaged by Lightning's DDP at every ``manual_backward`` (the effective minibatch is
+  world size x ``batch_size``); all ranks decide together whether to update (the smallest buffer
+  counts) and a non-finite loss on any rank stops all of them; after each step the ranks average
+  the actor's BatchNorm running statistics, so parameters *and* buffers are the same on every rank;
+* an epoch's ``steps_per_epoch`` steps are shared between the ranks (Lightning's distributed
+  sampler; each rank runs ceil(steps / world) steps of its ``num_envs`` episodes);
+* training logs are reduced across ranks (mean; ``train/env_steps`` is the sum); validation uses
+  the base class's torchmetrics (every rank scores its share of the targets, reduced);
+* Lightning writes checkpoints on rank 0 only; they hold every rank's counters, random state and
+  replay (gathered to rank 0), and a run resumed on the same process count gives each rank its own
+  (:func:`rank_state`).
+
 Convention: raw actions in the network's official order, mapped to NavState increments by
 :class:`~navpose_core.networks.ActionMapping` (angles x pi, translation x 1, z x
 ``latent_action_scale``); inference is deterministic (``tanh(mean)``) with eval-mode BatchNorm.
@@ -43,6 +60,9 @@ from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
 from navpose_core.policies.imitation import ANGLE_ACTION_SCALE  # +-90 deg per step (see there)
 from navpose_core.env import NavSimulator
+import numpy as np
+import torch.distributed as dist
+
 from navpose_core.errors import CheckpointError, ConfigError, InvalidInputError
 from navpose_core.expert import LossWeights, expert_action
 from navpose_core.networks import ActionMapping, PolicyNetwork
@@ -55,6 +75,32 @@ from navpose_sac.replay import NavReplayBuffer
 from navpose_sac.transitions import EpisodeBatch, hindsight_relabel, to_transitions
 
 
+def rank_seed(seed: int, rank: int) -> int:
+    """The seed of rank ``rank``'s goals and exploration noise: ``seed`` itself on rank 0 (a one-process run's
+    stream), a SeedSequence child of (seed, rank) on the others."""
+    if rank == 0:
+        return int(seed)
+    return int(np.random.SeedSequence([int(seed), int(rank)]).generate_state(1, dtype=np.uint64)[0] >> 1)
+
+
+def rank_state(info: dict[str, Any], rank: int, world: int) -> tuple[dict[str, Any], bool]:
+    """The training state rank ``rank`` of ``world`` resumes from a checkpoint's ``navpose_sac`` section, and
+    whether its random stream must be re-derived (it would repeat another rank's).
+
+    Convention: a one-process checkpoint is the flat state; a DDP checkpoint holds ``per_rank`` (rank order).
+    The same process count gives each rank its own state; another count gives rank r the state of saved rank
+    r mod N, re-seeded where r >= N.
+    """
+    per_rank = info.get("per_rank")
+    if per_rank is None:
+        return info, rank > 0
+    if not isinstance(per_rank, list) or not per_rank:
+        raise CheckpointError("the checkpoint's navpose_sac.per_rank is malformed (expected a list of rank states); "
+                              "use another checkpoint")
+    n = len(per_rank)
+    return per_rank[rank % n], (world != n and rank >= n)
+
+
 class _ActorParams(nn.Module):
     """(target, rendering) -> (loc, scale) of the pre-tanh Gaussian, for torchrl."""
 
@@ -65,6 +111,23 @@ class _ActorParams(nn.Module):
     def forward(self, target: Tensor, rendering: Tensor) -> tuple[Tensor, Tensor]:
         out = self.network(target, rendering)
         return out.mean, out.log_std.exp()
+
+
+class _SACLoss(SACLoss):
+    """torchrl's ``SACLoss``, picklable (for ``--trainer.strategy ddp_spawn``, which pickles the module to its
+    processes): the vmapped Q-function closures are left out of the pickle and rebuilt on loading."""
+
+    _VMAPPED = ("_vmap_qnetworkN0", "_vmap_qnetwork00")
+
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        for key in self._VMAPPED:
+            state.pop(key, None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._make_vmap()
 
 
 class _Steps(Dataset):
@@ -147,7 +210,7 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
         actor_checkpoint: start the actor from this policy (official ``policy.pt`` or a navpose
             checkpoint); its latent size and image size must match the generator's.
         save_replay: keep the replay buffer in checkpoints (resume with the same data).
-        seed: seed of goal sampling and exploration noise.
+        seed: seed of goal sampling and exploration noise (rank r > 0 of a DDP run: :func:`rank_seed`).
     """
 
     policy_name = "sac"
@@ -227,13 +290,14 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
             raise ConfigError(f"SACPolicy.critic must be 'state' or 'image', got {critic!r}")
         critic_op = ValueOperator(q_net, in_keys=q_keys)
         entropy = -float(self.action_dim) if target_entropy is None else float(target_entropy)
-        self.loss_module = SACLoss(actor, critic_op, num_qvalue_nets=2, action_spec=spec, alpha_init=alpha_init,
+        self.loss_module = _SACLoss(actor, critic_op, num_qvalue_nets=2, action_spec=spec, alpha_init=alpha_init,
                                    target_entropy=entropy, delay_qvalue=True, loss_function=critic_loss)
         self.loss_module.make_value_estimator(ValueEstimators.TD0, gamma=float(gamma))
         _ = self.loss_module.target_entropy  # torchrl registers this buffer lazily: make state dicts stable
         self.target_updater = SoftUpdate(self.loss_module, tau=float(tau))
         self.replay = NavReplayBuffer(int(buffer_size))
-        self._rng = torch.Generator().manual_seed(int(seed))
+        self.seed = int(seed)
+        self._rng = torch.Generator().manual_seed(self.seed)
         self.env_steps = 0
         self.episodes = 0
         self.updates = 0
@@ -242,6 +306,69 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
         self.history: list[dict[str, float]] = []
         """One entry per finished batch of episodes: env_steps, return (policy episodes), final rotation
         error, success rate, alpha, losses."""
+
+    # ------------------------------------------------------------------------------- processes
+    def __getstate__(self) -> dict[str, Any]:
+        """Picklable for ``ddp_spawn``: a ``torch.Generator`` does not pass through torch.multiprocessing, its state does."""
+        state = super().__getstate__()
+        state["_rng"] = self._rng.get_state()
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        state = dict(state)
+        rng_state = state.pop("_rng")
+        super().__setstate__(state)
+        self._rng = torch.Generator()
+        self._rng.set_state(rng_state)
+        self._tie_actor_buffers()
+
+    def _tie_actor_buffers(self) -> None:
+        """Make the actor network's buffers (BatchNorm statistics) the very tensors torchrl's loss updates.
+
+        They share storage when built; a pickle (``ddp_spawn``) copies them apart, and then the loss would
+        update statistics that the network's own forward (collection, inference, checkpoints) never sees.
+        """
+        params = self.loss_module.actor_network_params
+        anchor = self.network.linear1.weight
+        prefix = next((k[:-2] for k, v in params.items(True, True) if v is anchor and k[-2:] == ("linear1", "weight")),
+                      None)
+        if prefix is None:  # torchrl's layout changed: fail loudly rather than train apart
+            raise ConfigError("cannot find the actor's parameters in torchrl's SACLoss; this torchrl version is not "
+                              "supported by navpose-policy-sac")
+        for name, _ in list(self.network.named_buffers()):
+            *path, leaf = name.split(".")
+            module = self.network.get_submodule(".".join(path)) if path else self.network
+            module._buffers[leaf] = params.get((*prefix, *path, leaf))
+
+    def _world(self) -> tuple[int, int]:
+        """(rank, world size); (0, 1) without a Trainer."""
+        if self._trainer is None:
+            return 0, 1
+        return int(self.trainer.global_rank), int(self.trainer.world_size)
+
+    def _on_all_ranks(self, flag: bool) -> bool:
+        """True when ``flag`` holds on every rank (a collective under DDP: call it on all ranks together)."""
+        if self._world()[1] == 1:
+            return flag
+        flags = self.all_gather(torch.tensor(int(flag), device=self.device))
+        return bool(torch.as_tensor(flags).min())
+
+    def _average_batchnorm_statistics(self) -> None:
+        """Average the actor's BatchNorm running statistics over the ranks (one all-reduce)."""
+        buffers = [b for name, b in self.network.named_buffers() if name.endswith(("running_mean", "running_var"))]
+        if not buffers or self._world()[1] == 1:
+            return
+        flat = self.trainer.strategy.reduce(torch.cat([b.flatten() for b in buffers]), reduce_op="mean")
+        offset = 0
+        for b in buffers:
+            b.copy_(flat[offset:offset + b.numel()].view_as(b))
+            offset += b.numel()
+
+    def setup(self, stage: str) -> None:
+        """Under DDP, rank r > 0 draws its goals and exploration noise from its own stream (:func:`rank_seed`)."""
+        rank, world = self._world()
+        if stage == "fit" and world > 1 and rank > 0:
+            self._rng.manual_seed(rank_seed(self.seed, rank))
 
     # ------------------------------------------------------------------------------------ actor
     def load_actor(self, path: str | Path) -> None:
@@ -390,7 +517,7 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
         self.network.train()
         losses = self.loss_module(batch)
         total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
-        if not bool(torch.isfinite(total)):
+        if not self._on_all_ranks(bool(torch.isfinite(total))):  # under DDP: every rank stops, none waits
             raise InvalidInputError(
                 f"SAC losses became non-finite (actor {float(losses['loss_actor'])}, critic "
                 f"{float(losses['loss_qvalue'])}, alpha {float(losses['loss_alpha'])}); lower the learning rates"
@@ -414,19 +541,21 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
     def training_step(self, batch: Any, batch_idx: int) -> None:
         episode = self.collect_step()
         stats: dict[str, float] = {}
-        if len(self.replay) >= max(self.learning_starts, self.batch_size):
+        # under DDP every update all-reduces the gradients: all ranks update together or none does
+        if self._on_all_ranks(len(self.replay) >= max(self.learning_starts, self.batch_size)):
             opts = self.optimizers()
             opts = list(opts) if isinstance(opts, (list, tuple)) else [opts]
             for _ in range(self.updates_per_step):
                 stats = self.update(opts)
+            self._average_batchnorm_statistics()
             for key, value in stats.items():
-                self.log(f"train/{key}", value, prog_bar=key == "alpha")
-        if episode is not None:
+                self.log(f"train/{key}", value, prog_bar=key == "alpha", sync_dist=True)
+        if episode is not None:  # episodes end on the same step on every rank (same horizon)
             summary = self.episode_summary(episode) | stats
             self.history.append(summary)
-            self.log("train/return", summary["return"], prog_bar=True)
-            self.log("train/final_rotation_error_deg", summary["final_rotation_error_deg"])
-        self.log("train/env_steps", float(self.env_steps))
+            self.log("train/return", summary["return"], prog_bar=True, sync_dist=True)
+            self.log("train/final_rotation_error_deg", summary["final_rotation_error_deg"], sync_dist=True)
+        self.log("train/env_steps", float(self.env_steps), sync_dist=True, reduce_fx="sum")
 
     def fit_steps(self, env_steps: int, progress: bool = False) -> list[dict[str, float]]:
         """Train without a Trainer for ``env_steps`` environment steps (of all parallel episodes together).
@@ -453,13 +582,25 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
         return self.history
 
     # ------------------------------------------------------------------------------- checkpoints
+    def _training_state(self) -> dict[str, Any]:
+        return {"env_steps": self.env_steps, "episodes": self.episodes, "updates": self.updates,
+                "rng": self._rng.get_state(), "replay": self.replay.state_dict() if self.save_replay else None}
+
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        """One process: the flat training state. DDP (every rank runs this hook; Lightning writes rank 0's
+        dict): every rank's state, gathered to rank 0, under ``per_rank``."""
         super().on_save_checkpoint(checkpoint)
-        checkpoint["navpose_sac"] = {
-            "env_steps": self.env_steps, "episodes": self.episodes, "updates": self.updates,
-            "rng": self._rng.get_state(),
-            "replay": self.replay.state_dict() if self.save_replay else None,
-        }
+        rank, world = self._world()
+        own = self._training_state()
+        if world == 1:
+            checkpoint["navpose_sac"] = own
+            return
+        if not dist.is_available() or not dist.is_initialized():
+            raise CheckpointError(f"SAC under {world} processes needs torch.distributed to save its per-rank replay; "
+                                  "use a DDP strategy (--trainer.strategy ddp)")
+        gathered: list[Any] | None = [None] * world if rank == 0 else None
+        dist.gather_object(own, gathered, dst=0)
+        checkpoint["navpose_sac"] = {"world_size": world, "per_rank": gathered if rank == 0 else [own]}
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         super().on_load_checkpoint(checkpoint)
@@ -467,10 +608,14 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
         if info is None:
             raise CheckpointError("this checkpoint has no 'navpose_sac' section: it was not written by the sac "
                                   "policy; start the actor from it with --policy.actor_checkpoint instead")
-        self.env_steps = int(info["env_steps"])
-        self.episodes = int(info["episodes"])
-        self.updates = int(info["updates"])
-        self._rng.set_state(info["rng"])
+        rank, world = self._world()
+        state, reseed = rank_state(info, rank, world)
+        self.env_steps = int(state["env_steps"])
+        self.episodes = int(state["episodes"])
+        self.updates = int(state["updates"])
+        self._rng.set_state(state["rng"])
+        if reseed:  # this rank would repeat another rank's stream
+            self._rng.manual_seed(rank_seed(self.seed + self.env_steps, rank))
         self._sim = None
-        if info.get("replay") is not None:
-            self.replay.load_state_dict(info["replay"])
+        if state.get("replay") is not None:
+            self.replay.load_state_dict(state["replay"])

@@ -94,6 +94,15 @@ class NavReplayBuffer:
         return data
 
     # ------------------------------------------------------------------------------- checkpoints
+    def __getstate__(self) -> dict[str, Any]:
+        """Pickled as its state dict (``ddp_spawn`` pickles the policy to its processes; torchrl's lazy storage
+        refuses to be pickled before its first write)."""
+        return self.state_dict()
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__(int(state["capacity"]))  # type: ignore[misc]
+        self.load_state_dict(state)
+
     def state_dict(self) -> dict[str, Any]:
         data = self.chronological()
         return {"capacity": self.capacity, "size": self._size,
