@@ -13,6 +13,7 @@ uint8); :meth:`sample` returns float images in [-1, 1] and adds ``("next", "targ
 
 from __future__ import annotations
 
+import os
 from typing import Any
 
 import torch
@@ -38,9 +39,32 @@ class NavReplayBuffer:
         if int(capacity) <= 0:
             raise ConfigError(f"the replay buffer size must be > 0, got {capacity}; e.g. --policy.buffer_size 20000")
         self.capacity = int(capacity)
-        self._rb = TensorDictReplayBuffer(storage=LazyTensorStorage(self.capacity), sampler=RandomSampler())
+        self._rb = self._new_buffer()
+        self._pid = os.getpid()
         self._written = 0  # transitions written since the buffer was (re)filled; the write position mod capacity
         self._size = 0
+
+    def _new_buffer(self) -> TensorDictReplayBuffer:
+        return TensorDictReplayBuffer(storage=LazyTensorStorage(self.capacity), sampler=RandomSampler())
+
+    @property
+    def _buffer(self) -> TensorDictReplayBuffer:
+        """The torchrl buffer of this process. torchrl keeps a storage's length in shared memory
+        (``multiprocessing.Value``): after a fork (``ddp_fork``) every rank would move the same counter and
+        sample rows another rank wrote, so a forked process copies its transitions into a buffer of its own."""
+        if self._pid != os.getpid():
+            data = None
+            if self._size:
+                data = self._rb.storage[: self._size].clone()
+                oldest = self._written % self.capacity
+                if self._size == self.capacity and oldest:
+                    data = torch.cat([data[oldest:], data[:oldest]], dim=0)
+            self._rb = self._new_buffer()
+            self._pid = os.getpid()
+            self._written = self._size  # rewritten oldest first
+            if data is not None:
+                self._rb.extend(data)
+        return self._rb
 
     def __len__(self) -> int:
         return self._size
@@ -67,7 +91,7 @@ class NavReplayBuffer:
         if n > self.capacity:
             transitions = transitions[n - self.capacity:]
             n = self.capacity
-        self._rb.extend(transitions.cpu())
+        self._buffer.extend(transitions.cpu())
         self._written += n
         self._size = min(self._size + n, self.capacity)
 
@@ -76,7 +100,7 @@ class NavReplayBuffer:
         """A uniform minibatch with float images and ``("next", "target")``, on ``device``."""
         if self._size == 0:
             raise InvalidInputError("the replay buffer is empty: collect transitions before sampling")
-        td = self._rb.sample(batch_size).to(device)
+        td = self._buffer.sample(batch_size).to(device)
         for key in IMAGE_KEYS:
             td.set(key, uint8_to_signed(td.get(key), dtype))
         td.set(("next", "target"), td.get("target"))
@@ -87,7 +111,7 @@ class NavReplayBuffer:
         """All stored transitions, oldest first (None when empty)."""
         if self._size == 0:
             return None
-        data = self._rb.storage[: self._size].clone()  # a copy: views would save the whole preallocated storage
+        data = self._buffer.storage[: self._size].clone()  # a copy: views would save the whole preallocated storage
         oldest = self._written % self.capacity
         if self._size == self.capacity and oldest:
             data = torch.cat([data[oldest:], data[:oldest]], dim=0)
@@ -115,7 +139,7 @@ class NavReplayBuffer:
         except (KeyError, TypeError) as exc:
             raise CheckpointError(f"the checkpoint's replay buffer state is malformed ({exc}); "
                                   "resume without it (save_replay=False) or use another checkpoint") from None
-        self._rb.empty()
+        self._buffer.empty()
         self._size, self._written = 0, 0
         if size and data is not None:
             self.add(TensorDict.from_dict(data, batch_size=[size]))
