@@ -42,13 +42,13 @@ def test_sac_trains_in_sync_on_two_processes_and_checkpoints_once(tmp_path) -> N
     ckpt_dir = tmp_path / "ckpt"
     trainer = L.Trainer(accelerator="cpu", devices=2, strategy="ddp_fork", max_epochs=1, logger=False,
                         enable_progress_bar=False, enable_model_summary=False, default_root_dir=str(tmp_path),
-                        num_sanity_val_steps=0, callbacks=[_SaveRankState(tmp_path), L.pytorch.callbacks.ModelCheckpoint(
+                        num_sanity_val_steps=0, use_distributed_sampler=False, callbacks=[_SaveRankState(tmp_path), L.pytorch.callbacks.ModelCheckpoint(
                             dirpath=ckpt_dir, save_last=True)])
     trainer.fit(policy, datamodule=SimulatorTargets(num_targets=4, num_val_targets=6, batch_size=3))
 
     r0, r1 = (torch.load(tmp_path / f"rank{r}.pt", weights_only=True) for r in (0, 1))
     assert r0["updates"] == r1["updates"] > 0
-    assert r0["env_steps"] == r1["env_steps"] == 3 * 4  # 6 steps shared by 2 ranks, 4 episodes each
+    assert r0["env_steps"] == r1["env_steps"] == 6 * 4  # each rank: 6 steps of its 4 episodes (as navpose's CLI)
     # different episodes on each rank (own goals and noise) ...
     assert not torch.equal(r0["replay"]["data"]["goal"][:12], r1["replay"]["data"]["goal"][:12])
     # ... yet the same parameters and buffers after the step (gradients all-reduced, BatchNorm statistics averaged)

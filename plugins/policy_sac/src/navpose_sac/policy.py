@@ -31,8 +31,9 @@ Under DDP (``--trainer.strategy ddp``, ``ddp_spawn``; any process count, CPU glo
   world size x ``batch_size``); all ranks decide together whether to update (the smallest buffer
   counts) and a non-finite loss on any rank stops all of them; after each step the ranks average
   the actor's BatchNorm running statistics, so parameters *and* buffers are the same on every rank;
-* an epoch's ``steps_per_epoch`` steps are shared between the ranks (Lightning's distributed
-  sampler; each rank runs ceil(steps / world) steps of its ``num_envs`` episodes);
+* every rank runs an epoch's ``steps_per_epoch`` steps of its own ``num_envs`` episodes (navpose's
+  CLI sets ``use_distributed_sampler`` false; with Lightning's distributed sampler on, the ranks
+  share the steps, ceil(steps / world) each);
 * training logs are reduced across ranks (mean; ``train/env_steps`` is the sum); validation uses
   the base class's torchmetrics (every rank scores its share of the targets, reduced);
 * Lightning writes checkpoints on rank 0 only; they hold every rank's counters, random state and
