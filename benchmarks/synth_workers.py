@@ -86,8 +86,8 @@ def main() -> None:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     all_digests = set().union(*digests.values())
-    summary = {str(w): {"images_per_s_median": statistics.median(float(r["images_per_s"]) for r in runs
-                                                                 if r["workers"] == w),
+    summary = {str(w): {"images_per_s_median": round(statistics.median(float(r["images_per_s"]) for r in runs
+                                                                       if r["workers"] == w), 1),
                         "seconds": [r["seconds"] for r in runs if r["workers"] == w]} for w in counts}
     base = summary[str(counts[0])]["images_per_s_median"]
     for w in counts:
