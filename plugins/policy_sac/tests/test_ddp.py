@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from navpose_core.data.simulator import SimulatorTargets
+from navpose_core.errors import InvalidInputError
 from navpose_core.testing.tiny_generator import TinyGenerator
 from navpose_sac.policy import SACPolicy, rank_seed, rank_state
 
@@ -113,3 +114,18 @@ def test_a_forked_replay_buffer_keeps_its_own_length() -> None:
     own = transitions(0)["action"]
     sampled = buffer.sample(64)["action"]
     assert all(any(torch.equal(row, o) for o in own) for row in sampled)
+
+
+def test_a_non_finite_loss_names_its_rank(monkeypatch) -> None:
+    policy = SACPolicy(TinyGenerator(image_size=16, latent_dim=2), **SMALL)
+    policy.fit_steps(4 * 3 * 2)  # fill the buffer past learning_starts
+    real = policy.loss_module.forward
+
+    def nan_critic(batch):
+        out = real(batch)
+        out["loss_qvalue"] = out["loss_qvalue"] * float("nan")
+        return out
+
+    monkeypatch.setattr(policy.loss_module, "forward", nan_critic)
+    with pytest.raises(InvalidInputError, match="non-finite on rank 0 .*lower the learning rates"):
+        policy.update(policy.configure_optimizers())

@@ -518,10 +518,12 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
         self.network.train()
         losses = self.loss_module(batch)
         total = losses["loss_actor"] + losses["loss_qvalue"] + losses["loss_alpha"]
-        if not self._on_all_ranks(bool(torch.isfinite(total))):  # under DDP: every rank stops, none waits
+        finite = bool(torch.isfinite(total))
+        if not self._on_all_ranks(finite):  # under DDP: every rank stops, none waits
+            where = "" if finite else f" on rank {self._world()[0]}"
             raise InvalidInputError(
-                f"SAC losses became non-finite (actor {float(losses['loss_actor'])}, critic "
-                f"{float(losses['loss_qvalue'])}, alpha {float(losses['loss_alpha'])}); lower the learning rates"
+                f"SAC losses became non-finite{where or ' on another rank'} (here: actor {float(losses['loss_actor'])}, "
+                f"critic {float(losses['loss_qvalue'])}, alpha {float(losses['loss_alpha'])}); lower the learning rates"
             )
         for opt in optimizers:
             opt.zero_grad(set_to_none=True)
