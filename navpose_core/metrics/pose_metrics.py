@@ -1,5 +1,11 @@
 """torchmetrics metrics for navpose's own evaluation: per-sample pose errors -> APs and statistics.
 
+This is navpose's one metric path: :class:`NavigationMetric` collects the per-target records of ``navpose
+test`` (the policies' test and validation loops), SAC's evaluation, the demo and the experiments;
+:func:`summarize_records` turns them into the APs (with their 95 % intervals) that the console, the logs,
+``report.json`` and ``report.md`` all show. :class:`PoseErrorMetric` / :class:`PoseAPMetric` do the same for
+bare errors (with class ids and detection scores).
+
 The states are lists concatenated across processes (``dist_reduce_fx="cat"``), so under DDP every
 rank computes the numbers of the whole set, the same as one process would.
 
@@ -21,10 +27,11 @@ from torchmetrics import Metric
 from torchmetrics.utilities import dim_zero_cat
 
 from navpose_core.errors import InvalidInputError
-from navpose_core.metrics.pose_summary import summarize
+from navpose_core.metrics.pose_summary import PoseSummary, summarize
+from navpose_core.metrics.records import TargetRecords
+from navpose_core.metrics.thresholds import ROTATION_THRESHOLDS_DEG, TRANSLATION_THRESHOLDS
 
-ROTATION_THRESHOLDS_DEG: tuple[float, ...] = (5.0, 10.0, 15.0, 30.0, 60.0)
-TRANSLATION_THRESHOLDS_CM: tuple[float, ...] = (5.0, 10.0, 15.0)
+TRANSLATION_THRESHOLDS_CM: tuple[float, ...] = TRANSLATION_THRESHOLDS["cm"]
 
 
 def _flat(x: Tensor | Sequence[float], what: str) -> Tensor:
@@ -126,3 +133,110 @@ class PoseAPMetric(PoseErrorMetric):
         avg["n_classes"] = float(len(per_class))
         out.update({k: torch.tensor(float(v), dtype=torch.float64) for k, v in avg.items()})
         return out
+
+
+def _column(x: Tensor | Sequence[float] | None, n: int, what: str, device: torch.device) -> Tensor:
+    if x is None:
+        return torch.full((n,), float("nan"), dtype=torch.float64, device=device)
+    t = torch.as_tensor(x).detach().to(device=device, dtype=torch.float64).reshape(-1)
+    if t.numel() == 1 and n != 1:
+        t = t.expand(n).clone()
+    if t.numel() != n:
+        raise InvalidInputError(f"{what} must have one value per target ({n}), got {t.numel()}")
+    return t
+
+
+class NavigationMetric(Metric):
+    """Per-target records of a policy's evaluation (:class:`~navpose_core.metrics.records.TargetRecords`).
+
+    ``update(index, rotation_error_deg, translation_error, seconds, goal, final, image_loss,
+    image_loss_before_refinement)`` once per batch; ``compute()`` returns the records of every target seen by
+    every process, sorted by index (DDP: the states are concatenated across ranks, so each rank gets the whole
+    set, the same as one process).
+
+    Convention: ``index`` (B,) the targets' positions in the comparison's goal tensor / dataset; errors and
+    states as :mod:`navpose_core.metrics.records`; ``seconds`` the batch's wall time per target (a scalar is
+    broadcast).
+    """
+
+    is_differentiable = False
+    higher_is_better = None
+    full_state_update = False
+
+    def __init__(self, image_loss_name: str = "", **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.image_loss_name = image_loss_name
+        for name in ("index", "rot_err", "trans_err", "seconds", "goal", "final", "image_loss", "image_loss_before"):
+            self.add_state(name, default=[], dist_reduce_fx="cat")
+
+    def update(self, index: Tensor, rotation_error_deg: Tensor, translation_error: Tensor,  # type: ignore[override]
+               seconds: Tensor | float, goal: Tensor, final: Tensor, image_loss: Tensor | None = None,
+               image_loss_before_refinement: Tensor | None = None) -> None:
+        dev = self.device
+        idx = torch.as_tensor(index).detach().to(dev, torch.float64).reshape(-1)
+        n = idx.numel()
+        goal = torch.as_tensor(goal).detach().to(dev, torch.float64).reshape(n, -1)
+        final = torch.as_tensor(final).detach().to(dev, torch.float64).reshape(n, -1)
+        self.index.append(idx)
+        self.rot_err.append(_column(rotation_error_deg, n, "rotation_error_deg", dev))
+        self.trans_err.append(_column(translation_error, n, "translation_error", dev))
+        self.seconds.append(_column(torch.as_tensor(float(seconds)) if isinstance(seconds, (int, float)) else seconds,
+                                    n, "seconds", dev))
+        self.goal.append(goal)
+        self.final.append(final)
+        self.image_loss.append(_column(image_loss, n, "image_loss", dev))
+        self.image_loss_before.append(_column(image_loss_before_refinement, n, "image_loss_before_refinement", dev))
+
+    def _cat(self, name: str) -> np.ndarray:
+        value = getattr(self, name)
+        if isinstance(value, list):
+            if not value:
+                return np.zeros(0)
+            value = dim_zero_cat(value)
+        return value.cpu().numpy()
+
+    def compute(self) -> TargetRecords:  # type: ignore[override]
+        index = self._cat("index").astype(np.int64)
+        n = len(index)
+        goal, final = self._cat("goal"), self._cat("final")
+        records = TargetRecords(index, goal.reshape(n, -1) if n else np.zeros((0, 0)),
+                                final.reshape(n, -1) if n else np.zeros((0, 0)), self._cat("rot_err"),
+                                self._cat("trans_err"), self._cat("image_loss"), self._cat("image_loss_before"),
+                                self._cat("seconds"), self.image_loss_name)
+        return records.sorted()
+
+
+def summarize_records(records: TargetRecords, translation_unit: str,
+                      rotation_thresholds: Sequence[float] = ROTATION_THRESHOLDS_DEG,
+                      translation_thresholds: Sequence[float] | None = None) -> PoseSummary:
+    """APs (fractions, with 95 % intervals), fractions and error statistics of per-target records.
+
+    The same function feeds the console, the logged ``test/*`` values and the report.
+    """
+    tts = TRANSLATION_THRESHOLDS[translation_unit] if translation_thresholds is None else translation_thresholds
+    return summarize(records.rotation_error_deg, records.translation_error, None,
+                     tuple(float(d) for d in rotation_thresholds), tuple(float(t) for t in tts),
+                     shift_unit=translation_unit)
+
+
+def logged_values(summary: PoseSummary, translation_unit: str) -> dict[str, float]:
+    """The scalars ``navpose test`` logs (``test/<key>``): APs in percent (``*_pct``), errors, counts.
+
+    Convention: ``AP_rot<d>_pct`` / ``AP_trans<t>_pct`` in percent; ``mean_AP_rot_pct`` the report mean (every
+    rotation threshold), ``table1_mean_AP_rot_pct`` the paper's Table 1 mean (10/30/60 degrees); the median is
+    numpy's (the mean of the two middle values for an even count), the same number as report.md's.
+    """
+    out: dict[str, float] = {}
+    for d, v in summary.ap_rot.items():
+        out[f"AP_rot{d:g}_pct"] = 100.0 * v
+    for t, v in summary.ap_trans.items():
+        out[f"AP_trans{t:g}_pct"] = 100.0 * v
+    out["mean_AP_rot_pct"] = 100.0 * summary.mean_ap_rot
+    out["table1_mean_AP_rot_pct"] = 100.0 * summary.table1_mean_ap_rot
+    out["mean_AP_trans_pct"] = 100.0 * summary.mean_ap_trans
+    out["rotation_error_mean_deg"] = summary.mean_rot_err_deg
+    out["rotation_error_median_deg"] = summary.median_rot_err_deg
+    out[f"translation_error_mean_{translation_unit}"] = summary.mean_trans_err
+    out[f"translation_error_median_{translation_unit}"] = summary.median_trans_err
+    out["num_targets"] = float(summary.n)
+    return out

@@ -7,7 +7,9 @@ is then the fraction under the threshold); a NaN error marks a failed sample, co
 ``skipped`` counts inputs that could not be evaluated at all (unreadable image, empty mask, ...):
 they are reported, never silently dropped. ``ap_grid`` optionally carries APs computed elsewhere
 (the NOCS scorer, which matches predictions to GTs within images); the report then reads its APs
-from it and the fractions and error statistics from the samples.
+from it and the fractions and error statistics from the samples. ``records`` optionally carries the per-target records
+(:class:`~navpose_core.metrics.records.TargetRecords`: goal and final state, errors, image losses,
+seconds), written into report.json and used to compare policies on their matched targets.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from torch import Tensor
 
 from navpose_core.errors import InvalidInputError
 from navpose_core.metrics.ap import APGrid
+from navpose_core.metrics.records import TargetRecords
 
 
 @dataclass
@@ -38,6 +41,23 @@ class PolicyEvaluation:
     skipped: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
     ap_grid: APGrid | None = None
+    records: TargetRecords | None = None
+
+    @classmethod
+    def from_records(cls, policy: str, category: str, records: TargetRecords, translation_unit: str,
+                     **kwargs: Any) -> PolicyEvaluation:
+        """An evaluation whose errors are those of ``records`` (the policy test loops' path)."""
+        seconds = float(records.seconds.mean()) if records.n else float("nan")
+        return cls(policy, category, records.rotation_error_deg, records.translation_error, translation_unit,
+                   seconds_per_image=kwargs.pop("seconds_per_image", seconds), records=records, **kwargs)
+
+    def restricted_to(self, indices: np.ndarray) -> PolicyEvaluation:
+        """This evaluation on the targets ``indices`` only (needs ``records``): a comparison's matched subset."""
+        if self.records is None:
+            raise InvalidInputError(f"{self.policy}/{self.category} has no per-target records to restrict")
+        sub = self.records.subset(indices)
+        return PolicyEvaluation.from_records(self.policy, self.category, sub, self.translation_unit,
+                                             symmetric=self.symmetric, skipped=self.skipped, extra=dict(self.extra))
 
     def __post_init__(self) -> None:
         if not self.policy or not self.category:
@@ -57,6 +77,12 @@ class PolicyEvaluation:
         if int(self.skipped) < 0:
             raise InvalidInputError(f"skipped must be >= 0, got {self.skipped}")
         self.skipped = int(self.skipped)
+        if self.records is not None:
+            same = (self.records.n == len(self.rotation_error_deg)
+                    and np.array_equal(self.records.rotation_error_deg, self.rotation_error_deg, equal_nan=True)
+                    and np.array_equal(self.records.translation_error, self.translation_error, equal_nan=True))
+            if not same:
+                raise InvalidInputError(f"{self.policy}/{self.category}: records disagree with the per-sample errors")
         self.seconds_per_image = float(self.seconds_per_image)
         if not math.isnan(self.seconds_per_image) and self.seconds_per_image < 0:
             raise InvalidInputError(f"seconds_per_image must be >= 0 (or NaN if unknown), got {self.seconds_per_image}")

@@ -22,10 +22,11 @@ def test_score_compat_writes_reference_numbers(tmp_path: Path, capsys):
     for cat in ("bottle", "laptop", "mean"):
         got = doc["results"]["fixture"][cat]
         for d in ("5", "10", "15", "30", "60"):
-            assert got["ap_rot"][d] == pytest.approx(ref[cat]["rot_only_AP"][d]["value"], abs=1e-6)
+            assert got["ap_rot_pct"][d] == pytest.approx(100 * ref[cat]["rot_only_AP"][d]["value"], abs=1e-4)
         for s in ("5", "10", "15"):
-            assert got["ap_trans"][s] == pytest.approx(ref[cat]["trans_only_AP"][s]["value"], abs=1e-6)
+            assert got["ap_trans_pct"][s] == pytest.approx(100 * ref[cat]["trans_only_AP"][s]["value"], abs=1e-4)
     assert doc["results"]["fixture"]["laptop"]["n"] == ref["laptop"]["n_iou_matched_pairs"]
+    assert doc["ap_unit"] == "percent" and doc["results"]["fixture"]["laptop"]["ap_unit"] == "percent"
     assert (tmp_path / "report.md").is_file() and (tmp_path / "ap_rotation.png").is_file()
 
 def test_score_default_and_categories(tmp_path: Path, capsys):

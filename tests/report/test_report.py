@@ -43,19 +43,24 @@ def test_report_files_and_numbers(tmp_path: Path):
     lap = doc["results"]["dagger"]["laptop"]
     ev = evs[2]
     frac10 = float(np.mean(ev.rotation_error_deg <= 10))  # NaN counts as a miss
-    assert lap["fraction_rot"]["10"] == pytest.approx(frac10)
+    assert lap["fraction_rot_pct"]["10"] == pytest.approx(100 * frac10)
     assert lap["n"] == 30 and lap["n_nan"] == 1 and lap["skipped"] == 0
     assert lap["mean_rot_err_deg"] == pytest.approx(np.nanmean(ev.rotation_error_deg))
-    assert set(lap["ap_rot"]) == {"5", "10", "15", "30", "60"} and set(lap["ap_trans"]) == {"5", "10", "15"}
-    assert lap["mean_ap_rot"] == pytest.approx(np.mean(list(lap["ap_rot"].values())))
-    assert "10deg_10cm" in lap["joint_ap"] and lap["extra"] == {"steps": 10}
+    assert set(lap["ap_rot_pct"]) == {"5", "10", "15", "30", "60"} and set(lap["ap_trans_pct"]) == {"5", "10", "15"}
+    assert lap["mean_ap_rot_pct"] == pytest.approx(np.mean(list(lap["ap_rot_pct"].values())))
+    assert lap["table1_mean_ap_rot_pct"] == pytest.approx(np.mean([lap["ap_rot_pct"][d] for d in ("10", "30", "60")]))
+    assert "10deg_10cm" in lap["joint_ap_pct"] and lap["extra"] == {"steps": 10}
+    assert doc["ap_unit"] == "percent"
+    for d, (lo, hi) in lap["ap_rot_ci95_pct"].items():  # every AP has its interval around it
+        assert 0 <= lo <= lap["ap_rot_pct"][d] <= hi <= 100
     mean = doc["results"]["dagger"]["mean"]
-    assert mean["ap_rot"]["30"] == pytest.approx((lap["ap_rot"]["30"] + doc["results"]["dagger"]["bowl"]["ap_rot"]["30"]) / 2)
+    assert mean["ap_rot_pct"]["30"] == pytest.approx(
+        (lap["ap_rot_pct"]["30"] + doc["results"]["dagger"]["bowl"]["ap_rot_pct"]["30"]) / 2)
     assert mean["skipped"] == 2
-    assert doc["results"]["dagger"]["mean"]["ap_rot"]["10"] > doc["results"]["gd"]["mean"]["ap_rot"]["10"]
+    assert doc["results"]["dagger"]["mean"]["ap_rot_pct"]["10"] > doc["results"]["gd"]["mean"]["ap_rot_pct"]["10"]
     md = paths.markdown.read_text()
     assert "| metric | gd | dagger |" in md and "AP 10°" in md and "mean AP trans" in md
-    assert f"{100 * lap['ap_rot']['10']:.1f}" in md
+    assert f"{lap['ap_rot_pct']['10']:.1f}" in md
     for p in (paths.rotation_plot, paths.translation_plot, paths.trajectories_plot):
         img = cv2.imread(str(p))
         assert img is not None and img.ndim == 3 and img.shape[0] > 50
