@@ -1,8 +1,11 @@
 """Policy benchmark (issue 3): train BC and DAgger, compare with GD, GD-32 and DAgger+GD.
 
-Measures, on simulator targets over the full azimuth range, rotation AP at 10 and 30 degrees, the
-translation error and the seconds per image of every policy, plus the inference-cost ratios the
-paper reports, and the training time. Results go to ``benchmarks/results/policies_<category>.{json,md}``.
+Measures, on ONE set of simulator targets over the full azimuth range, rotation AP at 10 and 30 degrees
+(95 % Wilson intervals), the translation error and the seconds per image of every policy, plus the
+inference-cost ratios the paper reports, and the training time. GD-32 (costly) runs on the first
+``--gd32-targets`` of the targets; every policy is tabled on those matched targets (with the paired
+difference of each policy against GD-32), and the others also on all targets. Results go to
+``benchmarks/results/policies_<category>.{json,md}``.
 
     python benchmarks/policy_benchmark.py --generator voxel --checkpoint mug --rounds 10 --targets 200
 """
@@ -21,11 +24,25 @@ import torch
 
 from navpose_core.data.simulator import SimulatorTargets
 from navpose_core.evaluate import evaluate_policies
+from navpose_core.metrics.intervals import paired_difference
+from navpose_core.metrics.pose_metrics import summarize_records
+from navpose_core.policies.base import TRANSLATION_UNIT
+from navpose_core.report import PolicyEvaluation
 from navpose_core.policies.gd import GDPolicy
 from navpose_core.policies.imitation import BCPolicy, DAggerPolicy
 from navpose_core.registry import load_plugin
 
 PAPER_CARS = {"dagger+gd10": {"AP10": 65.0, "AP30": 94.0}, "dagger": {"AP30": 93.0}}
+
+
+def git_commit() -> str:
+    import subprocess
+
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=Path(__file__).resolve().parent).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
 
 
 def train(policy: L.LightningModule, rounds: int, out: Path, name: str) -> float:
@@ -74,17 +91,27 @@ def main(argv: list[str] | None = None) -> int:
     policies = [GDPolicy(generator, steps=50, full_azimuth=args.full_azimuth),
                 GDPolicy(generator, steps=50, starts=32, full_azimuth=args.full_azimuth), bc, dagger, hybrid]
     data = SimulatorTargets(num_targets=args.targets, seed=args.seed + 1, full_azimuth=args.full_azimuth)
-    data32 = SimulatorTargets(num_targets=min(args.targets, args.gd32_targets), seed=args.seed + 1,
-                              full_azimuth=args.full_azimuth)
-    comparison = evaluate_policies(policies, [data, data32, data, data, data], out / "report",
-                                   title=f"policy benchmark: {generator.category}")
-    rows = {}
+    gd32 = policies[1].display_name
+    comparison = evaluate_policies(policies, data, out / "report", title=f"policy benchmark: {generator.category}",
+                                   limits={gd32: min(args.targets, args.gd32_targets)})
+
+    def row(ev: PolicyEvaluation) -> dict:
+        s = summarize_records(ev.records, TRANSLATION_UNIT)
+        return {"AP10_pct": 100 * s.ap_rot[10.0], "AP10_ci95_pct": [100 * v for v in s.ap_rot_ci[10.0]],
+                "AP30_pct": 100 * s.ap_rot[30.0], "AP30_ci95_pct": [100 * v for v in s.ap_rot_ci[30.0]],
+                "rotation_error_median_deg": s.median_rot_err_deg, "translation_error_mean": s.mean_trans_err,
+                "seconds_per_image": ev.seconds_per_image, "targets": ev.n}
+
+    matched = {ev.policy: row(ev) for ev in comparison.evaluations}
+    full = {ev.policy: row(ev) for ev in (comparison.full_evaluations or [])}
+    rows = {name: full.get(name, r) for name, r in matched.items()}  # timing: each policy on all its targets
+    versus_gd32 = {}
     for ev in comparison.evaluations:
-        rot, trans = ev.rotation_error_deg, ev.translation_error
-        rows[ev.policy] = {"AP10": float((rot <= 10).mean() * 100), "AP30": float((rot <= 30).mean() * 100),
-                           "rotation_error_median_deg": float(torch.tensor(rot).median()),
-                           "translation_error_mean": float(trans.mean()), "seconds_per_image": ev.seconds_per_image,
-                           "targets": ev.n}
+        if ev.policy != gd32:
+            g = next(e for e in comparison.evaluations if e.policy == gd32)
+            d10 = paired_difference(ev.records.rotation_error_deg <= 10, g.records.rotation_error_deg <= 10)
+            d30 = paired_difference(ev.records.rotation_error_deg <= 30, g.records.rotation_error_deg <= 30)
+            versus_gd32[ev.policy] = {"AP10": d10.as_dict(100.0), "AP30": d30.as_dict(100.0)}
     spi = {k: v["seconds_per_image"] for k, v in rows.items()}
     ratios = {"dagger/gd": spi["dagger"] / spi["gd"], "dagger/gd32": spi["dagger"] / spi["gd32"],
               "dagger+gd10/gd32": spi["dagger+gd10"] / spi["gd32"]}
@@ -93,7 +120,11 @@ def main(argv: list[str] | None = None) -> int:
         "command": "python benchmarks/" + Path(__file__).name + " " + " ".join(sys.argv[1:] if argv is None else argv),
         "machine": {"cpu_threads": args.threads, "platform": platform.platform(), "torch": torch.__version__},
         "generator": {"name": args.generator, "checkpoint": args.checkpoint, "category": generator.category},
-        "settings": vars(args), "training_seconds": train_s, "policies": rows, "cost_ratios": ratios,
+        "commit": git_commit(),
+        "settings": vars(args), "training_seconds": train_s, "ap_unit": "percent",
+        "matched_targets": comparison.matched_targets, "policies_on_matched_targets": matched,
+        "policies_on_all_targets": full, "paired_difference_vs_gd32_pct_points": versus_gd32,
+        "report": str(comparison.paths.json), "cost_ratios": ratios,
         "cost_ratio_targets": targets, "paper_cars_targets": PAPER_CARS,
     }
     res = Path(args.results)
@@ -106,11 +137,31 @@ def main(argv: list[str] | None = None) -> int:
              f"{train_s['dagger']:.0f} s ({args.rounds} rounds); round 0 {args.initial_samples} samples, then "
              f"{args.samples_per_round} per round, {args.passes} passes per round, start fraction "
              f"{args.start_fraction}, step decay {args.step_decay}; {args.threads} CPU threads.", "",
-             "| policy | AP10 | AP30 | median rot err (deg) | mean trans err | s / image | targets |",
-             "|---|---:|---:|---:|---:|---:|---:|"]
-    for name, r in rows.items():
-        lines.append(f"| {name} | {r['AP10']:.1f} | {r['AP30']:.1f} | {r['rotation_error_median_deg']:.1f} | "
-                     f"{r['translation_error_mean']:.3f} | {r['seconds_per_image']:.4f} | {r['targets']} |")
+             f"Commit: `{result['commit']}`. APs in %, [95 % Wilson interval]; paired differences in percentage "
+             "points, [paired-bootstrap 95 % interval].", ""]
+
+    def ap(r: dict, k: str) -> str:
+        lo, hi = r[f"{k}_ci95_pct"]
+        return f"{r[f'{k}_pct']:.1f} [{lo:.1f}, {hi:.1f}]"
+
+    def diff(d: dict) -> str:
+        return f"{d['difference']:+.1f} [{d['ci95'][0]:+.1f}, {d['ci95'][1]:+.1f}]"
+
+    for heading, table in ((f"Every policy on the {comparison.matched_targets} matched targets (the first "
+                            f"{comparison.matched_targets}, where {gd32} ran)", matched),
+                           (f"The other policies on all {args.targets} targets", full)):
+        if not table:
+            continue
+        lines += [f"## {heading}", "", "| policy | AP10 | AP30 | median rot err (deg) | mean trans err | s / image | "
+                  "targets |", "|---|---:|---:|---:|---:|---:|---:|"]
+        for name, r in table.items():
+            lines.append(f"| {name} | {ap(r, 'AP10')} | {ap(r, 'AP30')} | {r['rotation_error_median_deg']:.1f} | "
+                         f"{r['translation_error_mean']:.3f} | {r['seconds_per_image']:.4f} | {r['targets']} |")
+        lines.append("")
+    lines += [f"## Paired difference to {gd32} (matched targets)", "", "| policy - gd32 | AP10 | AP30 |",
+              "|---|---:|---:|"]
+    for name, d in versus_gd32.items():
+        lines.append(f"| {name} | {diff(d['AP10'])} | {diff(d['AP30'])} |")
     lines += ["", "| cost ratio | measured | target |", "|---|---:|---:|"]
     for k, v in ratios.items():
         lines.append(f"| {k} | 1/{1 / v:.0f} | 1/{1 / targets[k]:.0f} |")
@@ -118,6 +169,8 @@ def main(argv: list[str] | None = None) -> int:
     (res / f"{stem}.md").write_text("\n".join(lines))
     print("\n".join(lines))
     print(comparison.table)
+    if comparison.full_table:
+        print(comparison.full_table)
     return 0
 
 

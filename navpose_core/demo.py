@@ -2,8 +2,9 @@
 
 Trains DAgger on the shipped voxel mug generator (no download, no generator training), then
 evaluates DAgger, DAgger + 10 GD steps, GD (T = 50) and GD with 32 starts on the same seeded
-simulator targets, and prints the paper's Table 1-shaped comparison with the paths of the report
-and plots. Every size is an option, so the same command scales from a quick CPU check to a full run.
+simulator targets (GD-32, the costly one, on the first ``--gd32-targets`` of them), and prints the
+paper's Table 1-shaped comparison of every policy on the matched targets (with 95 % intervals and
+paired differences), the other policies on all targets, and the paths of the reports and plots. Every size is an option, so the same command scales from a quick CPU check to a full run.
 """
 
 from __future__ import annotations
@@ -27,7 +28,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--samples-per-round", type=int, default=1024, help="labelled samples added per round")
     p.add_argument("--passes", type=int, default=3, help="passes over the aggregate per round")
     p.add_argument("--targets", type=int, default=60, help="simulator test targets")
-    p.add_argument("--gd32-targets", type=int, default=6, help="test targets for GD with 32 starts (costly)")
+    p.add_argument("--gd32-targets", type=int, default=6,
+                   help="GD with 32 starts (costly) runs on the first this many of the --targets targets")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/demo", help="output folder (checkpoint, reports, plots)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
@@ -79,14 +81,20 @@ def run(args: argparse.Namespace) -> int:
     hybrid.load_state_dict(dagger.state_dict())
     policies = [dagger, hybrid, GDPolicy(generator, steps=50), GDPolicy(generator, steps=50, starts=32)]
     data = SimulatorTargets(num_targets=args.targets, seed=args.seed + 1)
-    data32 = SimulatorTargets(num_targets=min(args.gd32_targets, args.targets), seed=args.seed + 1)
+    gd32 = policies[-1].display_name
     torch.set_grad_enabled(True)
-    comparison = evaluate_policies(policies, [data, data, data, data32], out / "report",
-                                   title=f"navpose demo: {generator.category}", progress=not args.no_progress)
-    print()
+    comparison = evaluate_policies(policies, data, out / "report", title=f"navpose demo: {generator.category}",
+                                   progress=not args.no_progress, limits={gd32: min(args.gd32_targets, args.targets)})
+    print(f"\n[demo] every policy on the {comparison.matched_targets} matched targets ({gd32} runs on the first "
+          f"{comparison.matched_targets} of {args.targets}):\n")
     print(comparison.table)
+    if comparison.full_table is not None:
+        print(f"[demo] the other policies on all {args.targets} targets:\n")
+        print(comparison.full_table)
     print(f"\n[demo] total {time.perf_counter() - start:.0f} s (training {train_s:.0f} s)")
     print(f"[demo] report: {comparison.paths.json}\n               {comparison.paths.markdown}")
+    if comparison.full_paths is not None:
+        print(f"               {comparison.full_paths.json}")
     for plot in (comparison.paths.rotation_plot, comparison.paths.translation_plot,
                  comparison.paths.trajectories_plot):
         if plot is not None:

@@ -23,29 +23,34 @@ from typing import Any
 import lightning as L
 import torch
 from torch import Tensor
-from torchmetrics.aggregation import CatMetric, SumMetric
+from torchmetrics.aggregation import SumMetric
 
 from navpose_core.env import NavSimulator, initial_state
 from navpose_core.errors import CheckpointError, ConfigError, InvalidInputError
 from navpose_core.geometry import state_rotation_error
 from navpose_core.losses import loss_by_name
+from navpose_core.metrics.pose_metrics import NavigationMetric, logged_values, summarize_records
+from navpose_core.metrics.pose_summary import PoseSummary
+from navpose_core.metrics.records import TargetRecords
+from navpose_core.metrics.thresholds import NORMALISED
 from navpose_core.protocols import CONTRACT_VERSION, Generator, Observation
 from navpose_core.state import NavState, StatePrior
 from navpose_core.validation import check_image_batch
 
-ROTATION_THRESHOLDS_DEG = (5.0, 10.0, 15.0, 30.0, 60.0)
-TRANSLATION_THRESHOLDS = (0.02, 0.05, 0.1)
+TRANSLATION_UNIT = NORMALISED
 
 
 @dataclass
 class Trajectory:
     """The states visited in an episode (``states[0]`` the start, ``states[-1]`` the final state).
 
-    ``frames`` holds renderings of the first ``keep_frames`` samples at every step when requested.
+    ``frames`` holds renderings of the first ``keep_frames`` samples at every step when requested;
+    ``before_refinement`` the state the GD refinement started from (None without refinement).
     """
 
     states: list[NavState]
     frames: list[Tensor] = field(default_factory=list)
+    before_refinement: NavState | None = None
 
     @property
     def final(self) -> NavState:
@@ -194,6 +199,7 @@ class NavPolicyModule(L.LightningModule):
                 with torch.no_grad():
                     traj.frames.append(gen.render(best[0])[:keep_frames].detach().cpu())
         if self.refine_steps:
+            traj.before_refinement = traj.final
             from navpose_core.policies.gd import GDConfig, gradient_descent
 
             cfg = GDConfig(steps=self.refine_steps, loss=self.refine_loss)
@@ -223,11 +229,31 @@ class NavPolicyModule(L.LightningModule):
     # -------------------------------------------------------------------------------- evaluation
     def _make_metrics(self) -> torch.nn.ModuleDict:
         return torch.nn.ModuleDict({
-            "rotation_error_deg": CatMetric(),
-            "translation_error": CatMetric(),
+            "targets": NavigationMetric(),
             "seconds": SumMetric(),
             "count": SumMetric(),
         })
+
+    def _record_loss(self) -> tuple[str, torch.nn.Module]:
+        """The image loss of the per-target records: ``refine_loss`` (``ssim_l1`` when it cannot be built)."""
+        cached = getattr(self, "_record_loss_cache", None)
+        if cached is None:
+            try:
+                cached = (self.refine_loss, loss_by_name(self.refine_loss))
+            except ConfigError:  # e.g. a perceptual loss without its weights: the records use the default loss
+                cached = ("ssim_l1", loss_by_name("ssim_l1"))
+            object.__setattr__(self, "_record_loss_cache", cached)
+        return cached[0], cached[1].to(self.device)
+
+    def _batch_index(self, batch: dict[str, Tensor], n: int) -> Tensor:
+        """The targets' indices: ``batch["index"]`` (simulator targets), else a per-process running count
+        (offset by rank under DDP, so indices stay unique; such targets match across policies only on one process)."""
+        if "index" in batch:
+            return batch["index"].reshape(-1).to(torch.float64).cpu()
+        seen = getattr(self, "_eval_counter", 0)
+        object.__setattr__(self, "_eval_counter", seen + n)
+        rank = int(getattr(self.trainer, "global_rank", 0)) if self._trainer is not None else 0
+        return torch.arange(seen, seen + n, dtype=torch.float64) + rank * 1_000_000_000
 
     def _targets_of(self, batch: dict[str, Tensor]) -> tuple[Tensor, NavState | None, NavState]:
         gen = self.generator
@@ -262,6 +288,7 @@ class NavPolicyModule(L.LightningModule):
             self._evaluate_detections(batch, metrics, keep_grid)
             return
         target, goal, truth = self._targets_of(batch)
+        index = self._batch_index(batch, target.shape[0])
         keep = min(self.grid_samples, target.shape[0]) if keep_grid else 0
         if self.device.type == "cuda":
             torch.cuda.synchronize(self.device)
@@ -273,37 +300,34 @@ class NavPolicyModule(L.LightningModule):
         final = traj.final
         rot = torch.rad2deg(state_rotation_error(final.rotation, truth.rotation, self.prior.symmetric))
         trans = (final.translation - truth.translation).norm(dim=1)
-        metrics["rotation_error_deg"].update(rot)
-        metrics["translation_error"].update(trans)
+        loss_name, image_loss = self._record_loss()
+        metrics["targets"].image_loss_name = loss_name
+        with torch.no_grad():
+            loss_final = image_loss(self.generator.render(final), target)
+            before = traj.before_refinement
+            loss_before = image_loss(self.generator.render(before), target) if before is not None else None
+        truth_vec = truth.as_vector() if goal is not None else truth.pose
+        metrics["targets"].update(index, rot, trans, elapsed / target.shape[0], truth_vec, final.as_vector(),
+                                  loss_final, loss_before)
         metrics["seconds"].update(torch.tensor(elapsed, dtype=torch.float64))
         metrics["count"].update(torch.tensor(float(target.shape[0]), dtype=torch.float64))
         if keep:
             self._grid.append({"target": target[:keep].detach().cpu(), "frames": torch.stack(traj.frames, 1)})
 
-    @staticmethod
-    def summarise(rot: Tensor, trans: Tensor) -> dict[str, float]:
-        out: dict[str, float] = {}
-        for thr in ROTATION_THRESHOLDS_DEG:
-            out[f"AP_rot{thr:g}"] = float((rot <= thr).double().mean()) * 100.0
-        for thr in TRANSLATION_THRESHOLDS:
-            out[f"AP_trans{thr:g}"] = float((trans <= thr).double().mean()) * 100.0
-        out["mean_AP_rot"] = sum(out[f"AP_rot{t:g}"] for t in ROTATION_THRESHOLDS_DEG) / len(ROTATION_THRESHOLDS_DEG)
-        out["mean_AP_trans"] = sum(out[f"AP_trans{t:g}"] for t in TRANSLATION_THRESHOLDS) / len(TRANSLATION_THRESHOLDS)
-        out["rotation_error_mean_deg"] = float(rot.double().mean())
-        out["rotation_error_median_deg"] = float(rot.double().median())
-        out["translation_error_mean"] = float(trans.double().mean())
-        return out
-
-    def _compute(self, metrics: torch.nn.ModuleDict) -> tuple[dict[str, float], Tensor, Tensor]:
-        rot = metrics["rotation_error_deg"].compute().flatten().cpu()
-        trans = metrics["translation_error"].compute().flatten().cpu()
-        count = float(metrics["count"].compute())
-        summary = self.summarise(rot, trans)
-        summary["seconds_per_image"] = float(metrics["seconds"].compute()) / max(count, 1.0)
-        summary["num_targets"] = float(rot.numel())
+    def _compute(self, metrics: torch.nn.ModuleDict) -> tuple[PoseSummary, TargetRecords]:
+        """The records of every target (all processes) and their summary: the one source of the logged values,
+        the console table and the report."""
+        records = metrics["targets"].compute()
+        summary = summarize_records(records, TRANSLATION_UNIT)
         for m in metrics.values():
             m.reset()
-        return summary, rot, trans
+        object.__setattr__(self, "_eval_counter", 0)
+        return summary, records
+
+    def _logged(self, summary: PoseSummary, records: TargetRecords) -> dict[str, float]:
+        out = logged_values(summary, TRANSLATION_UNIT)
+        out["seconds_per_image"] = float(records.seconds.mean()) if records.n else float("nan")
+        return out
 
     def validation_step(self, batch: dict[str, Tensor], batch_idx: int) -> None:
         with torch.inference_mode(False), torch.no_grad():
@@ -312,9 +336,10 @@ class NavPolicyModule(L.LightningModule):
     def on_validation_epoch_end(self) -> None:
         if self.val_metrics["count"].update_count == 0:
             return
-        summary, _, _ = self._compute(self.val_metrics)
-        for key in ("AP_rot10", "AP_rot30", "rotation_error_mean_deg", "translation_error_mean"):
-            self.log(f"val/{key}", summary[key], prog_bar=key in ("AP_rot10", "AP_rot30"), sync_dist=False,
+        summary, records = self._compute(self.val_metrics)
+        values = self._logged(summary, records)
+        for key in ("AP_rot10_pct", "AP_rot30_pct", "rotation_error_mean_deg", f"translation_error_mean_{TRANSLATION_UNIT}"):
+            self.log(f"val/{key}", values[key], prog_bar=key in ("AP_rot10_pct", "AP_rot30_pct"), sync_dist=False,
                      rank_zero_only=True)
 
     def test_step(self, batch: dict[str, Tensor], batch_idx: int) -> None:
@@ -323,17 +348,19 @@ class NavPolicyModule(L.LightningModule):
     def on_test_epoch_start(self) -> None:
         self._grid = []
         self._detections: list[tuple[Tensor, NavState]] = []
+        object.__setattr__(self, "_eval_counter", 0)
 
     def on_test_epoch_end(self) -> None:
         if getattr(self, "_detections", None):
             self._report_detections()
             return
-        summary, rot, trans = self._compute(self.test_metrics)
-        self.last_test_summary = summary
-        for key, value in summary.items():
+        summary, records = self._compute(self.test_metrics)
+        values = self._logged(summary, records)
+        self.last_test_summary = values
+        for key, value in values.items():
             self.log(f"test/{key}", value, sync_dist=False, rank_zero_only=True)
         if self.trainer.is_global_zero:
-            self._write_report(summary, rot, trans)
+            self._write_report(values, records)
 
     def _report_detections(self) -> None:
         from navpose_core.policies.reporting import PolicyReport, strips_of
@@ -361,11 +388,11 @@ class NavPolicyModule(L.LightningModule):
         for ev in evaluations:
             self.log(f"test/{ev.category}/detections", float(ev.n), rank_zero_only=True)
 
-    def _write_report(self, summary: dict[str, float], rot: Tensor, trans: Tensor) -> None:
+    def _write_report(self, values: dict[str, float], records: TargetRecords) -> None:
         out_dir = Path(self.report_dir or (self.trainer.log_dir or "."))
         from navpose_core.policies.reporting import write_policy_report
 
-        paths = write_policy_report(self, summary, rot.numpy(), trans.numpy(), self._grid, out_dir)
+        paths = write_policy_report(self, values, records, self._grid, out_dir)
         self.last_report_paths = paths
 
     # ------------------------------------------------------------------------------- checkpoints

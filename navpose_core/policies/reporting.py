@@ -6,14 +6,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
+from navpose_core.metrics.records import TargetRecords
+from navpose_core.metrics.thresholds import NORMALISED
+from navpose_core.metrics.thresholds import TRANSLATION_THRESHOLDS as _ALL_TRANSLATION_THRESHOLDS
 from navpose_core.report import PolicyEvaluation, ReportPaths, TrajectoryStrip, format_table, write_report
 
-TRANSLATION_UNIT = "normalised"
+TRANSLATION_UNIT = NORMALISED
 """Simulator targets: translation error = |(tx, ty, s) residual| in normalised image units."""
-TRANSLATION_THRESHOLDS = {TRANSLATION_UNIT: (0.02, 0.05, 0.1)}
+TRANSLATION_THRESHOLDS = {TRANSLATION_UNIT: _ALL_TRANSLATION_THRESHOLDS[TRANSLATION_UNIT]}
 
 
 @dataclass(frozen=True)
@@ -37,13 +39,13 @@ class PolicyReport:
         return [x for x in p if x is not None]
 
 
-def evaluation_of(module: Any, summary: dict[str, float], rot: np.ndarray, trans: np.ndarray) -> PolicyEvaluation:
+def evaluation_of(module: Any, values: dict[str, float], records: TargetRecords) -> PolicyEvaluation:
     gen = module._generator
-    return PolicyEvaluation(policy=module.display_name, category=str(gen.category), rotation_error_deg=rot,
-                            translation_error=trans, translation_unit=TRANSLATION_UNIT, scores=None,
-                            symmetric=bool(module.prior.symmetric), seconds_per_image=summary["seconds_per_image"],
-                            extra={"generator": type(gen).__name__, "steps": module.steps,
-                                   "refine_steps": module.refine_steps})
+    return PolicyEvaluation.from_records(module.display_name, str(gen.category), records, TRANSLATION_UNIT,
+                                         symmetric=bool(module.prior.symmetric),
+                                         seconds_per_image=values["seconds_per_image"],
+                                         extra={"generator": type(gen).__name__, "steps": module.steps,
+                                                "refine_steps": module.refine_steps})
 
 
 def strips_of(grid: list[dict[str, torch.Tensor]], label: str, limit: int = 6) -> list[TrajectoryStrip]:
@@ -57,9 +59,9 @@ def strips_of(grid: list[dict[str, torch.Tensor]], label: str, limit: int = 6) -
     return strips
 
 
-def write_policy_report(module: Any, summary: dict[str, float], rot: np.ndarray, trans: np.ndarray,
+def write_policy_report(module: Any, values: dict[str, float], records: TargetRecords,
                         grid: list[dict[str, torch.Tensor]], out_dir: Path) -> PolicyReport:
-    evaluation = evaluation_of(module, summary, rot, trans)
+    evaluation = evaluation_of(module, values, records)
     strips = strips_of(grid, module.display_name)
     paths = write_report([evaluation], out_dir, translation_thresholds=TRANSLATION_THRESHOLDS,
                          trajectories=strips or None, title=f"navpose test: {module.display_name}")
