@@ -63,6 +63,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     sets["held-out renders"] = (h_images, h_states)
     # results[label][set][metric] -> list over seeds
     results: dict[str, dict[str, dict[str, list[float]]]] = {}
+    # per-target Table-1 hits (N, 3) per label and set, one array per seed: every configuration sees the same targets
+    hits: dict[str, dict[str, list[Any]]] = {}
     training: dict[str, Any] = {}
     collapses: list[str] = []
     t0 = time.perf_counter()  # training of the variants not in the cache included
@@ -79,42 +81,53 @@ def main(argv: Sequence[str] | None = None) -> int:
                     collapses.append(f"{label} (seed {seed}) collapsed on the {set_name}: the same final rotation for "
                                      f"every target (azimuth spread {az_s:.1f} deg, elevation {el_s:.1f} deg).")
                 slot = results.setdefault(label, {}).setdefault(set_name, {})
-                for k in ("AP_rot10", "AP_rot30", "AP_rot60", "mean_AP_rot"):
+                for k in ("AP_rot10", "AP_rot30", "AP_rot60", "table1_mean_AP_rot"):
                     slot.setdefault(k, []).append(s[k])
+                slot.setdefault("table1_mean_AP_rot_ci95", []).append(s["table1_mean_AP_rot_ci95"])
+                hits.setdefault(label, {}).setdefault(set_name, []).append(common.per_target(r, "table1_mean_AP_rot"))
             print(f"[ablations] seed {seed} {label}: " + ", ".join(
                 f"{n} AP30 {results[label][n]['AP_rot30'][-1]:.0f}" for n in sets))
     eval_s = time.perf_counter() - t0
 
-    def m(label: str, set_name: str, key: str = "mean_AP_rot") -> float:
+    def m(label: str, set_name: str, key: str = "table1_mean_AP_rot") -> float:
         return mean_std(results[label][set_name][key])[0]
+
+    def versus(a: str, b: str, set_name: str) -> str:
+        """a - b of the Table 1 mean rot AP on the same targets (per target averaged over the seeds), paired."""
+        va = sum(hits[a][set_name]) / len(hits[a][set_name])
+        vb = sum(hits[b][set_name]) / len(hits[b][set_name])
+        d = common.paired(va, vb)
+        return f"{a} - {b} {common.diff_text(d)} -> **{common.verdict(d)}**"
 
     findings = []
     for set_name in sets:
         bc1, bc10 = m("BC, T=1", set_name), m("BC, T=10", set_name)
         da1, da10 = m("DAgger, T=1", set_name), m("DAgger, T=10", set_name)
         z, noz = bc1, m("BC w/o z loss, T=1", set_name)
-        findings.append(f"[{set_name}] BC degrades with steps: mean rot AP {bc1:.1f} (T=1) -> {bc10:.1f} (T=10) "
-                        f"-> **{'held' if bc10 < bc1 else 'not held'}**.")
-        findings.append(f"[{set_name}] DAgger improves with steps: {da1:.1f} (T=1) -> {da10:.1f} (T=10) -> "
-                        f"**{'held' if da10 > da1 else 'not held'}** (T=3: {m('DAgger, T=3', set_name):.1f}; "
+        findings.append(f"[{set_name}] BC degrades with steps: mean rot AP {bc1:.1f} (T=1) -> {bc10:.1f} (T=10); "
+                        f"{versus('BC, T=1', 'BC, T=10', set_name)}.")
+        findings.append(f"[{set_name}] DAgger improves with steps: {da1:.1f} (T=1) -> {da10:.1f} (T=10); "
+                        f"{versus('DAgger, T=10', 'DAgger, T=1', set_name)} (T=3: {m('DAgger, T=3', set_name):.1f}; "
                         f"BC T=3: {m('BC, T=3', set_name):.1f}).")
-        findings.append(f"[{set_name}] BC and DAgger similar at T=1 (paper): {bc1:.1f} vs {da1:.1f} "
-                        f"(difference {abs(bc1 - da1):.1f} points).")
-        findings.append(f"[{set_name}] the z loss helps BC: {z:.1f} with vs {noz:.1f} without -> "
-                        f"**{'held' if z > noz else 'not held'}**.")
+        findings.append(f"[{set_name}] BC and DAgger similar at T=1 (paper): {bc1:.1f} vs {da1:.1f}; "
+                        f"{versus('BC, T=1', 'DAgger, T=1', set_name).split(' -> ')[0]} (similar when the interval "
+                        "covers 0).")
+        findings.append(f"[{set_name}] the z loss helps BC: {z:.1f} with vs {noz:.1f} without; "
+                        f"{versus('BC, T=1', 'BC w/o z loss, T=1', set_name)}.")
     findings += collapses
     n_sim, n_held = args.targets, int(h_images.shape[0])
-    findings.append(f"Scale of noise: with {n_sim} simulator / {n_held} held-out targets, one AP at 50 % carries a "
-                    f"binomial standard error of {common.binomial_se(50, n_sim):.1f} / "
-                    f"{common.binomial_se(50, n_held):.1f} points (the mean over three thresholds somewhat less); "
-                    f"{len(seeds)} training seed(s).")
+    findings.append(f"Scale of noise: {n_sim} simulator / {n_held} held-out targets, {len(seeds)} training seed(s); "
+                    "each finding is the paired difference on the same targets (per target averaged over the seeds) "
+                    "with its paired-bootstrap 95 % interval over targets (training-seed variation is not in it): "
+                    "**held** only when the interval lies above 0, **not held** when below, **not resolved** "
+                    "otherwise.")
 
     # ---- plot: grouped bars of mean rotation AP (and AP30) per configuration and test set
     plt = common.pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8), sharey=True)
     labels = [c[0] for c in CONFIGS]
     width = 0.38
-    for ax, key, title in zip(axes, ("AP_rot30", "mean_AP_rot"), ("rotation AP30", "mean rotation AP (10/30/60)")):
+    for ax, key, title in zip(axes, ("AP_rot30", "table1_mean_AP_rot"), ("rotation AP30", "mean rotation AP (10/30/60)")):
         for j, set_name in enumerate(sets):
             vals = [mean_std(results[lab][set_name][key]) for lab in labels]
             xs = [i + (j - 0.5) * width for i in range(len(labels))]
@@ -132,10 +145,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     for lab in labels:
         row: list[Any] = [lab]
         for set_name in sets:
-            vals = [mean_std(results[lab][set_name][k]) for k in ("AP_rot10", "AP_rot30", "AP_rot60", "mean_AP_rot")]
+            vals = [mean_std(results[lab][set_name][k]) for k in ("AP_rot10", "AP_rot30", "AP_rot60", "table1_mean_AP_rot")]
             txt = " / ".join(f"{v[0]:.0f}" for v in vals[:3]) + f" / {vals[3][0]:.1f}"
             if len(seeds) > 1:
-                txt += f" ± {vals[3][1]:.1f}"
+                txt += f" ± {vals[3][1]:.1f} (seeds)"
+            else:
+                lo, hi = results[lab][set_name]["table1_mean_AP_rot_ci95"][0]
+                txt += f" [{lo:.1f}, {hi:.1f}]"
             row.append(txt)
         rows.append(row)
     md = [f"# Ablations (paper Fig. 4): {generator.category}", "", f"Command: `{command}`", "",
@@ -144,7 +160,8 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"(seed {args.seed}) and {n_held} renders of {args.heldout_instances} held-out procedural {generator.category} instances "
           f"(`{h_info['command']}`). Each row uses the same trained network as its T=1/T=10 twin; 'BC w/o z loss' "
           f"is a separate BC trained with `include_latent_loss=False`. Training (what was not cached) and evaluation {eval_s:.0f} s.", "",
-          "Rotation AP (%):", ""]
+          "Rotation AP (%); the mean is the paper's Table 1 mean over 10/30/60° with its 95 % bootstrap interval over "
+          "targets (one seed) or ± the standard deviation over training seeds:", ""]
     md += common.md_table(header, rows)
     md += ["", f"![ablations](exp_{common.result_name(args, generator, 'ablations')}.png)", "", "## Paper findings", ""] + [f"- {f}" for f in findings]
     md += ["", "## Honest differences", ""] + [f"- {n}" for n in common.honest_notes(args, generator)]

@@ -10,6 +10,11 @@ Every experiment script under ``experiments/`` builds on this module:
 * :func:`navigate_batches` — runs a policy on target images from given start states (default: the prior's mean
   pose) and returns rotation errors (degrees; symmetry-aware) and translation errors;
 * :func:`heldout_dataset` — renders (once) a navigation test set of held-out procedural instances;
+* :func:`summary` / :func:`rotation_ap` — APs from navpose's one metric module
+  (:mod:`navpose_core.metrics.pose_metrics`), in percent, each with its 95 % interval (``<key>_ci95``);
+* :func:`paired` / :func:`verdict` — the paired difference of two policies on their matched targets (the
+  same goal tensor; a costly policy's targets are a prefix of it) with its paired-bootstrap 95 % interval, and
+  the finding it supports: "held" only when the interval says so;
 * :func:`result_name` / :func:`write_outputs` — ``benchmarks/results/exp_<name>[_<category>].{json,md,png}``.
 
 Convention: everything runs on the CPU with ``torch.set_num_threads(--threads)`` (default 1); all policies
@@ -35,13 +40,17 @@ import torch
 from torch import Tensor
 
 from navpose_core.geometry import state_rotation_error
+from navpose_core.metrics.intervals import PairedDifference, paired_difference
+from navpose_core.metrics.pose_summary import match_grid, summarize
+from navpose_core.metrics.thresholds import (NORMALISED, ROTATION_THRESHOLDS_DEG, TABLE1_ROTATION_THRESHOLDS_DEG,
+                                             TRANSLATION_THRESHOLDS)
 from navpose_core.policies.base import NavPolicyModule
 from navpose_core.policies.gd import GDPolicy
 from navpose_core.policies.imitation import BCPolicy, DAggerPolicy, ImitationPolicy
 from navpose_core.state import NavState
 
-ROT_THRESHOLDS = (10.0, 30.0, 60.0)
-TRANS_THRESHOLDS = (0.02, 0.05, 0.1)
+ROT_THRESHOLDS = TABLE1_ROTATION_THRESHOLDS_DEG  # the paper's Table 1 columns (10/30/60 deg)
+TRANS_THRESHOLDS = TRANSLATION_THRESHOLDS[NORMALISED]
 
 # the trained variants the experiments share: class, fixed options
 VARIANTS: dict[str, tuple[type[ImitationPolicy], dict[str, Any]]] = {
@@ -365,6 +374,12 @@ def navigate_batches(policy: NavPolicyModule, images: Tensor, truth: Tensor, sta
             "final": torch.cat(finals)}
 
 
+def head(result: dict[str, Any], k: int) -> dict[str, Any]:
+    """A :func:`navigate_batches` result on its first ``k`` targets (a prefix of the same goal tensor)."""
+    k = min(k, int(result["n"]))
+    return {**result, "rot": result["rot"][:k], "trans": result["trans"][:k], "final": result["final"][:k], "n": k}
+
+
 def collapsed(final_pose: Tensor) -> tuple[bool, float, float]:
     """Whether a policy ends in (nearly) the same rotation for every target: (collapsed, az spread, el spread) in
     degrees (circular spread of the azimuth, std of the elevation)."""
@@ -375,30 +390,124 @@ def collapsed(final_pose: Tensor) -> tuple[bool, float, float]:
     return (az_spread < 5.0 and el_spread < 5.0 and final_pose.shape[0] > 2), az_spread, el_spread
 
 
+def _np(x: Tensor | Any) -> Any:
+    import numpy as np
+
+    return x.detach().cpu().double().numpy() if isinstance(x, Tensor) else np.asarray(x, dtype=np.float64)
+
+
+def rotation_ap(errors: Tensor, threshold: float) -> tuple[float, list[float]]:
+    """AP (%) of rotation errors at ``threshold`` degrees and its 95 % Wilson interval (%), via the metric module."""
+    if errors.numel() == 0:
+        return float("nan"), [float("nan"), float("nan")]
+    rot = _np(errors)
+    s = summarize(rot, rot * 0.0, None, (float(threshold),), ())
+    lo, hi = s.ap_rot_ci[float(threshold)]
+    return 100.0 * s.ap_rot[float(threshold)], [100.0 * lo, 100.0 * hi]
+
+
 def ap(errors: Tensor, threshold: float) -> float:
-    return float((errors <= threshold).double().mean() * 100.0) if errors.numel() else float("nan")
+    """AP (%) of rotation errors at ``threshold`` degrees (:func:`rotation_ap` without the interval)."""
+    return rotation_ap(errors, threshold)[0]
 
 
-def summary(result: dict[str, Any]) -> dict[str, float]:
-    rot, trans = result["rot"], result["trans"]
-    out = {f"AP_rot{t:g}": ap(rot, t) for t in ROT_THRESHOLDS}
-    out.update({f"AP_trans{t:g}": ap(trans, t) for t in TRANS_THRESHOLDS})
-    out["mean_AP_rot"] = sum(out[f"AP_rot{t:g}"] for t in ROT_THRESHOLDS) / len(ROT_THRESHOLDS)
-    out["mean_AP_trans"] = sum(out[f"AP_trans{t:g}"] for t in TRANS_THRESHOLDS) / len(TRANS_THRESHOLDS)
-    out["rot_err_median_deg"] = float(rot.median()) if rot.numel() else float("nan")
-    out["trans_err_mean"] = float(trans.mean()) if trans.numel() else float("nan")
+def summary(result: dict[str, Any]) -> dict[str, Any]:
+    """Every AP (%) of a :func:`navigate_batches` result with its 95 % interval (``<key>_ci95``, %).
+
+    ``table1_mean_AP_rot`` is the paper's Table 1 mean (10/30/60 deg), ``report_mean_AP_rot`` the report's
+    (5/10/15/30/60 deg); ``mean_AP_trans`` is over the three translation thresholds.
+    """
+    rot, trans = _np(result["rot"]), _np(result["trans"])
+    s = summarize(rot, trans, None, ROTATION_THRESHOLDS_DEG, TRANS_THRESHOLDS, shift_unit=NORMALISED)
+    out: dict[str, Any] = {}
+    for d in ROTATION_THRESHOLDS_DEG:
+        out[f"AP_rot{d:g}"] = 100.0 * s.ap_rot[d]
+        out[f"AP_rot{d:g}_ci95"] = [100.0 * v for v in s.ap_rot_ci[d]]
+    for t in TRANS_THRESHOLDS:
+        out[f"AP_trans{t:g}"] = 100.0 * s.ap_trans[t]
+        out[f"AP_trans{t:g}_ci95"] = [100.0 * v for v in s.ap_trans_ci[t]]
+    out["table1_mean_AP_rot"] = 100.0 * s.table1_mean_ap_rot
+    out["table1_mean_AP_rot_ci95"] = [100.0 * v for v in s.table1_mean_ap_rot_ci]
+    out["report_mean_AP_rot"] = 100.0 * s.mean_ap_rot
+    out["report_mean_AP_rot_ci95"] = [100.0 * v for v in s.mean_ap_rot_ci]
+    out["mean_AP_trans"] = 100.0 * s.mean_ap_trans
+    out["mean_AP_trans_ci95"] = [100.0 * v for v in s.mean_ap_trans_ci]
+    out["rot_err_median_deg"] = s.median_rot_err_deg
+    out["trans_err_mean"] = s.mean_trans_err
     out["seconds_per_image"] = float(result["seconds_per_image"])
     out["n"] = int(result["n"])
     return out
 
 
-def binomial_se(p_percent: float, n: int) -> float:
-    """Standard error (percentage points) of an AP estimated from n targets."""
-    p = p_percent / 100.0
-    return 100.0 * math.sqrt(max(p * (1 - p), 0.0) / max(n, 1))
+def per_target(result: dict[str, Any], key: str) -> Any:
+    """Per-target values whose mean is the AP ``key`` of :func:`summary` (fractions; (N,) or (N, K) hits)."""
+    rot, trans = _np(result["rot"]), _np(result["trans"])
+    rts, tts = ROTATION_THRESHOLDS_DEG, TRANS_THRESHOLDS
+    hits = match_grid(rot, trans, list(rts) + [math.inf], list(tts) + [math.inf])  # (D + 1, S + 1, N)
+    if key.startswith("AP_rot"):
+        return hits[rts.index(float(key[len("AP_rot"):])), -1]
+    if key.startswith("AP_trans"):
+        return hits[-1, tts.index(float(key[len("AP_trans"):]))]
+    if key == "table1_mean_AP_rot":
+        return hits[[rts.index(d) for d in TABLE1_ROTATION_THRESHOLDS_DEG], -1].T
+    if key == "report_mean_AP_rot":
+        return hits[: len(rts), -1].T
+    if key == "mean_AP_trans":
+        return hits[-1, : len(tts)].T
+    raise KeyError(f"no per-target form of {key!r}")
+
+
+def paired(a: dict[str, Any] | Any, b: dict[str, Any] | Any, key: str = "") -> PairedDifference:
+    """``a - b`` of AP ``key`` on the targets both saw (the first min(n_a, n_b) of the same goal tensor: the
+    experiments give a costly policy a prefix of the others' targets), with its paired-bootstrap interval.
+    Fractions; ``a``/``b`` are :func:`navigate_batches` results or (N,) / (N, K) per-target values."""
+    va = per_target(a, key) if isinstance(a, dict) else _np(a)
+    vb = per_target(b, key) if isinstance(b, dict) else _np(b)
+    n = min(va.shape[0], vb.shape[0])
+    return paired_difference(va[:n], vb[:n])
+
+
+def fmt_ap(s: dict[str, Any], key: str, digits: int = 1) -> str:
+    """``42.5 [30.1, 55.0]``: an AP of :func:`summary` with its 95 % interval."""
+    lo, hi = s[f"{key}_ci95"]
+    return f"{s[key]:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
+def verdict(diff: PairedDifference, margin: float = 0.0) -> str:
+    """The finding "a > b - margin" (margin in percentage points) as its interval supports it: **held** when the
+    whole interval lies above ``-margin`` for a tie claim / above 0 for a "better" claim (give margin 0),
+    **not held** when it lies below, **not resolved** when it straddles."""
+    m = margin / 100.0
+    if diff.n == 0:
+        return "not resolved (no matched targets)"
+    if diff.low > -m:
+        return "held"
+    if diff.high < -m:
+        return "not held"
+    return "not resolved"
+
+
+def diff_text(diff: PairedDifference) -> str:
+    return (f"{100 * diff.difference:+.1f} points [{100 * diff.low:+.1f}, {100 * diff.high:+.1f}] "
+            f"on {diff.n} matched targets")
 
 
 # -------------------------------------------------------------------------------------------------- output
+def git_commit() -> str:
+    """The commit the experiment ran on (``unknown`` outside a git checkout); ``+dirty`` with local changes."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=root).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                               text=True, check=True, cwd=root).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
+
+
 def machine() -> dict[str, Any]:
     return {"platform": platform.platform(), "python": platform.python_version(), "torch": torch.__version__,
             "threads": torch.get_num_threads()}
@@ -419,6 +528,7 @@ def write_outputs(args: argparse.Namespace, name: str, result: dict[str, Any], m
     res.mkdir(parents=True, exist_ok=True)
     paths = {"json": res / f"exp_{name}.json", "md": res / f"exp_{name}.md"}
     result = {**result, "machine": machine()}
+    result.setdefault("commit", git_commit())
     paths["json"].write_text(json.dumps(result, indent=2, default=_jsonable) + "\n")
     paths["md"].write_text("\n".join(markdown).rstrip() + "\n")
     if figure is not None:
@@ -471,7 +581,9 @@ def honest_notes(args: argparse.Namespace, generator: Any) -> list[str]:
         f"{getattr(generator, 'category', 'mug')} instances, not Chen et "
         "al.'s 64 px GPU model on ShapeNet/NOCS renders; the policies are trained for minutes on a shared 2-core "
         f"CPU ({args.rounds} rounds x {args.samples_per_round} samples, {seed_text}) instead of hours on a "
-        "GPU with 10 seeds; a few dozen targets per condition instead of thousands, so an AP carries a binomial "
-        "standard error of several points (quoted where it matters); GD uses navpose's default SSIM+L1 image loss "
+        "GPU with 10 seeds; a few dozen targets per condition instead of thousands, so every AP carries its 95 % "
+        "interval (Wilson; bootstrap over targets for means) and every finding the paired-bootstrap 95 % "
+        "interval of its difference on matched targets (\"held\" only when the interval excludes the "
+        "opposite); GD uses navpose's default SSIM+L1 image loss "
         "(no VGG weights can be downloaded here), not the perceptual loss.",
     ]

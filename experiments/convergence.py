@@ -84,17 +84,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     angles = list(range(args.angle_step, 181, args.angle_step))
     if angles[-1] != 180:
         angles.append(180)
-    curves: dict[str, dict[str, list[float]]] = {n: {"AP10": [], "AP30": [], "median": [], "seconds": []}
-                                                 for n in policies}
+    curves: dict[str, dict[str, list[Any]]] = {n: {"AP10": [], "AP10_ci95": [], "AP30": [], "AP30_ci95": [],
+                                                   "median": [], "seconds": []} for n in policies}
+    hits: dict[str, dict[str, list[Any]]] = {n: {"AP10": [], "AP30": []} for n in policies}  # per target, per angle
     spread: dict[str, list[float]] = {}
     t_all = time.perf_counter()
     for deg in angles:
         starts = offset_starts(goals, deg)
         for name, policy in policies.items():
             r = common.navigate_batches(policy, images, goals.pose, starts, args.batch)
-            curves[name]["AP10"].append(common.ap(r["rot"], 10))
-            curves[name]["AP30"].append(common.ap(r["rot"], 30))
-            curves[name]["median"].append(float(r["rot"].median()))
+            for thr in (10, 30):
+                value, ci = common.rotation_ap(r["rot"], thr)
+                curves[name][f"AP{thr}"].append(value)
+                curves[name][f"AP{thr}_ci95"].append(ci)
+                hits[name][f"AP{thr}"].append(common.per_target(r, f"AP_rot{thr}"))
+            curves[name]["median"].append(common.summary(r)["rot_err_median_deg"])
             curves[name]["seconds"].append(r["seconds_per_image"])
             if deg == angles[-1]:
                 spread[name] = list(common.collapsed(r["final"]))
@@ -111,34 +115,43 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     stats = {n: {k: {"near": mean(c[k], near), "far": mean(c[k], far)} for k in ("AP10", "AP30")}
              for n, c in curves.items()}
-    se = common.binomial_se(50.0, args.targets)
+    def per_target_mean(name: str, key: str, idx: list[int]) -> Any:
+        return sum(hits[name][key][i] for i in idx) / len(idx)  # the same targets at every start angle
+
+    flat_margin = 10.0  # points: "flat" = the near - far interval inside +-10 points
     findings = []
     if "gd" in stats:
         g = stats["gd"]["AP30"]
-        drop = g["near"] - g["far"]
+        d = common.paired(per_target_mean("gd", "AP30", near), per_target_mean("gd", "AP30", far))
         findings.append(f"GD degrades with distance from the start: AP30 {g['near']:.0f} at <= 40 deg vs "
-                        f"{g['far']:.0f} at >= 120 deg (drop {drop:.0f} points; one AP's standard error is up to "
-                        f"{se:.0f} points here) -> **{'held' if drop > 2 * se else 'not shown'}**.")
-    for n in ("bc", "dagger", "dagger+gd"):
+                        f"{g['far']:.0f} at >= 120 deg; near - far {common.diff_text(d)} -> "
+                        f"**{common.verdict(d)}**.")
+    for n in ("bc", "dagger", "dagger+gd", "sac"):
         if n in stats:
             s30 = stats[n]["AP30"]
-            flat = abs(s30["near"] - s30["far"]) <= 2 * se
+            d = common.paired(per_target_mean(n, "AP30", near), per_target_mean(n, "AP30", far))
+            flat = d.n > 0 and -flat_margin < 100 * d.low and 100 * d.high < flat_margin
             level = (s30["near"] + s30["far"]) / 2
             verdict = ("held" if flat and level >= 50 else
                        "not held: flat, but only at a low level (the paper's IL is flat at a high AP30)" if flat
-                       else "not held")
+                       else "not held" if common.verdict(d) != "not resolved" else "not resolved")
             findings.append(f"{n} stays flat (paper: RL / IL unaffected by the start): AP30 {s30['near']:.0f} at "
-                            f"<= 40 deg vs {s30['far']:.0f} at >= 120 deg -> **{verdict}** (flat = within 2 SE = "
-                            f"{2 * se:.0f} points).")
+                            f"<= 40 deg vs {s30['far']:.0f} at >= 120 deg; near - far {common.diff_text(d)} -> "
+                            f"**{verdict}** (flat = the interval inside +-{flat_margin:.0f} points; not held = it "
+                            "excludes 0).")
     if "gd" in stats and "dagger" in stats:
         g10, d10 = stats["gd"]["AP10"]["near"], stats["dagger"]["AP10"]["near"]
+        d = common.paired(per_target_mean("gd", "AP10", near), per_target_mean("dagger", "AP10", near))
         findings.append(f"GD is the most precise from a good start (paper: best AP10 in [10, 40] deg): GD AP10 "
-                        f"{g10:.0f} vs DAgger {d10:.0f} near the target -> **{'held' if g10 >= d10 else 'not held'}**.")
+                        f"{g10:.0f} vs DAgger {d10:.0f} near the target; GD - DAgger {common.diff_text(d)} -> "
+                        f"**{common.verdict(d)}**.")
     if "bc" in stats and "dagger" in stats:
-        b, d = stats["bc"]["AP30"], stats["dagger"]["AP30"]
-        avg_b, avg_d = (b["near"] + b["far"]) / 2, (d["near"] + d["far"]) / 2
+        b, dd = stats["bc"]["AP30"], stats["dagger"]["AP30"]
+        avg_b, avg_d = (b["near"] + b["far"]) / 2, (dd["near"] + dd["far"]) / 2
+        both = near + far
+        d = common.paired(per_target_mean("dagger", "AP30", both), per_target_mean("bc", "AP30", both))
         findings.append(f"DAgger beats BC at AP30 (paper: IL_DA superior, IL_BC less competitive): DAgger "
-                        f"{avg_d:.0f} vs BC {avg_b:.0f} -> **{'held' if avg_d > avg_b else 'not held'}**.")
+                        f"{avg_d:.0f} vs BC {avg_b:.0f}; DAgger - BC {common.diff_text(d)} -> **{common.verdict(d)}**.")
 
     for n, (col, az_s, el_s) in spread.items():
         if col:
@@ -163,7 +176,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     # ---- outputs
     rows = []
     for i, deg in enumerate(angles):
-        rows.append([deg] + [f"{curves[n]['AP10'][i]:.0f} / {curves[n]['AP30'][i]:.0f}" for n in curves])
+        rows.append([deg] + [f"{curves[n]['AP10'][i]:.0f} / {curves[n]['AP30'][i]:.0f} "
+                             f"[{curves[n]['AP30_ci95'][i][0]:.0f}, {curves[n]['AP30_ci95'][i][1]:.0f}]" for n in curves])
     md = [f"# Convergence w.r.t. initialisation (paper Fig. 3a): {generator.category}", "",
           f"Command: `{command}`", "",
           f"Simulator targets of `{common.generator_tag(args, generator)}` over the full azimuth circle "
@@ -172,7 +186,7 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"z = 0. GD: {args.gd_steps} Adam steps; BC T = 1; DAgger T = 10; DAgger+GD = DAgger then 10 GD steps. "
           f"Trained policies: {args.rounds} rounds x {args.samples_per_round} samples. Evaluation took "
           f"{eval_s:.0f} s on {args.threads} thread(s).", "",
-          "Rotation AP10 / AP30 (%) per relative azimuth:", ""]
+          "Rotation AP10 / AP30 [AP30's 95 % Wilson interval] (%) per relative azimuth:", ""]
     md += common.md_table(["rel. azimuth (deg)"] + list(curves), rows)
     md += ["", f"![convergence](exp_{common.result_name(args, generator, 'convergence')}.png)", "", "## Paper findings", ""]
     md += [f"- {f}" for f in findings]

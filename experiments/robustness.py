@@ -66,7 +66,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     goals = common.simulator_goals(generator, args.targets, args.seed, args.full_azimuth)
     clean = common.render(generator, goals)
     conditions: list[tuple[str, float]] = [("clean", 0.0)] + [(k, s) for k in KINDS for s in strengths]
-    table: dict[str, dict[str, dict[str, float]]] = {n: {} for n in policies}
+    table: dict[str, dict[str, dict[str, Any]]] = {n: {} for n in policies}
+    hits30: dict[str, dict[str, Any]] = {n: {} for n in policies}  # per-target AP30 hits (same targets everywhere)
     examples = []
     t0 = time.perf_counter()
     for ci, (kind, s) in enumerate(conditions):
@@ -75,42 +76,59 @@ def main(argv: Sequence[str] | None = None) -> int:
         key = "clean" if kind == "clean" else f"{kind} {s:g}"
         for name, policy in policies.items():
             r = common.navigate_batches(policy, images, goals.pose, None, args.batch)
-            table[name][key] = {"AP10": common.ap(r["rot"], 10), "AP30": common.ap(r["rot"], 30),
-                                "median_deg": float(r["rot"].median()), "collapsed": common.collapsed(r["final"])[0]}
+            (ap10, ci10), (ap30, ci30) = common.rotation_ap(r["rot"], 10), common.rotation_ap(r["rot"], 30)
+            table[name][key] = {"AP10": ap10, "AP10_ci95": ci10, "AP30": ap30, "AP30_ci95": ci30,
+                                "median_deg": common.summary(r)["rot_err_median_deg"],
+                                "collapsed": common.collapsed(r["final"])[0]}
+            hits30[name][key] = common.per_target(r, "AP_rot30")
         print(f"[robustness] {key}: " + ", ".join(f"{n} {table[n][key]['AP30']:.0f}" for n in policies))
     eval_s = time.perf_counter() - t0
     keys = list(table["gd"])
 
-    # ---- findings
+    # ---- findings: every condition perturbs the same targets, so drops are compared target by target
     def drop(name: str, kind: str) -> float:
         ks = [k for k in keys if k.startswith(kind)]
         return table[name]["clean"]["AP30"] - sum(table[name][k]["AP30"] for k in ks) / len(ks)
 
-    se = common.binomial_se(50, args.targets)
+    def drop_per_target(name: str, kind: str) -> Any:
+        ks = [k for k in keys if k.startswith(kind)]
+        return hits30[name]["clean"] - sum(hits30[name][k] for k in ks) / len(ks)
+
+    def less_drop(a: str, b: str, kind: str) -> str:
+        """"a's AP30 drops less than b's under kind": paired difference drop(b) - drop(a) on the same targets."""
+        d = common.paired(drop_per_target(b, kind), drop_per_target(a, kind), "")
+        return f"drop({b}) - drop({a}) {common.diff_text(d)} -> **{common.verdict(d)}**"
+
     findings = []
     for kind in ("brightness", "shift"):
         g, d = drop("gd", kind), drop("dagger", kind)
         findings.append(f"GD more robust than DAgger to {kind} (paper): mean AP30 drop from clean GD {g:.0f} vs "
-                        f"DAgger {d:.0f} points -> **{'held' if g < d else 'not held'}**.")
+                        f"DAgger {d:.0f} points; {less_drop('gd', 'dagger', kind)}.")
         if "rl (sac)" in policies:
             r = drop("rl (sac)", kind)
-            findings.append(f"GD more robust than RL to {kind} (paper): drop GD {g:.0f} vs SAC {r:.0f} points -> "
-                            f"**{'held' if g < r else 'not held'}**.")
-    occ = {n: drop(n, "occlusion") for n in policies}
+            findings.append(f"GD more robust than RL to {kind} (paper): drop GD {g:.0f} vs SAC {r:.0f} points; "
+                            f"{less_drop('gd', 'rl (sac)', kind)}.")
+    occ = {n: common.paired(hits30[n]["clean"], sum(hits30[n][k] for k in keys if k.startswith("occlusion"))
+                            / len([k for k in keys if k.startswith("occlusion")]), "") for n in policies}
+    occ_verdicts = {n: common.verdict(d) for n, d in occ.items()}
     findings.append("All policies suffer from occlusion (paper): AP30 drop " +
-                    ", ".join(f"{n} {v:.0f}" for n, v in occ.items()) +
-                    f" -> **{'held' if all(v > 0 for v in occ.values()) else 'not held'}**.")
-    aug_gain = {k: drop("dagger", k) - drop("dagger (aug-trained)", k) for k in KINDS}
+                    ", ".join(f"{n} {common.diff_text(d)}" for n, d in occ.items()) +
+                    f" -> **{'held' if all(v == 'held' for v in occ_verdicts.values()) else 'not held' if any(v == 'not held' for v in occ_verdicts.values()) else 'not resolved'}**.")
+    gains = {k: common.paired(drop_per_target("dagger", k), drop_per_target("dagger (aug-trained)", k), "")
+             for k in KINDS}
+    total = common.paired(sum(drop_per_target("dagger", k) for k in KINDS),
+                          sum(drop_per_target("dagger (aug-trained)", k) for k in KINDS), "")
     findings.append("Augmented training helps DAgger (paper's expectation, not measured there): the drop is smaller by " +
-                    ", ".join(f"{k} {v:.0f}" for k, v in aug_gain.items()) +
-                    f" points -> **{'held' if sum(aug_gain.values()) > 0 else 'not held'}**; clean AP30 "
+                    ", ".join(f"{k} {common.diff_text(v)}" for k, v in gains.items()) +
+                    f"; summed over the kinds {common.diff_text(total)} -> **{common.verdict(total)}**; clean AP30 "
                     f"{table['dagger (aug-trained)']['clean']['AP30']:.0f} (aug) vs {table['dagger']['clean']['AP30']:.0f}.")
     for n in policies:
         if table[n]["clean"]["collapsed"]:
             findings.append(f"{n} collapsed (the same final rotation for every clean target): its robustness numbers "
                             "are meaningless.")
-    findings.append(f"Noise: {args.targets} targets per condition; one AP at 50 % has a standard error of {se:.0f} "
-                    "points, so differences under about twice that are not resolved.")
+    findings.append(f"Noise: {args.targets} targets per condition; every comparison above is the paired difference on "
+                    "the same targets with its paired-bootstrap 95 % interval: **held** only when the interval lies "
+                    "above 0, **not held** when below, **not resolved** when it straddles 0.")
 
     # ---- plot
     plt = common.pyplot()
@@ -134,13 +152,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     axes[3].axis("off")
     fig.suptitle(f"Robustness ({generator.category}, {args.targets} targets per condition)")
 
-    rows = [[k] + [f"{table[n][k]['AP30']:.0f} ({table[n][k]['AP10']:.0f})" for n in policies] for k in keys]
+    def cell(e: dict[str, Any]) -> str:
+        return f"{e['AP30']:.0f} [{e['AP30_ci95'][0]:.0f}, {e['AP30_ci95'][1]:.0f}] ({e['AP10']:.0f})"
+
+    rows = [[k] + [cell(table[n][k]) for n in policies] for k in keys]
     md = [f"# Robustness to perturbed targets (paper Fig. 3c): {generator.category}", "", f"Command: `{command}`", "",
           f"{args.targets} simulator targets of `{common.generator_tag(args, generator)}` (azimuth "
           f"{'full circle' if args.full_azimuth else '+-90 deg'}, seed {args.seed}), perturbed with `navpose_core.data.augment.make_augmentation(<kind>=s, seed=...)`. "
           f"Policies trained {args.rounds} rounds x {args.samples_per_round} samples; the aug-trained DAgger saw "
           f"brightness + occlusion + shift at strength {common.AUGMENT_STRENGTH} on every training target. "
-          f"Evaluation {eval_s:.0f} s.", "", "Rotation AP30 (AP10), %:", ""]
+          f"Evaluation {eval_s:.0f} s.", "", "Rotation AP30 [95 % Wilson interval] (AP10), %:", ""]
     md += common.md_table(["condition"] + list(policies), rows)
     md += ["", f"![robustness](exp_{common.result_name(args, generator, 'robustness')}.png)", "", "## Paper findings", ""] + [f"- {f}" for f in findings]
     md += ["", "## Honest differences", ""] + [f"- {n}" for n in common.honest_notes(args, generator)]

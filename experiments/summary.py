@@ -1,9 +1,11 @@
 """The README's main results table: Table 1 of every category, side by side, from the committed results.
 
 Reads ``benchmarks/results/exp_table1*.json`` (written by ``experiments/table1.py``; one file per category) and
-writes ``benchmarks/results/exp_summary.md``: mean rotation AP (over 10/30/60 deg) per policy, category and test
-set, with the number of targets, the seconds per image of the hybrid and of GD-32, and each file's command.
-Nothing is measured here: every number comes from a table1 run.
+writes ``benchmarks/results/exp_summary.md``: the Table 1 mean rotation AP (over 10/30/60 deg) per policy,
+category and test set with its 95 % interval, on all targets for every policy but GD-32, and GD-32 beside the
+hybrid on the targets GD-32 saw (their matched subset, ``table_matched``), with the number of targets, the seconds
+per image of the hybrid and of GD-32, and each file's command. Nothing is measured here: every number comes from a
+table1 run (files written before the matched tables existed are read as they are and flagged).
 
     python experiments/summary.py
 """
@@ -16,7 +18,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-COLUMNS = ["regression", "inerf-gd", "gd32", "gd", "sac", "bc", "dagger", "sac+gd10", "dagger+gd10"]
+COLUMNS = ["regression", "inerf-gd", "gd", "sac", "bc", "dagger", "sac+gd10", "dagger+gd10"]
 # the paper's Table 1 "Mean AP_rot" row (over REAL275 sym./asym., Cars, Faces); no BC / regression column there
 PAPER_MEAN_ROT = {"regression": 27.4, "inerf-gd": 48.3, "gd32": 66.6, "gd": 39.7, "sac": 64.2, "dagger": 67.2,
                   "sac+gd10": 68.0, "dagger+gd10": 70.0}
@@ -30,6 +32,18 @@ def _column(table: dict[str, dict], name: str) -> dict | None:
     return None
 
 
+def _mean(entry: dict) -> float:
+    """The Table 1 mean (10/30/60 deg) of an entry (``mean_AP_rot`` in files older than the matched tables)."""
+    return float(entry["table1_mean_AP_rot"] if "table1_mean_AP_rot" in entry else entry["mean_AP_rot"])
+
+
+def _cell(entry: dict | None) -> str:
+    if entry is None:
+        return "–"
+    ci = entry.get("table1_mean_AP_rot_ci95")
+    return f"{_mean(entry):.1f}" + (f" [{ci[0]:.1f}, {ci[1]:.1f}]" if ci else "")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--results", type=Path, default=Path("benchmarks/results"))
@@ -38,9 +52,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not files:
         print(f"no exp_table1*.json under {args.results}; run experiments/table1.py first", file=sys.stderr)
         return 2
-    md = ["# Table 1 of every category (mean rotation AP over 10/30/60 deg)", "",
-          "Command: `python experiments/summary.py` (collects the table1 runs below; measures nothing).", ""]
-    header = ["category", "test set"] + COLUMNS + ["targets (GD-32)", "s/img hybrid", "s/img GD-32"]
+    md = ["# Table 1 of every category (mean rotation AP over 10/30/60 deg, %, [95 % interval])", "",
+          "Command: `python experiments/summary.py` (collects the table1 runs below; measures nothing).", "",
+          "Every column but the last two is on all targets of the set; GD-32 ran on the first few targets only, so "
+          "it is shown beside the hybrid on exactly those targets (matched).", ""]
+    header = ["category", "test set"] + COLUMNS + ["GD-32 / hybrid (matched)", "targets (GD-32)", "s/img hybrid",
+                                                   "s/img GD-32"]
     md += ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] * 2 + ["---:"] * (len(header) - 2)) + "|"]
     commands = []
     per_set: dict[str, dict[str, list[float]]] = {}
@@ -48,16 +65,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         data = json.loads(path.read_text())
         category = data["heldout"]["category"]
         commands.append(f"- {category}: `{data['command']}` ({path.name})")
+        matched_tables = data.get("table_matched")
         for set_name, table in data["table"].items():
             cells = []
             for name in COLUMNS:
                 entry = _column(table, name)
-                cells.append("–" if entry is None else f"{entry['mean_AP_rot']:.1f}")
+                cells.append(_cell(entry))
                 if entry is not None:
-                    per_set.setdefault(set_name, {}).setdefault(name, []).append(float(entry["mean_AP_rot"]))
-            hybrid, gd32 = _column(table, "dagger+gd10"), _column(table, "gd32")
+                    per_set.setdefault(set_name, {}).setdefault(name, []).append(_mean(entry))
+            hybrid = _column(table, "dagger+gd10")
+            if matched_tables is not None:
+                mt = matched_tables[set_name]
+                gd32, hy_m = _column(mt, "gd32"), _column(mt, "dagger+gd10")
+                pair = f"{_cell(gd32)} / {_cell(hy_m)}" if gd32 and hy_m else "–"
+            else:  # an old file: GD-32 on its first targets, the hybrid on all (not matched)
+                gd32 = _column(table, "gd32")
+                pair = f"{_cell(gd32)} / {_cell(hybrid)} (not matched: old file)" if gd32 and hybrid else "–"
             n = _column(table, "dagger")
-            md.append("| " + " | ".join([category, set_name] + cells + [
+            md.append("| " + " | ".join([category, set_name] + cells + [pair,
                 f"{n['n'] if n else '–'} ({gd32['n'] if gd32 else '–'})",
                 f"{hybrid['seconds_per_image']:.2f}" if hybrid else "–",
                 f"{gd32['seconds_per_image']:.1f}" if gd32 else "–"]) + " |")
@@ -65,10 +90,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         for set_name, columns in per_set.items():
             cells = [f"{sum(v) / len(v):.1f}" if len(v) == len(files) else "–"
                      for v in (columns.get(name, []) for name in COLUMNS)]
-            md.append("| " + " | ".join([f"**mean of {len(files)}**", set_name] + cells + ["", "", ""]) + " |")
+            md.append("| " + " | ".join([f"**mean of {len(files)}**", set_name] + cells + ["", "", "", ""]) + " |")
     md.append("| " + " | ".join(["paper (Table 1 mean)", "REAL275, Cars, Faces"] +
                                 [f"{PAPER_MEAN_ROT[n]}" if n in PAPER_MEAN_ROT else "–" for n in COLUMNS] +
-                                ["", "0.033", "4.68"]) + " |")
+                                [f"{PAPER_MEAN_ROT['gd32']} / {PAPER_MEAN_ROT['dagger+gd10']}", "", "0.033", "4.68"]) + " |")
     md += ["", "The paper's regression column is its VGG baseline, its gd32 column Chen et al.; its times are for one "
            "RTX 3090 and its 64 px generators.", "", "Runs:"] + commands
     out = args.results / "exp_summary.md"

@@ -73,16 +73,26 @@ def main(argv: Sequence[str] | None = None) -> int:
     h_images, h_states, h_info = common.heldout_dataset(args, generator, args.heldout_instances, args.heldout_views)
     sets = {"simulator targets": (common.render(generator, goals), goals.pose),
             "held-out renders": (h_images, h_states)}
-    table: dict[str, dict[str, dict[str, float]]] = {s: {} for s in sets}
+    # ONE goal tensor per test set: every policy navigates all of it, GD-32 (costly) its first k targets; the
+    # table of all targets leaves GD-32 out (when k < N), the matched table holds every policy on the first k
+    raw: dict[str, dict[str, dict[str, Any]]] = {s: {} for s in sets}
+    table: dict[str, dict[str, dict[str, Any]]] = {s: {} for s in sets}
+    matched: dict[str, dict[str, dict[str, Any]]] = {s: {} for s in sets}
+    k_of: dict[str, int] = {}
     t0 = time.perf_counter()
     for set_name, (images, truth) in sets.items():
+        k = min(args.gd32_targets, images.shape[0]) if "gd32" in policies else images.shape[0]
+        k_of[set_name] = k
         for name, policy in policies.items():
-            n = min(args.gd32_targets, images.shape[0]) if name == "gd32" else images.shape[0]
+            n = k if name == "gd32" else images.shape[0]
             r = common.navigate_batches(policy, images[:n], truth[:n], None, args.batch)
-            table[set_name][name] = common.summary(r)
+            raw[set_name][name] = r
             col, az_s, el_s = common.collapsed(r["final"])
-            table[set_name][name].update({"collapsed": col, "final_az_spread_deg": az_s, "final_el_spread_deg": el_s})
-            s = table[set_name][name]
+            extra = {"collapsed": col, "final_az_spread_deg": az_s, "final_el_spread_deg": el_s}
+            if n == images.shape[0]:
+                table[set_name][name] = {**common.summary(r), **extra}
+            matched[set_name][name] = {**common.summary(common.head(r, k)), **extra}
+            s = matched[set_name][name] if name == "gd32" else table[set_name][name]
             print(f"[table1] {set_name} {name}: AP10/30/60 {s['AP_rot10']:.0f}/{s['AP_rot30']:.0f}/"
                   f"{s['AP_rot60']:.0f}, trans AP {s['mean_AP_trans']:.0f} ({s['n']} targets)")
     eval_s = time.perf_counter() - t0
@@ -90,60 +100,84 @@ def main(argv: Sequence[str] | None = None) -> int:
     metrics = [("AP_rot10", "AP 10°"), ("AP_rot30", "AP 30°"), ("AP_rot60", "AP 60°"), ("AP_trans0.02", "AP t0.02"),
                ("AP_trans0.05", "AP t0.05"), ("AP_trans0.1", "AP t0.1")]
     md = [f"# Table 1 shape: {generator.category}", "", f"Command: `{command}`", "",
+          f"Commit: `{common.git_commit()}`.", "",
           f"Generator `{common.generator_tag(args, generator)}`; BC / DAgger trained {args.rounds} rounds x "
           f"{args.samples_per_round} samples (azimuth {'full circle' if args.full_azimuth else '+-90 deg'}). Test sets: {args.targets} simulator targets (seed "
           f"{args.seed}) and {int(h_images.shape[0])} renders of {args.heldout_instances} held-out {generator.category} instances "
-          f"(`{h_info['command']}`). GD-32 runs on the first {args.gd32_targets} targets of each set only (its row "
-          f"is noisy). Translation thresholds in normalised image units. Evaluation {eval_s:.0f} s.", ""]
-    for set_name in sets:
-        md += [f"## {set_name}", ""]
+          f"(`{h_info['command']}`). GD-32 runs on the first {args.gd32_targets} targets of each set only, so it is "
+          "compared with the others on those matched targets only (second table of each set). APs in %, "
+          "[95 % interval: Wilson for one threshold, bootstrap over targets for the means]; \"mean AP rot\" is the "
+          "paper's Table 1 mean over 10/30/60°. Translation thresholds in normalised image units. "
+          f"Evaluation {eval_s:.0f} s.", ""]
+
+    def section(title: str, tab: dict[str, dict[str, Any]], cols: list[str]) -> list[str]:
         rows = []
         for key, lab in metrics:
-            rows.append([lab] + [table[set_name][n][key] for n in names])
-        rows.append(["mean AP rot"] + [table[set_name][n]["mean_AP_rot"] for n in names])
-        rows.append(["mean AP trans"] + [table[set_name][n]["mean_AP_trans"] for n in names])
-        rows.append(["targets"] + [table[set_name][n]["n"] for n in names])
-        rows.append(["s / image"] + [f"{table[set_name][n]['seconds_per_image']:.3f}" for n in names])
-        md += common.md_table(["metric"] + names, rows) + [""]
+            rows.append([lab] + [common.fmt_ap(tab[n], key) for n in cols])
+        rows.append(["mean AP rot (10/30/60)"] + [common.fmt_ap(tab[n], "table1_mean_AP_rot") for n in cols])
+        rows.append(["mean AP trans"] + [common.fmt_ap(tab[n], "mean_AP_trans") for n in cols])
+        rows.append(["targets"] + [tab[n]["n"] for n in cols])
+        rows.append(["s / image"] + [f"{tab[n]['seconds_per_image']:.3f}" for n in cols])
+        return [f"### {title}", ""] + common.md_table(["metric"] + cols, rows) + [""]
+
+    for set_name in sets:
+        md += [f"## {set_name}", ""]
+        full_cols = [n for n in names if n in table[set_name]]
+        if len(full_cols) < len(names):
+            md += section(f"all {sets[set_name][0].shape[0]} targets (GD-32 left out: it ran on the first "
+                          f"{k_of[set_name]} only)", table[set_name], full_cols)
+        md += section(f"the first {k_of[set_name]} targets, every policy (matched with GD-32)", matched[set_name], names)
     md += ["Paper, Cars (GRAF), rotation AP 10/30/60: " + "; ".join(
         f"{k} {v['AP10']}/{v['AP30']}/{v['AP60']}" for k, v in PAPER_CARS.items()) + ".", ""]
 
     findings = []
+    mean_key = "table1_mean_AP_rot"
+
+    def claim(text: str, a: str, b: str, set_name: str, key: str = mean_key, margin: float = 0.0) -> str:
+        d = common.paired(raw[set_name][a], raw[set_name][b], key)
+        return f"{text}: {a} - {b} {common.diff_text(d)} -> **{common.verdict(d, margin)}**."
+
     for set_name in sets:
-        t = table[set_name]
-        hy, da, gd = t["dagger+gd10"]["mean_AP_rot"], t["dagger"]["mean_AP_rot"], t["gd"]["mean_AP_rot"]
-        findings.append(f"[{set_name}] IL beats GD from the mean pose (paper: GD 39.7 vs IL_DA 67.2 mean rot AP): "
-                        f"DAgger {da:.1f} vs GD {gd:.1f} -> **{'held' if da > gd else 'not held'}**.")
-        findings.append(f"[{set_name}] the hybrid is best or tied (paper: best mean rot AP, 70.0): DAgger+GD {hy:.1f}, "
-                        f"best other {max(v['mean_AP_rot'] for k, v in t.items() if k != 'dagger+gd10'):.1f} -> "
-                        f"**{'held' if hy >= max(v['mean_AP_rot'] for k, v in t.items() if k != 'dagger+gd10') - 2 else 'not held'}**.")
-        findings.append(f"[{set_name}] the hybrid sharpens DAgger at AP10 (paper Cars 47.6 -> 65.3): "
-                        f"{t['dagger']['AP_rot10']:.0f} -> {t['dagger+gd10']['AP_rot10']:.0f} -> "
-                        f"**{'held' if t['dagger+gd10']['AP_rot10'] > t['dagger']['AP_rot10'] else 'not held'}**.")
-        findings.append(f"[{set_name}] DAgger beats BC (paper's IL_DA over IL_BC): {da:.1f} vs "
-                        f"{t['bc']['mean_AP_rot']:.1f} -> **{'held' if da > t['bc']['mean_AP_rot'] else 'not held'}**.")
+        t = raw[set_name]
+        findings.append(f"[{set_name}] " + claim("IL beats GD from the mean pose (paper: GD 39.7 vs IL_DA 67.2 mean "
+                                                 "rot AP)", "dagger", "gd", set_name))
+        others = {n: common.summary(t[n])[mean_key] for n in t if n != "dagger+gd10"}
+        best = max(others, key=others.get)
+        findings.append(f"[{set_name}] " + claim("the hybrid is best or tied within 2 points (paper: best mean rot AP, "
+                                                 f"70.0), against the best other ({best}, on their matched targets)",
+                                                 "dagger+gd10", best, set_name, margin=2.0))
+        findings.append(f"[{set_name}] " + claim("the hybrid sharpens DAgger at AP10 (paper Cars 47.6 -> 65.3)",
+                                                 "dagger+gd10", "dagger", set_name, "AP_rot10"))
+        findings.append(f"[{set_name}] " + claim("DAgger beats BC (paper's IL_DA over IL_BC)", "dagger", "bc", set_name))
         if "sac" in t:
-            sa = t["sac"]["mean_AP_rot"]
-            findings.append(f"[{set_name}] IL_DA performs similar to or better than RL at less training time (paper: "
-                            f"IL_DA 6 h vs RL 25 h): DAgger {da:.1f} ({training['dagger']['train_seconds']:.0f} s) vs "
-                            f"SAC {sa:.1f} ({training['sac']['train_seconds']:.0f} s) -> "
-                            f"**{'held' if da >= sa - 2 else 'not held'}**.")
-            findings.append(f"[{set_name}] GD refinement helps RL too (paper Cars SAC 42.4 -> 62.9 AP10): "
-                            f"{t['sac']['AP_rot10']:.0f} -> {t['sac+gd10']['AP_rot10']:.0f} AP10 -> "
-                            f"**{'held' if t['sac+gd10']['AP_rot10'] > t['sac']['AP_rot10'] else 'not held'}**.")
-    held = table["held-out renders"]
-    hy, g32 = held["dagger+gd10"], held["gd32"]
-    ratio = g32["seconds_per_image"] / max(hy["seconds_per_image"], 1e-9)
-    findings.append(f"[held-out renders] stretch goal (beat the paper's best mean AP_rot 70.0 and GD-32 at a fraction of "
-                    f"its cost): DAgger+GD {hy['mean_AP_rot']:.1f} vs GD-32 {g32['mean_AP_rot']:.1f} ({g32['n']} targets) "
-                    f"at 1/{ratio:.0f} of GD-32's time -> **"
-                    f"{'held' if hy['mean_AP_rot'] > 70.0 and hy['mean_AP_rot'] > g32['mean_AP_rot'] else 'not held'}**.")
+            findings.append(f"[{set_name}] " + claim(
+                "IL_DA performs similar to (within 2 points) or better than RL at less training time (paper: IL_DA "
+                f"6 h vs RL 25 h; here DAgger {training['dagger']['train_seconds']:.0f} s, SAC "
+                f"{training['sac']['train_seconds']:.0f} s)", "dagger", "sac", set_name, margin=2.0))
+            findings.append(f"[{set_name}] " + claim("GD refinement helps RL too (paper Cars SAC 42.4 -> 62.9 AP10)",
+                                                     "sac+gd10", "sac", set_name, "AP_rot10"))
+    held = "held-out renders"
+    if "gd32" in raw[held]:
+        hy, g32 = matched[held]["dagger+gd10"], matched[held]["gd32"]
+        ratio = g32["seconds_per_image"] / max(table[held]["dagger+gd10"]["seconds_per_image"], 1e-9)
+        d = common.paired(raw[held]["dagger+gd10"], raw[held]["gd32"], mean_key)
+        above70 = hy[f"{mean_key}_ci95"][0] > 70.0
+        beats = common.verdict(d) == "held"
+        findings.append(f"[{held}] stretch goal (beat the paper's best mean AP_rot 70.0 and GD-32 at a fraction of "
+                        f"its cost): DAgger+GD {common.fmt_ap(hy, mean_key)} on the {hy['n']} targets GD-32 saw, vs "
+                        f"GD-32 {common.fmt_ap(g32, mean_key)}; hybrid - GD-32 {common.diff_text(d)}, at 1/{ratio:.0f} "
+                        f"of GD-32's time -> **{'held' if above70 and beats else 'not held'}** (held needs the "
+                        "hybrid's interval above 70 and its paired difference to GD-32 above 0).")
     for set_name in sets:
-        for name, v in table[set_name].items():
+        for name, v in matched[set_name].items():
+            v = table[set_name].get(name, v)
             if v["collapsed"]:
                 findings.append(f"[{set_name}] {name} collapsed: the same final rotation for every target (final azimuth "
                                 f"spread {v['final_az_spread_deg']:.1f} deg, elevation {v['final_el_spread_deg']:.1f} deg).")
-    md += ["## Paper findings", ""] + [f"- {f}" for f in findings]
+    md += ["## Paper findings", "", "Each finding states the paired difference (percentage points, paired-bootstrap "
+           "95 % interval over the matched targets): **held** when the interval lies above 0 (above -2 for a "
+           "'tied within 2 points' claim), **not held** when it lies below, **not resolved** when it straddles.", ""]
+    md += [f"- {f}" for f in findings]
     md += ["", f"![table1](exp_{common.result_name(args, generator, 'table1')}.png)", "", "## Honest differences", ""]
     md += [f"- {n}" for n in common.honest_notes(args, generator)]
     md += ["- Baselines: `regression` is navpose's policy network trained on (target, start rendering) pairs from the "
@@ -164,16 +198,22 @@ def main(argv: Sequence[str] | None = None) -> int:
     width = 0.8 / 3
     for ax, set_name in zip(axes, sets):
         for j, (key, lab) in enumerate(metrics[:3]):
-            ax.bar([i + (j - 1) * width for i in range(len(names))], [table[set_name][n][key] for n in names],
-                   width, label=lab)
+            vals = [matched[set_name][n] for n in names]
+        ax.bar([i + (j - 1) * width for i in range(len(names))], [v[key] for v in vals], width, label=lab,
+               yerr=[[v[key] - v[f"{key}_ci95"][0] for v in vals], [v[f"{key}_ci95"][1] - v[key] for v in vals]],
+               capsize=2)
         ax.set_xticks(range(len(names)))
         ax.set_xticklabels(names, rotation=15, fontsize=8)
         ax.set_title(set_name)
         ax.grid(axis="y", alpha=0.3)
     axes[0].set_ylabel("rotation AP (%)")
     axes[-1].legend(fontsize=8)
-    fig.suptitle(f"Table 1 shape ({generator.category})")
-    result = {"command": command, "settings": vars(args), "table": table, "heldout": h_info, "training": training,
+    fig.suptitle(f"Table 1 shape ({generator.category}; matched targets, 95 % intervals)")
+    per_target = {set_name: {name: {"rot_err_deg": r["rot"], "trans_err": r["trans"], "final": r["final"]}
+                             for name, r in raw[set_name].items()} for set_name in sets}
+    result = {"command": command, "commit": common.git_commit(), "settings": vars(args), "ap_unit": "percent",
+              "table": table, "table_matched": matched, "matched_targets": k_of, "per_target": per_target,
+              "heldout": h_info, "training": training,
               "findings": findings, "paper_cars": PAPER_CARS, "eval_seconds": eval_s}
     common.write_outputs(args, common.result_name(args, generator, "table1"), result, md, fig)
     print("\n".join(findings))

@@ -68,14 +68,23 @@ def test_experiment_runs(dirs: tuple[Path, Path], module, name: str, extra: list
         assert data["angles_deg"] == [90, 180] and set(data["curves"]) == {"gd", "bc", "dagger", "dagger+gd", "sac"}
     if name == "table1":
         assert set(data["table"]) == {"simulator targets", "held-out renders"}
-        assert data["table"]["simulator targets"]["gd32"]["n"] == 1
+        # GD-32 ran on the first target only: it is compared on that matched target only, never beside 2-target means
+        assert "gd32" not in data["table"]["simulator targets"]
+        assert data["table_matched"]["simulator targets"]["gd32"]["n"] == 1
+        assert all(v["n"] == 1 for v in data["table_matched"]["simulator targets"].values())
+        assert data["per_target"]["simulator targets"]["gd32"]["rot_err_deg"][0] == pytest.approx(
+            data["table_matched"]["simulator targets"]["gd32"]["rot_err_median_deg"])
+        for entry in data["table"]["simulator targets"].values():  # every AP with its interval
+            lo, hi = entry["AP_rot30_ci95"]
+            assert 0 <= lo <= entry["AP_rot30"] <= hi <= 100
+        assert all("[" in f and "matched targets" in f for f in data["findings"] if "**held**" in f)
         # the RL columns: the SAC plugin trained for --sac-env-steps, and its GD hybrid
         assert {"sac", "sac+gd10"} <= set(data["table"]["held-out renders"])
         assert data["training"]["sac"]["env_steps"] == 320 and data["training"]["sac"]["updates"] > 0
         # the README's main table collects it
         assert summary.main(["--results", str(dirs[1])]) == 0
         rows = [line for line in (dirs[1] / "exp_summary.md").read_text().splitlines() if line.startswith("| mug |")]
-        held = data["table"]["held-out renders"]["dagger+gd10"]["mean_AP_rot"]
+        held = data["table"]["held-out renders"]["dagger+gd10"]["table1_mean_AP_rot"]
         assert len(rows) == 2 and f"{held:.1f}" in rows[1]
     if name == "robustness":
         assert "rl (sac)" in data["table"]

@@ -338,12 +338,19 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
                 "final_rotation_error_deg": float(err.mean()),
                 "success_rate": float((err <= self.success_threshold_deg).float().mean())}
 
-    def evaluate(self, num_goals: int = 64, seed: int = 1234, horizon: int | None = None) -> dict[str, float]:
+    def evaluate(self, num_goals: int = 64, seed: int = 1234, horizon: int | None = None) -> dict[str, Any]:
         """Deterministic episodes towards ``num_goals`` fixed goals: mean return (eq. 3) and rotation AP.
 
-        AP here is the fraction (in %) of final rotation errors under 10 and 30 degrees, as the
-        official synthetic evaluation computes it.
+        The APs come from navpose's metric module (:mod:`navpose_core.metrics.pose_metrics`, the one
+        ``navpose test`` uses): the percentage of final rotation errors under 10 and 30 degrees
+        (``AP_rot10``/``AP_rot30``, as the official synthetic evaluation computes them) with their 95 %
+        Wilson intervals (``AP_rot10_ci95``/``AP_rot30_ci95``, percent), and the report mean over
+        5/10/15/30/60 degrees and the Table 1 mean over 10/30/60 degrees.
         """
+        from navpose_core.geometry import state_rotation_error
+        from navpose_core.metrics.pose_metrics import NavigationMetric, summarize_records
+        from navpose_core.metrics.thresholds import NORMALISED
+
         gen = self.generator
         goal = self.prior.sample(num_goals, gen.latent_dim, generator=torch.Generator().manual_seed(seed))
         sim = NavSimulator(gen, self.prior, use_encoder=self.use_encoder, weights=self.weights)
@@ -353,13 +360,17 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
             obs, rew = sim.step(self.act(obs, gen))
             assert rew is not None
             total = total + rew
-        from navpose_core.geometry import state_rotation_error
-
         assert sim.goal is not None
         err = torch.rad2deg(state_rotation_error(obs.state.rotation, sim.goal.rotation, self.prior.symmetric))
-        return {"return": float(total.mean()), "AP_rot10": float((err <= 10).float().mean()) * 100.0,
-                "AP_rot30": float((err <= 30).float().mean()) * 100.0,
-                "rotation_error_mean_deg": float(err.mean())}
+        trans = (obs.state.translation - sim.goal.translation).norm(dim=1)
+        metric = NavigationMetric()
+        metric.update(torch.arange(num_goals), err, trans, 0.0, sim.goal.as_vector(), obs.state.as_vector())
+        s = summarize_records(metric.compute(), NORMALISED)
+        return {"return": float(total.mean()), "AP_rot10": 100.0 * s.ap_rot[10.0],
+                "AP_rot10_ci95": [100.0 * v for v in s.ap_rot_ci[10.0]], "AP_rot30": 100.0 * s.ap_rot[30.0],
+                "AP_rot30_ci95": [100.0 * v for v in s.ap_rot_ci[30.0]], "mean_AP_rot": 100.0 * s.mean_ap_rot,
+                "table1_mean_AP_rot": 100.0 * s.table1_mean_ap_rot, "rotation_error_mean_deg": s.mean_rot_err_deg,
+                "n": float(s.n)}
 
     # ---------------------------------------------------------------------------------- training
     def train_dataloader(self) -> DataLoader:
