@@ -94,3 +94,75 @@ def test_two_gloo_processes_match_one(tmp_path: Path):
         assert got.keys() == ref.keys()
         for k in ref:
             assert got[k] == pytest.approx(ref[k], abs=1e-12), k
+
+
+# ------------------------------------------------------------------ NavigationMetric: per-target records
+def _records_data(n: int = 23, seed: int = 1):
+    g = torch.Generator().manual_seed(seed)
+    return {"index": torch.randperm(n, generator=g), "rot": torch.rand(n, generator=g, dtype=torch.float64) * 90,
+            "trans": torch.rand(n, generator=g, dtype=torch.float64) * 0.2,
+            "goal": torch.randn(n, 8, generator=g), "final": torch.randn(n, 8, generator=g),
+            "loss": torch.rand(n, generator=g), "before": torch.rand(n, generator=g)}
+
+
+def _feed(m, d, rows) -> None:
+    for part in torch.split(rows, 5):
+        m.update(d["index"][part], d["rot"][part], d["trans"][part], 0.25, d["goal"][part], d["final"][part],
+                 d["loss"][part], d["before"][part])
+
+
+def test_navigation_metric_records_sorted_and_consistent():
+    from navpose_core.metrics.pose_metrics import NavigationMetric, summarize_records
+
+    d = _records_data()
+    m = NavigationMetric(image_loss_name="ssim_l1")
+    _feed(m, d, torch.arange(23))
+    rec = m.compute()
+    order = torch.argsort(d["index"]).numpy()
+    assert rec.n == 23 and list(rec.index) == list(range(23))
+    np.testing.assert_allclose(rec.rotation_error_deg, d["rot"].numpy()[order])
+    np.testing.assert_allclose(rec.goal, d["goal"].double().numpy()[order])
+    np.testing.assert_allclose(rec.image_loss_before_refinement, d["before"].double().numpy()[order])
+    assert rec.image_loss_name == "ssim_l1" and np.all(rec.seconds == 0.25)
+    s = summarize_records(rec, "normalised")
+    assert s.ap_rot[10.0] == pytest.approx(float((d["rot"] <= 10).double().mean()))
+    assert s.ap_trans[0.05] == pytest.approx(float((d["trans"] <= 0.05).double().mean()))
+    sub = rec.subset(np.array([3, 1]))
+    assert list(sub.index) == [3, 1] and sub.rotation_error_deg[0] == rec.rotation_error_deg[3]
+    with pytest.raises(InvalidInputError, match="shared targets"):
+        rec.subset(np.array([99]))
+    m2 = NavigationMetric()
+    m2.update(torch.tensor([0, 1]), torch.zeros(2), torch.zeros(2), 0.1, torch.zeros(2, 8), torch.zeros(2, 8))
+    assert np.isnan(m2.compute().image_loss).all()  # no loss given: NaN, never a fake number
+
+
+def _records_worker(rank: int, world: int, init_file: str, out_dir: str) -> None:
+    from navpose_core.metrics.pose_metrics import NavigationMetric
+
+    torch.set_num_threads(1)
+    dist.init_process_group("gloo", init_method=f"file://{init_file}", rank=rank, world_size=world)
+    d = _records_data()
+    m = NavigationMetric()
+    _feed(m, d, torch.arange(rank, 23, world))  # uneven shards: 12 and 11 targets
+    rec = m.compute()
+    torch.save({"index": torch.from_numpy(rec.index), "rot": torch.from_numpy(rec.rotation_error_deg),
+                "goal": torch.from_numpy(rec.goal), "before": torch.from_numpy(rec.image_loss_before_refinement)},
+               os.path.join(out_dir, f"nav{rank}.pt"))
+    dist.destroy_process_group()
+
+
+def test_navigation_metric_two_gloo_processes_match_one(tmp_path: Path):
+    from navpose_core.metrics.pose_metrics import NavigationMetric
+
+    mp.start_processes(_records_worker, args=(2, str(tmp_path / "init"), str(tmp_path)), nprocs=2, join=True,
+                       start_method="fork")
+    d = _records_data()
+    single = NavigationMetric()
+    _feed(single, d, torch.arange(23))
+    ref = single.compute()
+    for rank in (0, 1):
+        got = torch.load(tmp_path / f"nav{rank}.pt", weights_only=True)
+        assert got["index"].tolist() == list(ref.index)  # every rank has every target, once
+        np.testing.assert_allclose(got["rot"].numpy(), ref.rotation_error_deg, atol=0)
+        np.testing.assert_allclose(got["goal"].numpy(), ref.goal, atol=0)
+        np.testing.assert_allclose(got["before"].numpy(), ref.image_loss_before_refinement, atol=0)
