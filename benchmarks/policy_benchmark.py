@@ -20,12 +20,14 @@ import time
 from pathlib import Path
 
 import lightning as L
+import numpy as np
 import torch
 
 from navpose_core.data.simulator import SimulatorTargets
 from navpose_core.evaluate import evaluate_policies
 from navpose_core.metrics.intervals import paired_difference
 from navpose_core.metrics.pose_metrics import summarize_records
+from navpose_core.metrics.pose_summary import match_grid
 from navpose_core.policies.base import TRANSLATION_UNIT
 from navpose_core.report import PolicyEvaluation
 from navpose_core.policies.gd import GDPolicy
@@ -109,8 +111,9 @@ def main(argv: list[str] | None = None) -> int:
     for ev in comparison.evaluations:
         if ev.policy != gd32:
             g = next(e for e in comparison.evaluations if e.policy == gd32)
-            d10 = paired_difference(ev.records.rotation_error_deg <= 10, g.records.rotation_error_deg <= 10)
-            d30 = paired_difference(ev.records.rotation_error_deg <= 30, g.records.rotation_error_deg <= 30)
+            ha, hb = (match_grid(e.records.rotation_error_deg, e.records.translation_error, [10.0, 30.0], [np.inf])
+                      for e in (ev, g))  # (2, 1, N) per-target hits at AP10 / AP30 (the metric module's)
+            d10, d30 = paired_difference(ha[0, 0], hb[0, 0]), paired_difference(ha[1, 0], hb[1, 0])
             versus_gd32[ev.policy] = {"AP10": d10.as_dict(100.0), "AP30": d30.as_dict(100.0)}
     spi = {k: v["seconds_per_image"] for k, v in rows.items()}
     ratios = {"dagger/gd": spi["dagger"] / spi["gd"], "dagger/gd32": spi["dagger"] / spi["gd32"],

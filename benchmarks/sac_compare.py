@@ -32,6 +32,7 @@ import torch
 from tqdm.auto import tqdm
 
 from navpose_core.env import EnvConfig, NavEnv
+from navpose_core.metrics.pose_summary import summarize
 from navpose_core.testing.tiny_generator import TinyGenerator
 
 METHODS = ("sb3_sac", "navpose_sac", "navpose_sac_plain")
@@ -53,9 +54,11 @@ def evaluate_sb3(model: Any, env: NavEnv, goals: torch.Tensor, horizon: int) -> 
             total += r
         returns.append(total)
         errors.append(info["rotation_error_deg"])
-    err = np.asarray(errors)
-    return {"return": float(np.mean(returns)), "AP_rot10": float((err <= 10).mean() * 100),
-            "AP_rot30": float((err <= 30).mean() * 100), "rotation_error_mean_deg": float(err.mean())}
+    err = np.asarray(errors, dtype=np.float64)
+    s = summarize(err, np.zeros_like(err), None, (10.0, 30.0), ())  # navpose's metric module, as SACPolicy.evaluate
+    return {"return": float(np.mean(returns)), "AP_rot10": 100.0 * s.ap_rot[10.0],
+            "AP_rot10_ci95": [100.0 * v for v in s.ap_rot_ci[10.0]], "AP_rot30": 100.0 * s.ap_rot[30.0],
+            "AP_rot30_ci95": [100.0 * v for v in s.ap_rot_ci[30.0]], "rotation_error_mean_deg": s.mean_rot_err_deg}
 
 
 def run_sb3(gen: TinyGenerator, args: argparse.Namespace) -> dict[str, Any]:

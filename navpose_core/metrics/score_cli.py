@@ -19,10 +19,11 @@ import numpy as np
 
 from navpose_core.errors import NavposeError
 from navpose_core.metrics.nocs_scorer import CATEGORIES, SYMMETRIC_CATEGORIES, NocsScore, score_folder
+from navpose_core.metrics.thresholds import ROTATION_THRESHOLDS_DEG as ROTATION_THRESHOLDS
+from navpose_core.metrics.thresholds import TRANSLATION_THRESHOLDS
 from navpose_core.report import PolicyEvaluation, format_table, write_report
 
-ROTATION_THRESHOLDS = (5.0, 10.0, 15.0, 30.0, 60.0)
-TRANSLATION_THRESHOLDS_CM = (5.0, 10.0, 15.0)
+TRANSLATION_THRESHOLDS_CM = TRANSLATION_THRESHOLDS["cm"]
 
 
 def build_parser() -> argparse.ArgumentParser:
