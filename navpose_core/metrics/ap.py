@@ -4,7 +4,9 @@ Convention: VOC all-points AP of score-ranked predictions (highest score first).
 rounded to float32 exactly as NOCS's ``compute_ap_from_matches_scores``; precision is made
 monotone from the right. An :class:`APGrid` holds ``values[d, s]`` = AP when a prediction counts
 only if rotation error <= ``degrees[d]`` AND translation error <= ``shifts[s]``; ``inf`` in a
-threshold list means "no constraint" (NOCS writes 360 degrees / 10000 cm for it).
+threshold list means "no constraint" (NOCS writes 360 degrees / 10000 cm for it); ``samples``, when
+present, holds (B, D, S) bootstrap resamples of ``values`` (the NOCS scorer re-run on resampled images) from
+which the report takes the 95 % intervals.
 """
 
 from __future__ import annotations
@@ -43,14 +45,9 @@ def voc_ap_from_ranked(matched_ranked: np.ndarray, n_gt: int) -> np.ndarray:
     precisions = np.concatenate([zeros, precisions, zeros], axis=-1)
     recalls = np.concatenate([zeros, recalls.astype(np.float64), np.ones(lead + (1,))], axis=-1)
     precisions = np.flip(np.maximum.accumulate(np.flip(precisions, -1), axis=-1), -1)
-    flat_r = recalls.reshape(-1, n + 2)
-    flat_p = precisions.reshape(-1, n + 2)
-    out = np.empty(flat_r.shape[0], dtype=np.float64)
-    for k in range(flat_r.shape[0]):
-        r, p = flat_r[k], flat_p[k]
-        idx = np.where(r[:-1] != r[1:])[0] + 1
-        out[k] = np.sum((r[idx] - r[idx - 1]) * p[idx])
-    return out.reshape(lead)
+    # sum over the recall changes of (r[i] - r[i-1]) * p[i]; where recall does not change the term is exactly 0
+    steps = np.diff(recalls, axis=-1)
+    return np.sum(np.where(steps != 0, steps * precisions[..., 1:], 0.0), axis=-1)
 
 
 def voc_ap(matched: np.ndarray, scores: np.ndarray, n_gt: int) -> float:
@@ -92,6 +89,7 @@ class APGrid:
     shifts: np.ndarray
     values: np.ndarray
     shift_unit: str = "cm"
+    samples: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         if self.values.shape != (len(self.degrees), len(self.shifts)):
@@ -99,6 +97,12 @@ class APGrid:
                 f"APGrid values must be (len(degrees), len(shifts)) = ({len(self.degrees)}, {len(self.shifts)}), "
                 f"got {self.values.shape}"
             )
+        if self.samples is not None and self.samples.shape[1:] != self.values.shape:
+            raise InvalidInputError(f"APGrid samples must be (B,) + {self.values.shape}, got {self.samples.shape}")
+
+    def index(self, degree: float | None = None, shift: float | None = None) -> tuple[int, int]:
+        """The (degree, shift) cell of a threshold pair (None: no limit)."""
+        return _threshold_index(self.degrees, degree, "rotation"), _threshold_index(self.shifts, shift, "translation")
 
     def ap(self, degree: float | None = None, shift: float | None = None) -> float:
         """AP at rotation <= ``degree`` and translation <= ``shift`` (None: no limit on that error)."""

@@ -25,6 +25,10 @@ camera-from-object 4x4 ``[[s R, t], [0, 0, 0, 1]]`` with t in metres (OpenCV cam
 errors in degrees, translation errors in cm (``100 * ||t1 - t2||``); ``pose_aps[row, d, s]`` with
 rows 0 = BG (always 0), 1..6 = classes, 7 = mean; degree thresholds ``0..60`` then 360 (no limit),
 shift thresholds ``0, 0.5, ..., 15`` cm then 10000 (no limit).
+
+Intervals: the matching is per image, so the scorer keeps every image's matches and re-computes the APs on
+``bootstrap_resamples`` resamples of the images (with replacement; seeded); ``ap_grid`` carries those resampled
+grids, from which the report takes each AP's 95 % percentile interval.
 """
 
 from __future__ import annotations
@@ -307,6 +311,7 @@ class NocsScore:
     compat: bool
     dropped_files: list[str] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    pose_aps_resampled: np.ndarray | None = None  # (B, 8, D, S): the APs on B bootstrap resamples of the images
 
     def row(self, category: str) -> int:
         if category == "mean":
@@ -321,7 +326,8 @@ class NocsScore:
         shifts = self.shift_thresholds_cm.astype(np.float64).copy()
         degrees[-1] = np.inf
         shifts[-1] = np.inf
-        return APGrid(degrees, shifts, self.pose_aps[self.row(category)].copy(), "cm")
+        samples = None if self.pose_aps_resampled is None else self.pose_aps_resampled[:, self.row(category)]
+        return APGrid(degrees, shifts, self.pose_aps[self.row(category)].copy(), "cm", samples)
 
     def ap(self, category: str, degree: float | None = None, shift_cm: float | None = None) -> float:
         """AP of ``category`` (or 'mean') at rotation <= degree and translation <= shift_cm (None: no limit)."""
@@ -334,10 +340,12 @@ class NocsScore:
 def score_results(results: Sequence[ImageResult], compat: bool = False,
                   degree_thresholds: Sequence[float] = DEGREE_THRESHOLDS,
                   shift_thresholds_cm: Sequence[float] = SHIFT_THRESHOLDS_CM,
-                  iou_threshold: float = IOU_POSE_THRESHOLD) -> NocsScore:
+                  iou_threshold: float = IOU_POSE_THRESHOLD, bootstrap_resamples: int = 200,
+                  bootstrap_seed: int = 0) -> NocsScore:
     """Score per-image NOCS results (all six classes in one pass).
 
-    ``compat=True`` reproduces the reference scorer including its defects (see module docstring).
+    ``compat=True`` reproduces the reference scorer including its defects (see module docstring);
+    ``bootstrap_resamples`` resamples of the images give the APs' intervals (0: none).
     """
     degrees = np.array(list(degree_thresholds) + [NO_LIMIT_DEGREES], dtype=np.float64)
     shifts = np.array(list(shift_thresholds_cm) + [NO_LIMIT_CM], dtype=np.float64)
@@ -345,6 +353,7 @@ def score_results(results: Sequence[ImageResult], compat: bool = False,
     matches: list[list[np.ndarray]] = [[] for _ in range(n_cls)]
     scores: list[list[np.ndarray]] = [[] for _ in range(n_cls)]
     n_kept_gt = [0] * n_cls
+    kept_gt_per_image: list[list[int]] = [[] for _ in range(n_cls)]
     n_gt = {c: 0 for c in CATEGORIES}
     n_pred = {c: 0 for c in CATEGORIES}
     pairs: list[MatchedPair] = []
@@ -382,17 +391,32 @@ def score_results(results: Sequence[ImageResult], compat: bool = False,
             matches[cls_id].append(match_by_pose(errors, degrees, shifts, nan_matches=compat))
             scores[cls_id].append(res.pred_scores[kept_pred])
             n_kept_gt[cls_id] += len(kept_gt)
-    pose_aps = np.zeros((n_cls + 1, len(degrees), len(shifts)))
+            kept_gt_per_image[cls_id].append(len(kept_gt))
+    pose_aps = _pose_aps(matches, scores, kept_gt_per_image, np.arange(len(results)), len(degrees), len(shifts))
+    resampled = None
+    if bootstrap_resamples > 0 and len(results) > 0:
+        rng = np.random.default_rng(bootstrap_seed)
+        draws = rng.integers(0, len(results), size=(bootstrap_resamples, len(results)))
+        resampled = np.stack([_pose_aps(matches, scores, kept_gt_per_image, d, len(degrees), len(shifts))
+                              for d in draws]).astype(np.float32)
+    return NocsScore(pose_aps, degrees, shifts, pairs, [r.name for r in results], n_gt, n_pred, compat,
+                     notes=notes, pose_aps_resampled=resampled)
+
+
+def _pose_aps(matches: list[list[np.ndarray]], scores: list[list[np.ndarray]], kept_gt: list[list[int]],
+              images: np.ndarray, n_deg: int, n_shift: int) -> np.ndarray:
+    """(8, D, S) APs over the images ``images`` (indices, repeats allowed) from their per-image matches."""
+    n_cls = len(SYNSET_NAMES)
+    pose_aps = np.zeros((n_cls + 1, n_deg, n_shift))
     for cls_id in range(1, n_cls):
         if not matches[cls_id]:
             continue
-        m = np.concatenate(matches[cls_id], axis=-1)
-        s = np.concatenate(scores[cls_id])
+        m = np.concatenate([matches[cls_id][i] for i in images], axis=-1)
+        s = np.concatenate([scores[cls_id][i] for i in images])
         ranked = m[:, :, sort_by_score(s)]
-        pose_aps[cls_id] = voc_ap_from_ranked(ranked, n_kept_gt[cls_id])
+        pose_aps[cls_id] = voc_ap_from_ranked(ranked, int(sum(kept_gt[cls_id][i] for i in images)))
     pose_aps[-1] = np.mean(pose_aps[1:-1], axis=0)
-    return NocsScore(pose_aps, degrees, shifts, pairs, [r.name for r in results], n_gt, n_pred, compat,
-                     notes=notes)
+    return pose_aps
 
 
 # ---------------------------------------------------------------------------------------------

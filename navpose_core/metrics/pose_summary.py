@@ -140,7 +140,10 @@ def summarize(rot_err_deg: np.ndarray, trans_err: np.ndarray, scores: np.ndarray
     t1 = [d for d in TABLE1_ROTATION_THRESHOLDS_DEG if d in rts]
     t1_complete = len(t1) == len(TABLE1_ROTATION_THRESHOLDS_DEG)
     table1_mean = float(np.mean([ap_rot[d] for d in t1])) if t1_complete else float("nan")
-    ci = _intervals(hits, scores if kind == "voc_all_points" else None, kind, rts, tts, t1 if t1_complete else [])
+    if kind == "nocs_scorer" and grid.samples is not None:
+        ci = grid_intervals(grid, rts, tts, t1 if t1_complete else [])
+    else:
+        ci = _intervals(hits, scores if kind == "voc_all_points" else None, kind, rts, tts, t1 if t1_complete else [])
     return PoseSummary(
         n=len(rot),
         ap_rot=ap_rot,
@@ -160,6 +163,30 @@ def summarize(rot_err_deg: np.ndarray, trans_err: np.ndarray, scores: np.ndarray
         table1_mean_ap_rot=table1_mean,
         **ci,
     )
+
+
+def grid_intervals(grid: APGrid, rts: tuple[float, ...], tts: tuple[float, ...], table1: list[float]) -> dict:
+    """Intervals from a grid's bootstrap resamples (the NOCS scorer re-run on resampled images)."""
+    assert grid.samples is not None
+    b = grid.samples.astype(np.float64)
+
+    def cell(d: float | None, t: float | None) -> np.ndarray:
+        i, j = grid.index(d, t)
+        return b[:, i, j]
+
+    def pct(values: np.ndarray) -> Interval:
+        lo, hi = np.quantile(values, [0.025, 0.975])
+        return float(lo), float(hi)
+
+    return {
+        "ap_rot_ci": {d: pct(cell(d, None)) for d in rts},
+        "ap_trans_ci": {t: pct(cell(None, t)) for t in tts},
+        "joint_ap_ci": {(d, t): pct(cell(d, t)) for d in rts for t in tts},
+        "mean_ap_rot_ci": pct(np.mean([cell(d, None) for d in rts], axis=0)) if rts else NO_INTERVAL,
+        "mean_ap_trans_ci": pct(np.mean([cell(None, t) for t in tts], axis=0)) if tts else NO_INTERVAL,
+        "table1_mean_ap_rot_ci": pct(np.mean([cell(d, None) for d in table1], axis=0)) if table1 else NO_INTERVAL,
+        "interval_kind": f"bootstrap over images ({b.shape[0]} resamples, the NOCS scorer's APs recomputed)",
+    }
 
 
 def _intervals(hits: np.ndarray, scores: np.ndarray | None, kind: str, rts: tuple[float, ...],

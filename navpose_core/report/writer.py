@@ -32,7 +32,8 @@ import numpy as np
 
 from navpose_core.errors import ConfigError
 from navpose_core.metrics.intervals import paired_difference, stratified_bootstrap_interval
-from navpose_core.metrics.pose_summary import NO_INTERVAL, PoseSummary, match_grid, summarize
+from navpose_core.metrics.ap import APGrid
+from navpose_core.metrics.pose_summary import NO_INTERVAL, PoseSummary, grid_intervals, match_grid, summarize
 from navpose_core.metrics.records import shared_indices
 from navpose_core.metrics.thresholds import (ROTATION_THRESHOLDS_DEG, TABLE1_ROTATION_THRESHOLDS_DEG,
                                              TRANSLATION_THRESHOLDS)
@@ -133,7 +134,18 @@ def _mean_entry(entries: list[_Entry], evs: list[PolicyEvaluation], rts: tuple[f
 
 
 def _mean_intervals(evs: list[PolicyEvaluation], rts: tuple[float, ...], tts: tuple[float, ...]) -> dict[str, Any]:
-    """Intervals of the average over categories: a bootstrap within each category (fraction APs only)."""
+    """Intervals of the average over categories: a bootstrap within each category (fraction APs), or the average
+    of the categories' resampled scorer grids (the same image resamples for every category of one scorer run)."""
+    grids = [ev.ap_grid for ev in evs]
+    if all(g is not None and g.samples is not None for g in grids):
+        g0 = grids[0]
+        same = all(g.samples.shape == g0.samples.shape and np.array_equal(g.degrees, g0.degrees)  # type: ignore
+                   and np.array_equal(g.shifts, g0.shifts) for g in grids)  # type: ignore[union-attr]
+        if same:
+            avg = APGrid(g0.degrees, g0.shifts, np.mean([g.values for g in grids], axis=0), g0.shift_unit,  # type: ignore
+                         np.mean([g.samples for g in grids], axis=0))  # type: ignore[union-attr]
+            t1 = [d for d in rts if d in TABLE1_ROTATION_THRESHOLDS_DEG]
+            return grid_intervals(avg, rts, tts, t1 if len(t1) == len(TABLE1_ROTATION_THRESHOLDS_DEG) else [])
     if any(ev.scores is not None or ev.ap_grid is not None for ev in evs):
         return {"interval_kind": "none (average of score-ranked or scorer APs over categories)"}
     degrees = np.array(rts + (np.inf,))

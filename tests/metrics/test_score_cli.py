@@ -27,6 +27,13 @@ def test_score_compat_writes_reference_numbers(tmp_path: Path, capsys):
             assert got["ap_trans_pct"][s] == pytest.approx(100 * ref[cat]["trans_only_AP"][s]["value"], abs=1e-4)
     assert doc["results"]["fixture"]["laptop"]["n"] == ref["laptop"]["n_iou_matched_pairs"]
     assert doc["ap_unit"] == "percent" and doc["results"]["fixture"]["laptop"]["ap_unit"] == "percent"
+    for cat in ("bottle", "laptop", "mean"):  # the scorer's APs carry their bootstrap-over-images intervals
+        got = doc["results"]["fixture"][cat]
+        assert "bootstrap over images" in got["interval_kind"]
+        for d, (lo, hi) in got["ap_rot_ci95_pct"].items():
+            assert 0 <= lo <= hi <= 100 and lo <= got["ap_rot_pct"][d] + 1e-6 and got["ap_rot_pct"][d] <= hi + 1e-6
+        lo, hi = got["table1_mean_ap_rot_ci95_pct"]
+        assert lo <= got["table1_mean_ap_rot_pct"] <= hi
     assert (tmp_path / "report.md").is_file() and (tmp_path / "ap_rotation.png").is_file()
 
 def test_score_default_and_categories(tmp_path: Path, capsys):
