@@ -473,13 +473,17 @@ def fmt_ap(s: dict[str, Any], key: str, digits: int = 1) -> str:
     return f"{s[key]:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
 
 
+MIN_MATCHED_TARGETS = 10  # below this a percentile bootstrap is too coarse to decide anything
+
+
 def verdict(diff: PairedDifference, margin: float = 0.0) -> str:
-    """The finding "a > b - margin" (margin in percentage points) as its interval supports it: **held** when the
-    whole interval lies above ``-margin`` for a tie claim / above 0 for a "better" claim (give margin 0),
-    **not held** when it lies below, **not resolved** when it straddles."""
+    """The finding "a - b > -margin" (percentage points; margin 0: "a is better than b", margin 2: "a is at
+    least as good as b, within 2 points") as the paired interval supports it: **held** when the whole interval
+    lies above ``-margin``, **not held** when it lies below, **not resolved** when it straddles, or when fewer
+    than :data:`MIN_MATCHED_TARGETS` matched targets back it."""
     m = margin / 100.0
-    if diff.n == 0:
-        return "not resolved (no matched targets)"
+    if diff.n < MIN_MATCHED_TARGETS:
+        return f"not resolved ({diff.n} matched targets; at least {MIN_MATCHED_TARGETS} needed)"
     if diff.low > -m:
         return "held"
     if diff.high < -m:

@@ -130,11 +130,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         if n in stats:
             s30 = stats[n]["AP30"]
             d = common.paired(per_target_mean(n, "AP30", near), per_target_mean(n, "AP30", far))
-            flat = d.n > 0 and -flat_margin < 100 * d.low and 100 * d.high < flat_margin
+            flat = -flat_margin < 100 * d.low and 100 * d.high < flat_margin
             level = (s30["near"] + s30["far"]) / 2
-            verdict = ("held" if flat and level >= 50 else
-                       "not held: flat, but only at a low level (the paper's IL is flat at a high AP30)" if flat
-                       else "not held" if common.verdict(d) != "not resolved" else "not resolved")
+            changed = common.verdict(d)  # "held" / "not held": the interval excludes 0, the AP30 did change
+            if d.n < common.MIN_MATCHED_TARGETS:
+                verdict = changed  # not resolved: too few targets
+            elif flat:
+                verdict = ("held" if level >= 50 else
+                           "not held: flat, but only at a low level (the paper's IL is flat at a high AP30)")
+            else:
+                verdict = "not held" if changed in ("held", "not held") else "not resolved"
             findings.append(f"{n} stays flat (paper: RL / IL unaffected by the start): AP30 {s30['near']:.0f} at "
                             f"<= 40 deg vs {s30['far']:.0f} at >= 120 deg; near - far {common.diff_text(d)} -> "
                             f"**{verdict}** (flat = the interval inside +-{flat_margin:.0f} points; not held = it "

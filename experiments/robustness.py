@@ -110,7 +110,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                             f"{less_drop('gd', 'rl (sac)', kind)}.")
     occ = {n: common.paired(hits30[n]["clean"], sum(hits30[n][k] for k in keys if k.startswith("occlusion"))
                             / len([k for k in keys if k.startswith("occlusion")]), "") for n in policies}
-    occ_verdicts = {n: common.verdict(d) for n, d in occ.items()}
+    occ_verdicts = {n: common.verdict(d).split(" (")[0] for n, d in occ.items()}
     findings.append("All policies suffer from occlusion (paper): AP30 drop " +
                     ", ".join(f"{n} {common.diff_text(d)}" for n, d in occ.items()) +
                     f" -> **{'held' if all(v == 'held' for v in occ_verdicts.values()) else 'not held' if any(v == 'not held' for v in occ_verdicts.values()) else 'not resolved'}**.")

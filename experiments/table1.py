@@ -176,7 +176,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                 f"spread {v['final_az_spread_deg']:.1f} deg, elevation {v['final_el_spread_deg']:.1f} deg).")
     md += ["## Paper findings", "", "Each finding states the paired difference (percentage points, paired-bootstrap "
            "95 % interval over the matched targets): **held** when the interval lies above 0 (above -2 for a "
-           "'tied within 2 points' claim), **not held** when it lies below, **not resolved** when it straddles.", ""]
+           "'tied within 2 points' claim), **not held** when it lies below, **not resolved** when it straddles "
+           f"or fewer than {common.MIN_MATCHED_TARGETS} matched targets back it.", ""]
     md += [f"- {f}" for f in findings]
     md += ["", f"![table1](exp_{common.result_name(args, generator, 'table1')}.png)", "", "## Honest differences", ""]
     md += [f"- {n}" for n in common.honest_notes(args, generator)]

@@ -11,6 +11,7 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -138,3 +139,28 @@ def test_training_does_not_depend_on_what_ran_before(tmp_path: Path) -> None:
     second, _ = common.trained_policy(args, generator, "bc", log=False)
     for (name, a), b in zip(first.network.state_dict().items(), second.network.state_dict().values()):
         assert torch.equal(a, b), name
+
+
+def test_findings_are_held_only_when_the_paired_interval_says_so() -> None:
+    from experiments import common
+
+    rng = np.random.default_rng(0)
+    base = rng.random(120) < 0.4
+    better = base | (rng.random(120) < 0.3)
+    a = {"rot": torch.where(torch.from_numpy(better), 5.0, 90.0).double(), "trans": torch.zeros(120, dtype=torch.float64)}
+    b = {"rot": torch.where(torch.from_numpy(base), 5.0, 90.0).double(), "trans": torch.zeros(120, dtype=torch.float64)}
+    d = common.paired(a, b, "AP_rot10")
+    assert d.difference == pytest.approx(better.mean() - base.mean()) and common.verdict(d) == "held"
+    assert common.verdict(common.paired(b, a, "AP_rot10")) == "not held"
+    assert common.verdict(common.paired(a, a, "AP_rot10")) == "not resolved"  # a zero difference holds nothing
+    # a tie claim within 2 points: a slightly worse a is still "tied" when its interval stays above -2 points
+    assert common.verdict(common.paired(a, a, "table1_mean_AP_rot"), margin=2.0) == "held"
+    # a prefix: the costly policy's first targets are compared with the others' first targets only
+    short = {"rot": a["rot"][:15], "trans": a["trans"][:15]}
+    assert common.paired(short, b, "AP_rot10").n == 15
+    assert common.verdict(common.paired({"rot": a["rot"][:4], "trans": a["trans"][:4]}, b, "AP_rot10")).startswith(
+        "not resolved")  # too few matched targets
+    s = common.summary({**a, "seconds_per_image": 0.0, "n": 120})
+    lo, hi = s["AP_rot10_ci95"]
+    assert lo < s["AP_rot10"] < hi and s["table1_mean_AP_rot"] == pytest.approx(
+        np.mean([s["AP_rot10"], s["AP_rot30"], s["AP_rot60"]]))
