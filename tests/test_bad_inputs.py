@@ -13,7 +13,9 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from navpose_core.cli import check_checkpoint_file, main, rewrite_config_files
+from navpose_core.commands.common import check_checkpoint_file
+from navpose_core.commands.lightning import rewrite_config_files
+from navpose_core.commands.main import main
 from navpose_core.env import EnvConfig, NavEnv, NavSimulator
 from navpose_core.errors import (
     CheckpointError,
@@ -270,7 +272,7 @@ def test_one_expert_step_reaches_any_goal_inside_the_limits(prior, seed, values)
 
 
 def test_fit_refuses_an_unwritable_output_folder(tmp_path, capsys):
-    from navpose_core.cli import main
+    from navpose_core.commands.main import main
 
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
@@ -284,7 +286,7 @@ def test_fit_refuses_a_full_disk(tmp_path, capsys, monkeypatch):
     import shutil
     from collections import namedtuple
 
-    from navpose_core.cli import main
+    from navpose_core.commands.main import main
 
     usage = namedtuple("usage", "total used free")
     monkeypatch.setattr(shutil, "disk_usage", lambda _p: usage(10**9, 10**9 - 10**6, 10**6))

@@ -12,7 +12,8 @@ import pytest
 import torch
 import yaml
 
-from navpose_core.cli import main, rewrite_aliases, rewrite_config_files
+from navpose_core.commands.lightning import rewrite_aliases, rewrite_config_files
+from navpose_core.commands.main import main
 from navpose_core.errors import ConfigError, PluginError
 from navpose_core.registry import PluginInfo, Registry, discover
 
@@ -76,7 +77,7 @@ def test_policy_tokens_come_first_so_its_options_apply_to_the_chosen_class(regis
 def test_rewrite_aliases_errors(registry):
     with pytest.raises(PluginError, match=r"unknown generator 'nosuch'\. Installed generators: voxel"):
         rewrite_aliases(["--generator", "nosuch"], registry)
-    with pytest.raises(PluginError, match=r"unknown policy 'sack'\. Installed policys: dagger, gd"):
+    with pytest.raises(PluginError, match=r"unknown policy 'sack'\. Installed policies: dagger, gd"):
         rewrite_aliases(["--policy", "sack+gd"], registry)
     with pytest.raises(ConfigError, match="--policy needs a value"):
         rewrite_aliases(["--policy", "--trainer.max_epochs", "3"], registry)
@@ -150,18 +151,17 @@ def test_config_that_is_a_directory_or_missing_exits_with_a_clear_error(tmp_path
 
 
 @pytest.mark.parametrize(("yaml_text", "extra", "key"), [
-    ("model:\n  init_args: {steps: many}\n", [], "model"),
-    ("trainer: {max_epochs: abc}\n", [], "trainer.max_epochs"),
-    ("", ["--data.num_targets", "lots"], "data"),
+    ("model:\n  init_args: {steps: many}\n", [], "--policy.steps expects int, got 'many' (GDPolicy)"),
+    ("trainer: {max_epochs: abc}\n", [], "--trainer.max_epochs expects int or None, got 'abc'"),
+    ("", ["--data.num_targets", "lots"], "--data.num_targets expects int, got 'lots' (SimulatorTargets)"),
 ], ids=["model-int-as-word", "trainer-int-as-word", "cli-data-int-as-word"])
 def test_wrong_types_exit_nonzero_with_a_parser_error(tmp_path, capsys, yaml_text, extra, key):
     path = tmp_path / "c.yaml"
     path.write_text("policy: gd\ngenerator: navpose_core.testing.TinyGenerator\n" + yaml_text)
-    with pytest.raises(SystemExit) as info:
-        main(["test", "--config", str(path), *extra])
-    assert info.value.code != 0
+    assert main(["test", "--config", str(path), *extra]) == 2
     err = capsys.readouterr().err
-    assert f'Parser key "{key}"' in err and "Traceback" not in err
+    # one line naming the option as the user types it, the value and the expected type
+    assert err.count("\n") == 1 and err.startswith(f"error: {key}") and "Traceback" not in err
 
 
 def test_out_of_range_value_is_a_config_error_not_a_trace(tmp_path, capsys, restore_determinism):
@@ -186,7 +186,7 @@ def test_print_config_of_an_alias_yaml_reloads_in_a_fresh_process(tmp_path, caps
     saved_path.write_text(printed)
     env = dict(os.environ, PYTHONWARNINGS="ignore")
     proc = subprocess.run(
-        [sys.executable, "-m", "navpose_core.cli", "test", "--config", str(saved_path), "--trainer.logger", "false",
+        [sys.executable, "-m", "navpose_core", "test", "--config", str(saved_path), "--trainer.logger", "false",
          *QUIET, "--trainer.default_root_dir", str(tmp_path / "run"), "--model.report_dir", str(tmp_path / "rep")],
         capture_output=True, text=True, timeout=240, env=env, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]

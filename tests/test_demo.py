@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from navpose_core.cli import main
+from navpose_core.commands.main import main
 
 
 @pytest.mark.slow

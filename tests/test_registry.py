@@ -22,7 +22,7 @@ from pathlib import Path
 
 import pytest
 
-from navpose_core.cli import main
+from navpose_core.commands.main import main
 from navpose_core.errors import PluginError
 from navpose_core.registry import discover, load_plugin, resolve
 
@@ -104,7 +104,7 @@ def test_plugins_list_shows_fakes_and_installed_plugins(fake_site, capsys):
 
 
 def test_plugins_list_does_not_import_torch_or_any_plugin():
-    code = ("import sys; from navpose_core.cli import main; main(['plugins','list']); "
+    code = ("import sys; from navpose_core.commands.main import main; main(['plugins','list']); "
             "assert 'torch' not in sys.modules, 'torch imported'; "
             f"assert not [m for m in {FAKE_MODULES!r} if m in sys.modules], 'a plugin was imported'")
     proc = subprocess.run([sys.executable, "-c", code], env=_env_with_site(), capture_output=True, text=True,
@@ -164,7 +164,7 @@ def test_help_and_fit_help_work_with_the_broken_plugin_installed():
         "import json, subprocess, sys\n"
         "out = {}\n"
         "for args in (['--help'], ['fit', '--help']):\n"
-        "    p = subprocess.run([sys.executable, '-m', 'navpose_core.cli', *args], capture_output=True, text=True)\n"
+        "    p = subprocess.run([sys.executable, '-m', 'navpose_core', *args], capture_output=True, text=True)\n"
         "    out[' '.join(args)] = [p.returncode, p.stdout, p.stderr[-3000:]]\n"
         "print(json.dumps(out))\n"
     )

@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
-BASE = [sys.executable, "-m", "navpose_core.cli", "fit",
+BASE = [sys.executable, "-m", "navpose_core", "fit",
         "--generator", "navpose_core.testing.TinyGenerator", "--generator.image_size", "16",
         "--generator.latent_dim", "2", "--policy", "dagger", "--policy.steps", "2",
         "--policy.samples_per_round", "64", "--policy.batch_size", "8", "--policy.hidden_dim", "16",

@@ -50,7 +50,7 @@ def test_loader_refuses_malicious_pickle(name, malicious):
 
 
 def test_cli_ckpt_path_refuses_malicious_pickle(malicious, tmp_path):
-    from navpose_core.cli import main
+    from navpose_core.commands.main import main
 
     path, marker = malicious
     code = main(["test", "--generator", "navpose_core.testing.TinyGenerator", "--policy", "dagger",
@@ -64,7 +64,7 @@ def test_predict_refuses_malicious_pickle(malicious, tmp_path):
     import cv2
     import numpy as np
 
-    from navpose_core.predict import main
+    from navpose_core.commands.predict import main
 
     path, marker = malicious
     image = tmp_path / "img.png"

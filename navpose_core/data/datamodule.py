@@ -3,7 +3,9 @@
 Convention: each item is a dict ``{"image": (3, S, S) float32 RGB in [-1, 1] on white,
 "mask": (1, S, S) float32 in {0, 1}, "state": (6,) float32 (az, el, ip, tx, ty, s),
 "R": (3, 3) float32, "t": (3,) float32, "instance": int, "category": str}``. Splits are by instance
-as listed in ``meta.json``: test instances never appear in training.
+as listed in ``meta.json``: test instances never appear in training. With ``image_size`` set, S is that
+size: images are resized with area averaging (bilinear when enlarged), masks with nearest neighbours;
+the state is unchanged (its translation is in normalised image units, independent of the pixel size).
 """
 
 from __future__ import annotations
@@ -34,7 +36,9 @@ def image_to_tensor(image: np.ndarray) -> Tensor:
 class NavposeDataset(Dataset[dict[str, Any]]):
     """One split of a complete navpose dataset folder."""
 
-    def __init__(self, root: str | Path, split: str = "train") -> None:
+    def __init__(self, root: str | Path, split: str = "train", image_size: int | None = None) -> None:
+        if image_size is not None and image_size < 8:
+            raise InvalidInputError(f"image_size must be >= 8 pixels (or None to keep the dataset's), got {image_size}")
         self.root = Path(root)
         self.meta, records = read_dataset(self.root)
         self.split = split
@@ -42,6 +46,7 @@ class NavposeDataset(Dataset[dict[str, Any]]):
         self.records: list[Record] = [r for r in records if r.instance in ids]
         self.category = str(self.meta.get("category", ""))
         self.size = int(self.meta["image_size"])
+        self.image_size = int(image_size) if image_size is not None else self.size
 
     def __len__(self) -> int:
         return len(self.records)
@@ -58,6 +63,13 @@ class NavposeDataset(Dataset[dict[str, Any]]):
             raise ImageError(f"{self.root / r.image} has shape {image.shape}, meta says {self.size}x{self.size} RGB")
         if mask.ndim != 2 or mask.shape != (self.size, self.size):
             raise ImageError(f"{self.root / r.mask} must be a single-channel {self.size}x{self.size} mask, got {mask.shape}")
+        if self.image_size != self.size:
+            import cv2
+
+            side = (self.image_size, self.image_size)
+            shrink = self.image_size < self.size
+            image = cv2.resize(image, side, interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+            mask = cv2.resize(mask, side, interpolation=cv2.INTER_NEAREST)
         return {
             "image": image_to_tensor(image),
             "mask": torch.from_numpy((mask > 127).astype(np.float32))[None],
@@ -72,12 +84,17 @@ class NavposeDataset(Dataset[dict[str, Any]]):
 class NavposeDataModule(L.LightningDataModule):
     """Train / val / test loaders of a navpose dataset folder (split by instance).
 
-    ``augment`` (e.g. :func:`navpose_core.data.augment.make_augmentation`) is applied to the
-    training batches' images after they reach the device; val/test are never augmented.
+    Args:
+        root: the dataset folder (written by ``navpose data synth`` or ``navpose data convert``).
+        batch_size, num_workers, seed, drop_last: the loaders' settings.
+        augment: e.g. :func:`navpose_core.data.augment.make_augmentation`, applied to the training
+            batches' images after they reach the device; val/test are never augmented.
+        image_size: resize images and masks to this side as they are read (give the generator's size,
+            e.g. 32, for a 64 px dataset); None keeps the dataset's size.
     """
 
     def __init__(self, root: str | Path, batch_size: int = 64, num_workers: int = 0, augment: nn.Module | None = None,
-                 seed: int = 0, drop_last: bool = False) -> None:
+                 seed: int = 0, drop_last: bool = False, image_size: int | None = None) -> None:
         super().__init__()
         if batch_size < 1 or num_workers < 0:
             raise InvalidInputError(f"batch_size ({batch_size}) must be >= 1 and num_workers ({num_workers}) >= 0")
@@ -87,12 +104,20 @@ class NavposeDataModule(L.LightningDataModule):
         self.augment = augment
         self.seed = seed
         self.drop_last = drop_last
+        if image_size is not None and image_size < 8:
+            raise InvalidInputError(f"image_size must be >= 8 pixels (or None to keep the dataset's), got {image_size}")
+        self.image_size = image_size
         self.datasets: dict[str, NavposeDataset] = {}
+
+    def dataset_image_size(self) -> int:
+        """The side of the images stored in the folder (``meta.json``), before any resizing."""
+        meta, _ = read_dataset(self.root)
+        return int(meta["image_size"])
 
     def setup(self, stage: str | None = None) -> None:
         for split in SPLITS:
             if split not in self.datasets:
-                self.datasets[split] = NavposeDataset(self.root, split)
+                self.datasets[split] = NavposeDataset(self.root, split, self.image_size)
 
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
         self.setup()

@@ -86,7 +86,7 @@ class Real275DataModule(L.LightningDataModule):
                           out_dir: Path) -> list[PolicyEvaluation]:
         """Export the final states as NOCS result files under ``out_dir/results`` and score them."""
         from navpose_core.metrics.nocs_scorer import score_folder
-        from navpose_core.metrics.score_cli import evaluations_from_score
+        from navpose_core.nocs.evaluations import evaluations_from_score
         from navpose_core.nocs.export import write_result
 
         assert self.dataset is not None

@@ -87,13 +87,16 @@ class NavPolicyModule(L.LightningModule):
             undamped steps); damping keeps a good first estimate from jittering away in later steps.
         select_best: return the visited state whose rendering matches the target best (``refine_loss``)
             instead of the last one; the renderings exist already, so it costs one image loss per step.
+        allow_untrained: let ``navpose test``/``validate``/``predict`` run a learned policy without trained
+            weights (no ``--ckpt_path``); off by default, so random weights never pass for a result.
     """
 
     policy_name = "policy"
 
     def __init__(self, generator: Generator, steps: int = 10, refine_steps: int = 0, refine_loss: str = "ssim_l1",
                  use_encoder: bool = False, full_azimuth: bool = False, report_dir: str | None = None,
-                 grid_samples: int = 4, step_decay: float = 1.0, select_best: bool = False) -> None:
+                 grid_samples: int = 4, step_decay: float = 1.0, select_best: bool = False,
+                 allow_untrained: bool = False) -> None:
         super().__init__()
         if not isinstance(generator, Generator):
             raise ConfigError(
@@ -117,6 +120,7 @@ class NavPolicyModule(L.LightningModule):
         self.full_azimuth = bool(full_azimuth)
         self.report_dir = report_dir
         self.grid_samples = int(grid_samples)
+        self.allow_untrained = bool(allow_untrained)
         self._eval_metrics: dict[str, torch.nn.ModuleDict] = {}
         self.test_metrics = self._make_metrics()
         self.val_metrics = self._make_metrics()

@@ -99,6 +99,7 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
             :class:`NavPolicyModule`); DAgger's rollouts apply the same damping to the learner's actions.
         initial_samples: size of round 0, the off-policy set both trainers start from (default:
             ``samples_per_round``).
+        allow_untrained: run without trained weights (see :class:`NavPolicyModule`).
     """
 
     policy_name = "imitation"
@@ -112,10 +113,12 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
                  use_encoder: bool = False, full_azimuth: bool = False, report_dir: str | None = None,
                  grid_samples: int = 4, seed: int = 0, cache_renderings: bool = True,
                  passes_per_round: int = 1, clip_expert: bool = True, start_fraction: float = 0.5,
-                 initial_samples: int | None = None, step_decay: float = 0.6, select_best: bool = False) -> None:
+                 initial_samples: int | None = None, step_decay: float = 0.6, select_best: bool = False,
+                 allow_untrained: bool = False) -> None:
         super().__init__(generator, steps=steps, refine_steps=refine_steps, refine_loss=refine_loss,
                          use_encoder=use_encoder, full_azimuth=full_azimuth, report_dir=report_dir,
-                         grid_samples=grid_samples, step_decay=step_decay, select_best=select_best)
+                         grid_samples=grid_samples, step_decay=step_decay, select_best=select_best,
+                         allow_untrained=allow_untrained)
         for name, value in (("lr", lr), ("batch_size", batch_size), ("samples_per_round", samples_per_round)):
             if value <= 0:
                 raise ConfigError(f"{name} must be > 0, got {value}")

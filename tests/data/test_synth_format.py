@@ -16,7 +16,7 @@ import torch
 from navpose_core.data import files as data_files
 from navpose_core.data import synth as synth_mod
 from navpose_core.data.chen_hdf5 import read_chen_hdf5
-from navpose_core.data.cli import main
+from navpose_core.commands.data import main
 from navpose_core.data.datamodule import NavposeDataModule, NavposeDataset
 from navpose_core.data.files import read_png
 from navpose_core.data.format import COMPLETE, read_dataset

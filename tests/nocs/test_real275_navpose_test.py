@@ -6,7 +6,7 @@ import importlib.util
 import json
 from pathlib import Path
 
-from navpose_core.cli import main
+from navpose_core.commands.main import main
 
 _spec = importlib.util.spec_from_file_location("_real275_fixture", Path(__file__).with_name("test_real275.py"))
 _fixture = importlib.util.module_from_spec(_spec)

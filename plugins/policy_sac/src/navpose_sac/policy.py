@@ -143,6 +143,7 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
             checkpoint); its latent size and image size must match the generator's.
         save_replay: keep the replay buffer in checkpoints (resume with the same data).
         seed: seed of goal sampling and exploration noise.
+        allow_untrained: run without trained weights (see :class:`NavPolicyModule`).
     """
 
     policy_name = "sac"
@@ -157,10 +158,10 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
                  hindsight: bool = True, success_threshold_deg: float = 10.0, demo_fraction: float = 0.125,
                  demo_noise: float = 0.05, latent_action_scale: float = 3.0, hidden_dim: int = 256,
                  critic: str = "state", steps_per_epoch: int = 200, actor_checkpoint: str | None = None,
-                 save_replay: bool = True, seed: int = 0) -> None:
+                 save_replay: bool = True, seed: int = 0, allow_untrained: bool = False) -> None:
         super().__init__(generator, steps=steps, refine_steps=refine_steps, refine_loss=refine_loss,
                          use_encoder=use_encoder, full_azimuth=full_azimuth, report_dir=report_dir,
-                         grid_samples=grid_samples)
+                         grid_samples=grid_samples, allow_untrained=allow_untrained)
         for name, value in (("horizon", horizon), ("num_envs", num_envs), ("buffer_size", buffer_size),
                             ("batch_size", batch_size), ("updates_per_step", updates_per_step),
                             ("steps_per_epoch", steps_per_epoch)):

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from navpose_core.metrics.score_cli import main
+from navpose_core.commands.score import main
 from navpose_core.testing.fixtures import fixtures_dir
 
 FIX = fixtures_dir() / "nocs_metric"
@@ -28,10 +28,13 @@ def test_score_compat_writes_reference_numbers(tmp_path: Path, capsys):
     assert doc["results"]["fixture"]["laptop"]["n"] == ref["laptop"]["n_iou_matched_pairs"]
     assert (tmp_path / "report.md").is_file() and (tmp_path / "ap_rotation.png").is_file()
 
-def test_score_default_and_categories(tmp_path: Path, capsys):
+def test_score_default_and_categories(tmp_path: Path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
     assert main([str(FIX), "--categories", "mug", "can", "--drop-last-file"]) == 0
     out = capsys.readouterr().out
     assert "### mug" in out and "### can" in out and "### bowl" not in out and "dropped" in out
+    report = tmp_path / "runs" / "score" / FIX.name / "report.json"  # the README's "the same report", by default
+    assert report.is_file() and f"wrote {Path('runs') / 'score' / FIX.name / 'report.json'}" in out
 
 def test_score_bad_folder(tmp_path: Path, capsys):
     assert main([str(tmp_path)]) == 2

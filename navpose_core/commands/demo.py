@@ -4,6 +4,8 @@ Trains DAgger on the shipped voxel mug generator (no download, no generator trai
 evaluates DAgger, DAgger + 10 GD steps, GD (T = 50) and GD with 32 starts on the same seeded
 simulator targets, and prints the paper's Table 1-shaped comparison with the paths of the report
 and plots. Every size is an option, so the same command scales from a quick CPU check to a full run.
+``--generator.KEY VALUE`` sets a generator option (default for voxel: ``--generator.checkpoint mug``),
+``--policy.KEY VALUE`` an option of the trained DAgger policy (e.g. ``--policy.hidden_dim 128``).
 """
 
 from __future__ import annotations
@@ -14,14 +16,17 @@ import time
 from pathlib import Path
 from typing import Any
 
-from navpose_core.errors import NavposeError
+from navpose_core.commands.common import PluginArgs, check_output_dir, plugin_help, split_plugin_args
+from navpose_core.errors import ConfigError, NavposeError
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="navpose demo", description=__doc__.split("\n\n")[0])
-    p.add_argument("--generator", default="voxel", help="generator plugin (default: voxel)")
-    p.add_argument("--generator-option", action="append", default=None, metavar="KEY=VALUE",
-                   help="generator option (default for voxel: checkpoint=mug)")
+    p.add_argument("--generator", default="voxel",
+                   help="generator plugin (default: voxel); its options follow as --generator.KEY VALUE "
+                        "(default for voxel: --generator.checkpoint mug)")
+    p.add_argument("--policy", default="dagger", help="the trained policy: dagger (its options follow as "
+                                                      "--policy.KEY VALUE, e.g. --policy.hidden_dim 128)")
     p.add_argument("--rounds", type=int, default=6, help="DAgger rounds (epochs)")
     p.add_argument("--initial-samples", type=int, default=4096, help="round-0 (off-policy) samples")
     p.add_argument("--samples-per-round", type=int, default=1024, help="labelled samples added per round")
@@ -35,15 +40,32 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str]) -> int:
-    args = build_parser().parse_args(argv)
     try:
-        return run(args)
+        plugins = split_plugin_args(list(argv))
+        if plugins.help:
+            for kind, name in plugins.help.items():
+                print(plugin_help(kind, name, {"generator"} if kind == "policy" else set()))
+            return 0
+        args = build_parser().parse_args(plugins.rest)
+        args.generator = plugins.names.get("generator", args.generator)
+        args.policy = plugins.names.get("policy", args.policy)
+        if args.policy != "dagger":
+            raise ConfigError(f"navpose demo trains DAgger (--policy dagger); for {args.policy} use `navpose fit "
+                              f"--policy {args.policy}` then `navpose test`")
+        for name in ("rounds", "initial_samples", "samples_per_round", "passes", "targets", "gd32_targets"):
+            if getattr(args, name) < 1:
+                raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+        check_output_dir(args.out, "--out")
+        from navpose_core.commands.lightning import quiet_lightning
+
+        with quiet_lightning():
+            return run(args, plugins)
     except NavposeError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
 
 
-def run(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace, plugins: PluginArgs | None = None) -> int:
     import lightning as L
     import torch
 
@@ -51,22 +73,24 @@ def run(args: argparse.Namespace) -> int:
     from navpose_core.evaluate import evaluate_policies
     from navpose_core.policies.gd import GDPolicy
     from navpose_core.policies.imitation import DAggerPolicy
-    from navpose_core.predict import _options
-    from navpose_core.registry import load_plugin
+    from navpose_core.registry import build_plugin, plugin_options
 
+    plugins = plugins or PluginArgs(rest=[])
     L.seed_everything(args.seed, verbose=False)
     out = Path(args.out)
-    options = args.generator_option
+    options = plugins.options.get("generator")
     if options is None:
         options = ["checkpoint=mug"] if args.generator == "voxel" else []
-    gen_cls = load_plugin("generator", args.generator)
-    generator: Any = gen_cls(**_options(options))
+    generator: Any = build_plugin("generator", args.generator, options)
+    dagger_options = plugin_options(DAggerPolicy, plugins.options.get("policy", []), skip={"generator"},
+                                    prefix="--policy", name="dagger")
     print(f"[demo] generator {args.generator} ({generator.category}, z={generator.latent_dim}, "
           f"{generator.image_size}px); training DAgger: {args.initial_samples} samples, then {args.rounds} rounds x "
           f"{args.samples_per_round} samples, {args.passes} passes per round")
     start = time.perf_counter()
-    dagger = DAggerPolicy(generator, steps=10, samples_per_round=args.samples_per_round,
-                          initial_samples=args.initial_samples, passes_per_round=args.passes, seed=args.seed)
+    dagger = DAggerPolicy(generator, **{"steps": 10, "samples_per_round": args.samples_per_round,
+                                        "initial_samples": args.initial_samples, "passes_per_round": args.passes,
+                                        "seed": args.seed, **dagger_options})
     trainer = L.Trainer(max_epochs=args.rounds, reload_dataloaders_every_n_epochs=1, inference_mode=False,
                         default_root_dir=str(out), enable_progress_bar=not args.no_progress, devices=1,
                         logger=L.pytorch.loggers.CSVLogger(str(out), name="dagger"), log_every_n_steps=5)
@@ -75,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
     ckpt = out / "dagger.ckpt"
     trainer.save_checkpoint(ckpt)
     print(f"[demo] DAgger trained in {train_s:.0f} s, checkpoint {ckpt}")
-    hybrid = DAggerPolicy(generator, steps=10, refine_steps=10, samples_per_round=args.samples_per_round)
+    hybrid = DAggerPolicy(generator, **{"steps": 10, "samples_per_round": args.samples_per_round, **dagger_options,
+                                        "refine_steps": 10})
     hybrid.load_state_dict(dagger.state_dict())
     policies = [dagger, hybrid, GDPolicy(generator, steps=50), GDPolicy(generator, steps=50, starts=32)]
     data = SimulatorTargets(num_targets=args.targets, seed=args.seed + 1)

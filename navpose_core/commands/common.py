@@ -1,0 +1,280 @@
+"""What every ``navpose`` command shares: input/output checks before work, checkpoint checks, plugin options.
+
+Nothing here imports torch or Lightning at import time: the checks that catch a user's mistake
+(a missing file, an output path that is a file, an unknown option) run before any heavy import,
+so the error comes in well under a second and nothing is written.
+
+Convention: every check raises a :class:`navpose_core.errors.NavposeError` with a one-line
+message naming the value, the expectation and the fix; commands print it as ``error: ...`` and
+exit with status 2.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from navpose_core.errors import CheckpointError, ConfigError, ImageError
+from navpose_core.registry import PolicySpec, Registry, discover, parse_policy_spec, resolve
+
+EXIT_BAD_INPUT = 2
+"""Exit status of every command on a bad input (argparse's convention)."""
+
+MIN_FREE_BYTES = 200 * 1024 * 1024
+"""``navpose fit`` refuses to start with less free space than this where it writes (checkpoints, logs)."""
+
+CKPT_KEYWORDS = ("best", "last", "hpc", "registry")
+"""Values of ``--ckpt_path`` that Lightning resolves itself (not file paths)."""
+
+
+# ----------------------------------------------------------------------------- inputs and outputs
+def check_input_file(path: str | Path, what: str, option: str | None = None) -> Path:
+    """``path`` must be an existing file (not a folder)."""
+    file = Path(path)
+    named = f"{what} {path}" + (f" ({option})" if option else "")
+    if file.is_dir():
+        raise ImageError(f"{named} is a directory; give a file") if what in ("image", "mask") else \
+            ConfigError(f"{named} is a directory; give a file")
+    if not file.is_file():
+        error = ImageError if what in ("image", "mask") else ConfigError
+        raise error(f"{named} does not exist")
+    return file
+
+
+def _first_existing_parent(path: Path) -> Path:
+    current = path.absolute()
+    while not current.exists():
+        current = current.parent
+    return current
+
+
+def check_output_dir(path: str | Path, option: str, need_bytes: int = 0) -> Path:
+    """``path`` must be a folder navpose can create or write into; checked before any work, nothing written."""
+    folder = Path(path)
+    if folder.exists() and not folder.is_dir():
+        raise ConfigError(f"{option} {path} is a file, not a folder; give a folder path (it is created if missing)")
+    parent = _first_existing_parent(folder)
+    if not parent.is_dir():
+        raise ConfigError(f"cannot write to the output folder {path}: {parent} is a file; give another {option}")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigError(f"cannot write to the output folder {path}: {parent} is not writable; give another "
+                          f"{option}")
+    if need_bytes:
+        free = shutil.disk_usage(parent).free
+        if free < need_bytes:
+            raise ConfigError(f"only {free / 2**20:.0f} MiB free on the disk of {folder}; navpose needs at least "
+                              f"{need_bytes / 2**20:.0f} MiB for checkpoints and logs: free space or choose "
+                              f"another {option}")
+    return folder
+
+
+def check_output_file(path: str | Path, option: str) -> Path:
+    """``path`` must be a file navpose can (over)write: not a folder, its folder creatable and writable."""
+    file = Path(path)
+    if file.is_dir():
+        raise ConfigError(f"{option} {path} is a directory; give a file path")
+    check_output_dir(file.parent if str(file.parent) else ".", f"{option} {path}: the folder")
+    if file.exists() and not os.access(file, os.W_OK):
+        raise ConfigError(f"{option} {path} exists and is not writable; give another path")
+    return file
+
+
+def check_writable_folder(path: str | Path, option: str, need_bytes: int = MIN_FREE_BYTES) -> None:
+    """Create ``path`` and write a probe file there (``navpose fit``'s run folder), or raise naming the option."""
+    folder = check_output_dir(path, option, need_bytes)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".navpose_write_test_", delete=True) as probe:
+            probe.write(b"ok")
+    except OSError as exc:
+        raise ConfigError(f"cannot write to the output folder {folder} ({type(exc).__name__}: {exc}); "
+                          f"give a writable {option}") from exc
+
+
+# ------------------------------------------------------------------------------------ checkpoints
+@dataclass(frozen=True)
+class CheckpointInfo:
+    """The ``navpose`` section of a policy checkpoint (``{}`` when absent or not read)."""
+
+    path: str
+    navpose: dict[str, Any] = field(default_factory=dict)
+
+
+def check_checkpoint_file(path: str, allow_pickles: bool = False, policy_class: str | None = None,
+                          registry: Registry | None = None) -> CheckpointInfo:
+    """Raise :class:`CheckpointError` naming ``path`` unless it is a readable, complete navpose checkpoint.
+
+    Lightning reads ``--ckpt_path`` deep inside LightningCLI (a truncated file surfaces as a bare
+    ``OSError: [Errno 22]`` from torch's zip reader); checking first gives an error that names the
+    file. The checkpoint's contract version must be this navpose's, and, when ``policy_class`` is
+    given, the checkpoint must hold that policy (a DAgger checkpoint is refused by ``--policy bc``).
+    """
+    if path in CKPT_KEYWORDS or path.startswith("registry:") or "://" in path:
+        return CheckpointInfo(path)
+    file = Path(path)
+    if file.is_dir():
+        raise CheckpointError(f"--ckpt_path {path} is a directory; give a checkpoint file "
+                              "(e.g. runs/lightning_logs/version_0/checkpoints/last.ckpt)")
+    if not file.is_file():
+        raise CheckpointError(f"--ckpt_path {path} does not exist; give the path of a .ckpt file written by "
+                              "`navpose fit` (or best/last)")
+    checkpoint: Any = None
+    if zipfile.is_zipfile(file):  # torch.save's format: check every member's CRC, no unpickling
+        try:
+            with zipfile.ZipFile(file) as archive:
+                bad = archive.testzip()
+        except (zipfile.BadZipFile, OSError, EOFError, RuntimeError) as exc:
+            bad = f"{type(exc).__name__}: {exc}"
+        if bad is None and allow_pickles:
+            return CheckpointInfo(path)
+        if bad is None:
+            import pickle
+
+            import torch
+
+            try:  # complete: now make sure it holds only tensors and plain data (nothing that runs code)
+                checkpoint = torch.load(file, map_location="cpu", weights_only=True)
+            except pickle.UnpicklingError as exc:
+                raise CheckpointError(
+                    f"checkpoint {path} asks to unpickle objects other than tensors and plain data, which navpose "
+                    f"refuses to load (it could run code): {str(exc).splitlines()[0][:200]}. Use a checkpoint "
+                    "written by `navpose fit`; pass --weights_only false only for a file you trust"
+                ) from exc
+        else:
+            _unreadable(path, f"corrupt member {bad}")
+    else:
+        try:
+            import torch
+
+            checkpoint = torch.load(file, map_location="cpu", weights_only=True)
+        except Exception as exc:  # any failure of torch's reader means the file is unusable
+            _unreadable(path, f"{type(exc).__name__}: {exc}")
+    info = checkpoint.get("navpose") if isinstance(checkpoint, dict) else None
+    if not isinstance(info, dict):
+        return CheckpointInfo(path)
+    check_checkpoint_identity(path, info, policy_class, registry)
+    return CheckpointInfo(path, info)
+
+
+def _unreadable(path: str, reason: str) -> None:
+    raise CheckpointError(
+        f"checkpoint {path} cannot be read ({reason}): it is truncated or not a torch checkpoint; "
+        "re-copy it or give another checkpoint (a run's checkpoints/ folder holds one per saved epoch)"
+    )
+
+
+def check_checkpoint_identity(path: str, info: dict[str, Any], policy_class: str | None,
+                              registry: Registry | None = None) -> None:
+    """The contract version and the policy class recorded in a checkpoint's ``navpose`` section."""
+    from navpose_core.protocols import CONTRACT_VERSION
+
+    version = info.get("contract_version")
+    if version is not None and int(version) != CONTRACT_VERSION:
+        raise CheckpointError(f"checkpoint {path} was written under navpose plugin contract version {version}, "
+                              f"this navpose implements version {CONTRACT_VERSION}: use the navpose version that "
+                              "wrote it, or retrain with `navpose fit`")
+    saved = info.get("policy")
+    if not policy_class or not isinstance(saved, str):
+        return
+    if saved.rpartition(".")[2] != policy_class.rpartition(".")[2]:
+        name = _alias_of(saved, registry)
+        wanted = _alias_of(policy_class, registry)
+        raise CheckpointError(f"checkpoint {path} holds a {name} policy ({saved}) but --policy asks for {wanted} "
+                              f"({policy_class}): pass --policy {name} (or {name}+gd for the hybrid), or the "
+                              f"checkpoint of a {wanted} run")
+
+
+def _alias_of(class_path: str, registry: Registry | None) -> str:
+    registry = registry or discover()
+    short = class_path.rpartition(".")[2]
+    for plugin in registry.of_kind("policy"):
+        if plugin.class_path == class_path or plugin.class_path.rpartition(".")[2] == short:
+            return plugin.name
+    return short
+
+
+# ---------------------------------------------------------------------------------- learned weights
+def is_learned(policy_class: type) -> bool:
+    """A policy with something to train (it overrides ``training_step``): gd is not, bc/dagger/sac are."""
+    from navpose_core.policies.base import NavPolicyModule
+
+    return getattr(policy_class, "training_step", None) is not NavPolicyModule.training_step
+
+
+def require_weights(policy: Any, has_weights: bool, command: str, name: str) -> None:
+    """Refuse a learned policy without trained weights unless ``allow_untrained`` is set."""
+    if has_weights or not is_learned(type(policy)) or getattr(policy, "allow_untrained", False):
+        return
+    if getattr(policy, "actor_checkpoint", None):  # SAC started from a given actor
+        return
+    raise ConfigError(
+        f"policy {name} is a learned policy and no weights were given: `navpose {command}` would run it with "
+        f"random weights. Pass --ckpt_path CKPT (a checkpoint written by `navpose fit --policy {name}`), or "
+        "--policy.allow_untrained true to run it untrained on purpose"
+    )
+
+
+# --------------------------------------------------------------------------------- plugin options
+@dataclass
+class PluginArgs:
+    """``--generator``/``--policy`` and their dotted options, taken out of a command line.
+
+    Convention: ``options[kind]`` are ``KEY=VALUE`` tokens without the ``--kind.`` prefix, in the order
+    given (a later one wins); ``help[kind]`` is the name asked for with ``--kind.help NAME``.
+    """
+
+    rest: list[str]
+    names: dict[str, str] = field(default_factory=dict)
+    options: dict[str, list[str]] = field(default_factory=dict)
+    help: dict[str, str] = field(default_factory=dict)
+
+
+def split_plugin_args(argv: list[str], kinds: tuple[str, ...] = ("generator", "policy")) -> PluginArgs:
+    """Take ``--generator NAME``, ``--policy SPEC``, ``--K.key value``, ``--K.help NAME`` out of ``argv``."""
+    out = PluginArgs(rest=[])
+    i = 0
+    while i < len(argv):
+        token = argv[i]
+        kind = next((k for k in kinds if token == f"--{k}" or token.startswith((f"--{k}=", f"--{k}."))), None)
+        if kind is None:
+            out.rest.append(token)
+            i += 1
+            continue
+        flag, eq, value = token.partition("=")
+        key = flag[len(kind) + 3:]  # after "--kind."
+        if not eq:
+            if i + 1 >= len(argv) or (argv[i + 1].startswith("--") and argv[i + 1] != "--"):
+                raise ConfigError(f"{flag} needs a value" + ("" if key else " (a plugin name or a class path)"))
+            value = argv[i + 1]
+            i += 1
+        i += 1
+        if not key:
+            out.names[kind] = value
+        elif key == "help":
+            out.help[kind] = value
+        else:
+            out.options.setdefault(kind, []).append(f"{key}={value}")
+    return out
+
+
+def plugin_help(kind: str, name: str, skip: set[str] | frozenset[str] = frozenset(),
+                registry: Registry | None = None) -> str:
+    """The options of plugin ``name`` as ``--kind.KEY`` lines (jsonargparse's help of its constructor)."""
+    from navpose_core.registry import load_plugin, plugin_parser
+
+    spec = parse_policy_spec(name) if kind == "policy" else PolicySpec(name)
+    cls = load_plugin(kind, spec.name, registry)
+    parser = plugin_parser(cls, skip, nested_key=kind)
+    parser.prog = ""
+    text = parser.format_help()
+    body = text.split("\n", 1)[1] if text.startswith("usage") else text
+    lines = [ln for ln in body.splitlines() if ln.strip()]
+    while lines and not lines[0].lstrip().startswith(f"--{kind}."):  # the header and "--kind CONFIG"
+        lines = lines[1:]
+    title = f"options of {kind} {spec.name} ({resolve(kind, spec.name, registry)}), as --{kind}.KEY VALUE:"
+    return "\n".join([title, *lines])
