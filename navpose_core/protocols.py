@@ -1,10 +1,14 @@
-"""The plugin contract: the ``Generator`` and ``NavPolicy`` protocols (contract version 1).
+"""The plugin contract: the ``Generator`` protocol and the ``NavPolicy`` contract (contract version 1).
 
 A generator plugin is a ``torch.nn.Module`` that provides the attributes and methods of
-:class:`Generator`; a policy plugin provides :class:`NavPolicy`. Subclassing the protocols is
-optional (structural typing) but recommended: it documents intent and lets jsonargparse accept the
-bare class name. Check a plugin with :mod:`navpose_core.testing` (``check_generator``,
-``check_policy``) or ``navpose plugins check NAME``.
+:class:`Generator` (subclassing the protocol is optional, structural typing). A policy plugin is a
+subclass of :data:`POLICY_BASE` (``navpose_core.policies.base.NavPolicyModule``, a LightningModule)
+that implements ``act``: that is what ``navpose fit|test|validate|predict`` run, so it is the one
+policy contract; :class:`NavPolicy` lists the members the commands use. A plugin may declare the
+contract version it was written for with a ``NAVPOSE_CONTRACT_VERSION`` attribute (on the class or
+its module); navpose refuses a plugin or a checkpoint of another version when it loads it. Check a
+plugin with :mod:`navpose_core.testing` (``check_generator``, ``check_policy``) or
+``navpose plugins check NAME``.
 
 Convention: images exchanged through the contract are float tensors (B, 3, H, W), RGB, values in
 [-1, 1], square (H = W = ``image_size``). A generator that works in another colour order or range
@@ -21,7 +25,10 @@ from torch import Tensor
 from navpose_core.state import NavState, StatePrior
 
 CONTRACT_VERSION = 1
-"""Bumped on any incompatible change of the protocols below."""
+"""Bumped on any incompatible change of the protocols below; checked when a plugin or a policy checkpoint is loaded."""
+
+POLICY_BASE = "navpose_core.policies.base.NavPolicyModule"
+"""The class every policy plugin subclasses (named, not imported: this module stays below Lightning)."""
 
 
 @runtime_checkable
@@ -88,12 +95,26 @@ class Observation:
 
 @runtime_checkable
 class NavPolicy(Protocol):
-    """A navigation strategy: maps an observation to an action (a state increment).
+    """The policy contract: a :data:`POLICY_BASE` subclass whose ``act`` maps an observation to an action.
 
-    ``generator`` is passed so that strategies that differentiate through it (gradient descent)
-    can; learned policies may ignore it. Trainable policies are LightningModules that also
-    implement this protocol (see :mod:`navpose_core.policies`).
+    A plugin implements ``act`` (and, if it learns, ``training_step``/``configure_optimizers``);
+    :data:`POLICY_BASE` provides the rest of what the commands call: the episode loop
+    (``navigate``, ``predict_states``), the test loop and report, checkpoint identity, and the
+    options ``steps``, ``refine_steps`` (the ``NAME+gdN`` hybrid) and ``allow_untrained``. Its
+    constructor takes the generator as ``generator`` and has defaults for every other argument.
+
+    ``generator`` is passed to ``act`` so that strategies that differentiate through it (gradient
+    descent) can; learned policies may ignore it.
     """
 
+    policy_name: str
+    steps: int
+    refine_steps: int
+
     def act(self, observation: Observation, generator: Generator) -> NavState:
+        """The action (a state increment, the generator's latent size) for each sample of the batch."""
+        ...
+
+    def predict_states(self, target: Tensor) -> NavState:
+        """Final states for target images (B, 3, H, W) RGB in [-1, 1]."""
         ...

@@ -9,8 +9,8 @@ from navpose_core.commands.main import main
 
 @pytest.mark.slow
 def test_demo_runs_end_to_end(tmp_path, capsys):
-    code = main(["demo", "--generator", "navpose_core.testing.TinyGenerator", "--generator-option", "image_size=16",
-                 "--generator-option", "latent_dim=2", "--rounds", "1", "--samples-per-round", "32", "--initial-samples", "32",
+    code = main(["demo", "--generator", "navpose_core.testing.TinyGenerator", "--generator.image_size", "16",
+                 "--generator.latent_dim", "2", "--rounds", "1", "--samples-per-round", "32", "--initial-samples", "32",
                  "--targets", "4", "--gd32-targets", "1", "--out", str(tmp_path), "--no-progress"])
     assert code == 0
     out = capsys.readouterr().out

@@ -5,7 +5,8 @@ and entry_points.txt) and their modules; putting that folder on ``sys.path`` (in
 ``PYTHONPATH`` (subprocess) makes ``importlib.metadata`` discover them exactly like installed
 plugins, with no pip install:
 
-* ``navpose-fake-good``: generator ``fakegood`` (conforming), policy ``fakepolicy``, generator ``twin``;
+* ``navpose-fake-good``: generator ``fakegood`` (conforming), policy ``fakepolicy`` (conforming), policy
+  ``fakeplain`` (a plain class with ``act``: not runnable by the commands), generator ``twin``;
 * ``navpose-fake-broken``: generator ``broken`` whose module raises ImportError on import;
 * ``navpose-fake-badsig``: generator ``badsig`` with ``render(rotation, translation, z)``;
 * ``navpose-fake-twin``: generator ``twin`` again, from another distribution (a name conflict).
@@ -29,7 +30,7 @@ from navpose_core.registry import discover, load_plugin, resolve
 SITE = Path(__file__).resolve().parent / "plugin_fixtures" / "site"
 FAKE_MODULES = ("navpose_fake_good", "navpose_fake_broken", "navpose_fake_badsig", "navpose_fake_twin")
 FAKE_NAMES = {"fakegood": "navpose-fake-good", "broken": "navpose-fake-broken", "badsig": "navpose-fake-badsig",
-              "fakepolicy": "navpose-fake-good"}
+              "fakepolicy": "navpose-fake-good", "fakeplain": "navpose-fake-good"}
 # plugins of this repository, shown by `plugins list` whenever their distribution is installed
 REAL = {"voxel": "navpose-generator-voxel", "graf": "navpose-generator-graf", "sac": "navpose-policy-sac",
         "gd": "navpose", "bc": "navpose", "dagger": "navpose"}
@@ -134,6 +135,30 @@ def test_check_passes_the_good_generator_and_policy(fake_site, capsys):
     out = capsys.readouterr().out
     assert out.count("OK ") == 2 and "BROKEN" not in out
     assert "category=fakegood latent_dim=2 image_size=16" in out
+
+
+def test_check_fails_a_policy_that_fit_refuses(fake_site, capsys, tmp_path):
+    """One contract: the plain class `plugins check` used to pass is the one `navpose fit` refuses."""
+    assert main(["plugins", "check", "fakeplain", "--kind", "policy"]) == 1
+    out = capsys.readouterr().out
+    assert out.startswith("BROKEN") and "is not a subclass of navpose_core.policies.base.NavPolicyModule" in out
+    assert main(["test", "--generator", "fakegood", "--policy", "fakeplain",
+                 "--trainer.default_root_dir", str(tmp_path)]) != 0
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_plugin_of_another_contract_version_is_refused_when_loaded(fake_site, monkeypatch):
+    import navpose_fake_good
+
+    from navpose_core.registry import check_plugin
+
+    monkeypatch.setattr(navpose_fake_good.FakeGoodGenerator, "NAVPOSE_CONTRACT_VERSION", 99, raising=False)
+    with pytest.raises(PluginError, match=r"written for navpose plugin contract version 99, this navpose "
+                                          r"implements version 1"):
+        load_plugin("generator", "fakegood")
+    info = next(p for p in discover().plugins if p.name == "fakegood")
+    result = check_plugin(info)
+    assert not result.ok and "contract version 99" in result.problems[0]
 
 
 def test_check_an_unknown_name_lists_the_installed_ones(fake_site, capsys):

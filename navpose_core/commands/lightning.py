@@ -72,6 +72,7 @@ QUIET_MESSAGES = (
     r".*`tensorboardX` has been removed as a dependency",
     r".*LeafSpec.*deprecated",
     r".*is smaller than the logging interval Trainer\(log_every_n_steps",
+    r".*The dirpath has changed from",  # `navpose test --ckpt_path` of a run elsewhere: nothing to reload
 )
 """Warnings navpose's users cannot act on (they come from how navpose drives Lightning)."""
 
@@ -313,11 +314,12 @@ def _option_value(argv: list[str], name: str) -> str | None:
     return found
 
 
-def _policy_class(argv: list[str]) -> str | None:
-    """The policy class path chosen by the (rewritten) command line or its config files, if any."""
+def _chosen_classes(argv: list[str]) -> tuple[str | None, str | None]:
+    """The (policy, generator) class paths chosen by the (rewritten) command line or its config files."""
     import yaml
 
-    found: str | None = None
+    policy: str | None = None
+    generator: str | None = None
     for i, token in enumerate(argv):
         if token in ("--config", "-c") and i + 1 < len(argv):
             try:
@@ -326,10 +328,29 @@ def _policy_class(argv: list[str]) -> str | None:
                 continue
             model = cfg.get("model") if isinstance(cfg, dict) else None
             if isinstance(model, dict) and isinstance(model.get("class_path"), str):
-                found = model["class_path"]
+                policy = model["class_path"]
+            gen = (model.get("init_args") or {}).get("generator") if isinstance(model, dict) else None
+            if isinstance(gen, dict) and isinstance(gen.get("class_path"), str):
+                generator = gen["class_path"]
         elif token.startswith("--model=") and not token[8:].lstrip().startswith(("{", "[")):
-            found = token[8:]
-    return found
+            policy = token[8:]
+        elif token.startswith("--model.generator=") and not token[18:].lstrip().startswith(("{", "[")):
+            generator = token[18:]
+    return policy, generator
+
+
+def _check_chosen_classes(policy: str | None, generator: str | None, registry: Registry) -> None:
+    """Import the chosen plugins (contract version checked) and refuse a policy that is no NavPolicyModule."""
+    from navpose_core.protocols import POLICY_BASE
+    from navpose_core.registry import load_plugin
+
+    if generator:
+        load_plugin("generator", generator, registry)
+    if policy:
+        cls = load_plugin("policy", policy, registry)
+        if not issubclass(cls, NavPolicyModule):
+            raise ConfigError(f"policy {policy} is not a subclass of {POLICY_BASE}, so navpose cannot run it "
+                              f"(`navpose plugins check` lists what the policy contract asks)")
 
 
 # -------------------------------------------------------------------------------------- the CLI
@@ -560,11 +581,13 @@ def lightning_main(argv: list[str]) -> int:
                               "--trainer.default_root_dir", MIN_FREE_BYTES)
     argv = rewrite_config_files(argv, registry)
     argv = [command, *rewrite_aliases(_data_alias(argv[1:]), registry)]
+    policy_class, generator_class = _chosen_classes(argv)
+    _check_chosen_classes(policy_class, generator_class, registry)
     ckpt = _option_value(argv, "--ckpt_path")
     trusted = any(t in ("--weights_only=false", "--weights_only=False") for t in argv) or any(
         a == "--weights_only" and b.lower() == "false" for a, b in zip(argv, argv[1:]))
     if ckpt:
-        check_checkpoint_file(ckpt, allow_pickles=trusted, policy_class=_policy_class(argv), registry=registry)
+        check_checkpoint_file(ckpt, allow_pickles=trusted, policy_class=policy_class, registry=registry)
     from jsonargparse import ArgumentError
     from lightning.fabric.utilities.exceptions import MisconfigurationException
 

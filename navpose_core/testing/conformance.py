@@ -17,7 +17,7 @@ import torch
 from torch import Tensor
 
 from navpose_core.errors import NavposeError
-from navpose_core.protocols import Generator, NavPolicy, Observation
+from navpose_core.protocols import POLICY_BASE, Generator, NavPolicy, Observation
 from navpose_core.state import NavState, StatePrior
 
 
@@ -141,10 +141,20 @@ def check_generator(generator: Any, batch_size: int = 2, seed: int = 0) -> None:
         raise ConformanceError(f"{type(generator).__name__} does not conform to Generator:\n- " + "\n- ".join(problems))
 
 
+def _base_problems(cls: type) -> list[str]:
+    """The policy contract's first clause: the commands run only subclasses of :data:`POLICY_BASE`."""
+    from navpose_core.policies.base import NavPolicyModule
+
+    if isinstance(cls, type) and issubclass(cls, NavPolicyModule):
+        return []
+    return [f"{cls.__name__} is not a subclass of {POLICY_BASE}: navpose fit/test/predict cannot run it; "
+            "subclass NavPolicyModule and implement act(observation, generator)"]
+
+
 def policy_problems(policy: Any, generator: Generator, batch_size: int = 2, seed: int = 0) -> list[str]:
     """Every way ``policy`` breaks the NavPolicy contract when driving ``generator``."""
-    problems = _signature_problems(type(policy), "act", ["observation", "generator"])
-    if problems:
+    problems = _base_problems(type(policy)) + _signature_problems(type(policy), "act", ["observation", "generator"])
+    if any(p.startswith("act ") or p.startswith("missing method act") for p in problems):
         return problems
     prior = generator.prior()
     g = torch.Generator().manual_seed(seed)
@@ -212,11 +222,19 @@ def check_generator_class(cls: type, run: bool = True) -> tuple[list[str], list[
 
 
 def check_policy_class(cls: type, run: bool = True) -> tuple[list[str], list[str]]:
-    """Static checks of a policy class, then (``run``) a policy built on the TinyGenerator is exercised."""
-    problems = _signature_problems(cls, "act", ["observation", "generator"])
+    """Static checks of a policy class, then (``run``) a policy built on the TinyGenerator is exercised.
+
+    A class that ``navpose fit``/``test`` would refuse fails here too: it must subclass
+    :data:`navpose_core.protocols.POLICY_BASE`, implement ``act(observation, generator)`` and be
+    constructible from a generator alone.
+    """
+    problems = _base_problems(cls) + _signature_problems(cls, "act", ["observation", "generator"])
     notes: list[str] = []
     if problems or not run:
         return problems, notes
+    params = inspect.signature(cls).parameters
+    if "refine_steps" not in params and not any(p.kind is p.VAR_KEYWORD for p in params.values()):
+        notes.append("its constructor has no refine_steps: the hybrid NAME+gd is not available for it")
     from navpose_core.testing.tiny_generator import TinyGenerator
 
     gen = TinyGenerator(image_size=32, latent_dim=4)
@@ -227,7 +245,7 @@ def check_policy_class(cls: type, run: bool = True) -> tuple[list[str], list[str
         return [f"cannot be built with default arguments on the test generator: {type(exc).__name__}: {exc}"], notes
     if hasattr(instance, "eval"):
         instance.eval()
-    problems += policy_problems(instance, gen)
+    problems += [p for p in policy_problems(instance, gen) if p not in problems]
     if not isinstance(instance, NavPolicy):
         problems.append("instances do not satisfy isinstance(x, navpose_core.NavPolicy)")
     return problems, notes

@@ -9,6 +9,10 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+FIXTURES_HINT = ("set NAVPOSE_FIXTURES=/path/to/shared/fixtures (or place shared/fixtures beside the checkout) "
+                 "to run them")
+"""How to enable the tests that need the shared fixtures (named in every such skip)."""
+
 
 def fixtures_dir() -> Path:
     env = os.environ.get("NAVPOSE_FIXTURES")
@@ -16,3 +20,8 @@ def fixtures_dir() -> Path:
         return Path(env)
     repo = Path(__file__).resolve().parents[2]
     return repo.parent / "shared" / "fixtures"
+
+
+def fixtures_skip(reason: str) -> bool:
+    """Whether a skip reason is a missing shared fixture (the test files' reasons all say "fixture")."""
+    return "fixture" in reason.lower()

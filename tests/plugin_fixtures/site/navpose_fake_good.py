@@ -1,10 +1,13 @@
 """Fake plugin module of the distribution ``navpose-fake-good`` (registry tests).
 
-A conforming generator (TinyGenerator under another category) and a trivial policy that stays put.
+A conforming generator (TinyGenerator under another category), a conforming trivial policy that
+stays put (a NavPolicyModule, as the contract asks) and the same policy as a plain class, which
+``navpose fit`` cannot run and ``navpose plugins check`` must therefore fail.
 """
 
 from __future__ import annotations
 
+from navpose_core.policies.base import NavPolicyModule
 from navpose_core.protocols import Generator, Observation
 from navpose_core.state import NavState
 from navpose_core.testing import TinyGenerator
@@ -17,8 +20,18 @@ class FakeGoodGenerator(TinyGenerator):
         super().__init__(image_size=image_size, latent_dim=latent_dim, category="fakegood")
 
 
-class FakeStillPolicy:
+class FakeStillPolicy(NavPolicyModule):
     """A conforming (useless) policy: always the zero action."""
+
+    policy_name = "fakepolicy"
+
+    def act(self, observation: Observation, generator: Generator) -> NavState:
+        state = observation.state
+        return NavState.zeros(state.batch_size, state.latent_dim, device=state.rotation.device)
+
+
+class FakePlainPolicy:
+    """Has ``act`` but is no NavPolicyModule: the commands cannot run it, so it breaks the contract."""
 
     def act(self, observation: Observation, generator: Generator) -> NavState:
         state = observation.state
