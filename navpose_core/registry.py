@@ -298,6 +298,9 @@ def _condense(text: str, base: str, prefix: str) -> str:
     if m:
         return f"{user_key(_joined(base, m.group(1) + '.' + m.group(2)), prefix)} is not an option"
     m = re.search(r"[Uu]nrecognized arguments: (.*)", flat)
+    if m and prefix and all(w.startswith("--init.") for w in m.group(1).split()):  # a plugin parser's KEY=VALUE
+        names = [user_key(w.split("=", 1)[0], prefix) for w in m.group(1).split()]
+        return f"{', '.join(names)} {'is not an option' if len(names) == 1 else 'are not options'}"
     if m:
         words = [user_key(w, prefix) if w.startswith("--") else w for w in m.group(1).split()]
         return f"unrecognized arguments: {' '.join(words)}"

@@ -294,3 +294,153 @@ def test_fit_refuses_a_full_disk(tmp_path, capsys, monkeypatch):
                  f"--trainer.default_root_dir={tmp_path / 'runs'}"])
     assert code == 2
     assert "MiB free" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- the commands: one line, exit 2, nothing written
+TINY = "navpose_core.testing.TinyGenerator"
+TINY_ARGS = ["--generator", TINY, "--generator.image_size", "16", "--generator.latent_dim", "2"]
+QUIET = ["--trainer.enable_progress_bar", "false", "--trainer.enable_model_summary", "false",
+         "--trainer.logger", "false"]
+
+
+def _png(path: Path, height: int, width: int) -> str:
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    image = np.full((height, width, 3), 255, np.uint8)
+    image[height // 4: 3 * height // 4, width // 4: 3 * width // 4] = (40, 90, 200)
+    cv2.imwrite(str(path), image)
+    return str(path)
+
+
+def _policy_checkpoint(path: Path, policy_cls: type = DAggerPolicy, contract: int | None = None) -> str:
+    policy = policy_cls(_gen(), samples_per_round=4, hidden_dim=8)
+    checkpoint: dict = {"state_dict": policy.state_dict()}
+    policy.on_save_checkpoint(checkpoint)
+    if contract is not None:
+        checkpoint["navpose"]["contract_version"] = contract
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(checkpoint, path)
+    return str(path)
+
+
+def _a_file(path: Path) -> str:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("a file, not a folder")
+    return str(path)
+
+
+def _nan_yaml(path: Path) -> str:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(f"policy: dagger\ngenerator:\n  class_path: {TINY}\n  init_args: {{image_size: 16, latent_dim: 2}}\n"
+                    "model:\n  init_args: {lr: .nan}\n")
+    return str(path)
+
+
+def _dataset_64(root: Path) -> str:
+    from navpose_core.data.synth import SynthConfig, synthesize
+
+    return str(synthesize(SynthConfig(category="mug", out=root, instances=3, views=2, size=64, seed=0),
+                          progress=False))
+
+
+# (id, argv built from (inputs folder, outputs folder), regex of the one-line message)
+COMMAND_CASES: list[tuple[str, Callable[[Path, Path], list[str]], str]] = [
+    ("unknown-policy-option", lambda i, o: ["test", *TINY_ARGS, "--policy", "gd", "--policy.stepz", "3"],
+     r"^error: --policy\.stepz is not an option \(GDPolicy\)"),
+    ("unknown-trainer-option", lambda i, o: ["test", *TINY_ARGS, "--policy", "gd", "--trainer.bogus", "1"],
+     r"^error: unrecognized arguments: --trainer\.bogus 1"),
+    ("misspelt-policy", lambda i, o: ["fit", "--policy", "dager"],
+     r"unknown policy 'dager' \(did you mean dagger\?\)\. Installed policies: "),
+    ("hybrid-syntax", lambda i, o: ["test", *TINY_ARGS, "--policy", "dagger+gdx"],
+     r"--policy 'dagger\+gdx' is not a policy: give NAME, NAME\+gd"),
+    ("fit-gd", lambda i, o: ["fit", *TINY_ARGS, "--policy", "gd", *QUIET, "--trainer.default_root_dir", str(o)],
+     r"policy gd has nothing to train: `navpose fit` trains the learned policies"),
+    ("test-untrained-dagger", lambda i, o: ["test", *TINY_ARGS, "--policy", "dagger", *QUIET,
+                                            "--trainer.default_root_dir", str(o)],
+     r"policy dagger is a learned policy and no weights were given.*--ckpt_path CKPT.*"
+     r"--policy\.allow_untrained true"),
+    ("dagger-checkpoint-as-bc", lambda i, o: ["test", *TINY_ARGS, "--policy", "bc", "--ckpt_path",
+                                              _policy_checkpoint(i / "dagger.ckpt"), *QUIET,
+                                              "--trainer.default_root_dir", str(o)],
+     r"holds a dagger policy \(navpose_core\.policies\.imitation\.DAggerPolicy\) but --policy asks for bc "
+     r"\(navpose_core\.policies\.imitation\.BCPolicy\): pass --policy dagger"),
+    ("checkpoint-other-contract", lambda i, o: ["test", *TINY_ARGS, "--policy", "dagger", "--ckpt_path",
+                                                _policy_checkpoint(i / "v99.ckpt", contract=99), *QUIET,
+                                                "--trainer.default_root_dir", str(o)],
+     r"written under navpose plugin contract version 99, this navpose implements version 1"),
+    ("report-dir-is-a-file", lambda i, o: ["test", *TINY_ARGS, "--policy", "gd", "--policy.report_dir",
+                                           _a_file(i / "afile"), *QUIET, "--trainer.default_root_dir", str(o)],
+     r"--policy\.report_dir .*afile is a file, not a folder"),
+    ("trainer-negative-epochs", lambda i, o: ["fit", *TINY_ARGS, "--policy", "dagger", "--trainer.max_epochs", "-5",
+                                              "--trainer.default_root_dir", str(o / "runs")],
+     r"--trainer\.max_epochs is -5: give a number >= 0"),
+    ("trainer-option-type", lambda i, o: ["test", *TINY_ARGS, "--policy", "gd", "--trainer.max_epochs", "abc"],
+     r"--trainer\.max_epochs expects int or None, got 'abc'"),
+    ("nan-lr-in-yaml", lambda i, o: ["fit", "--config", _nan_yaml(i / "nan.yaml"),
+                                     "--trainer.default_root_dir", str(o / "runs")],
+     r"--policy\.lr is nan: give a finite number"),
+    ("data-size-mismatch", lambda i, o: ["test", *TINY_ARGS, "--policy", "gd", "--data.root",
+                                         _dataset_64(i / "mug64"), *QUIET, "--trainer.default_root_dir", str(o)],
+     r"holds 64x64 images but the generator renders 16x16: add --data\.image_size 16"),
+    ("predict-missing-image", lambda i, o: ["predict", str(i / "nope.png"), "--generator", TINY,
+                                            "--out", str(o / "p.json")],
+     r"image .*nope\.png does not exist"),
+    ("predict-untrained-dagger", lambda i, o: ["predict", _png(i / "a.png", 40, 40), "--cropped", *TINY_ARGS,
+                                               "--policy", "dagger", "--out", str(o / "p.json")],
+     r"policy dagger is a learned policy and no weights were given.*--policy\.allow_untrained true"),
+    ("predict-option-type", lambda i, o: ["predict", _png(i / "a.png", 40, 40), "--cropped", *TINY_ARGS,
+                                          "--policy.steps", "many", "--out", str(o / "p.json")],
+     r"--policy\.steps expects int, got 'many' \(GDPolicy\)"),
+    ("predict-unknown-option", lambda i, o: ["predict", _png(i / "a.png", 40, 40), "--cropped", *TINY_ARGS,
+                                             "--policy.stepz", "3", "--out", str(o / "p.json")],
+     r"--policy\.stepz is not an option \(GDPolicy\); list the options with --policy\.help gd"),
+    ("predict-tiny-image", lambda i, o: ["predict", _png(i / "tiny.png", 3, 3), "--generator", TINY,
+                                         "--out", str(o / "p.json")],
+     r"tiny\.png is 3x3 px: too small to hold an object"),
+    ("predict-huge-image", lambda i, o: ["predict", _png(i / "huge.png", 20, 6000), "--generator", TINY,
+                                         "--out", str(o / "p.json")],
+     r"huge\.png is 6000x20 px: larger than 4096 px a side; downscale it"),
+    ("predict-box-past-the-edge", lambda i, o: ["predict", _png(i / "a.png", 40, 60), "--boxes", "10,10,50,30",
+                                                "--generator", TINY, "--out", str(o / "p.json")],
+     r"box 10,10,50,30 reaches past the edge of .*a\.png \(60x40 px\)"),
+    ("predict-out-is-a-directory", lambda i, o: ["predict", _png(i / "a.png", 40, 40), "--cropped",
+                                                 "--generator", TINY, "--out", str(i)],
+     r"--out .* is a directory; give a file path"),
+    ("predict-overlays-is-a-file", lambda i, o: ["predict", _png(i / "a.png", 40, 40), "--cropped", "--generator",
+                                                 TINY, "--out", str(o / "p.json"), "--overlays", _a_file(i / "f")],
+     r"--overlays .*f is a file, not a folder"),
+    ("score-out-is-a-file", lambda i, o: ["score", str(i), "--out", _a_file(i / "report")],
+     r"--out .*report is a file, not a folder"),
+    ("demo-zero-rounds", lambda i, o: ["demo", "--rounds", "0", "--out", str(o)], r"--rounds must be >= 1, got 0"),
+    ("demo-out-is-a-file", lambda i, o: ["demo", "--out", _a_file(i / "demo")], r"--out .*demo is a file"),
+]
+
+
+def _files(root: Path) -> set[Path]:
+    return {p for p in root.rglob("*")}
+
+
+@pytest.mark.parametrize(("make_argv", "message"), [c[1:] for c in COMMAND_CASES], ids=[c[0] for c in COMMAND_CASES])
+def test_command_mistake_is_one_line_exit_2_and_writes_nothing(tmp_path, capsys, monkeypatch, make_argv, message,
+                                                                restore_determinism):
+    inputs, outputs = tmp_path / "in", tmp_path / "out"
+    inputs.mkdir()
+    monkeypatch.chdir(inputs)  # a default output (runs/, predictions.json) would land here and be seen
+    argv = make_argv(inputs, outputs)
+    before = _files(tmp_path)
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1, f"not one line: {err!r}"
+    assert re.search(message, err), f"{err!r} does not match {message!r}"
+    assert "Traceback" not in err
+    assert _files(tmp_path) == before, f"written: {sorted(_files(tmp_path) - before)}"
+
+
+@pytest.fixture
+def restore_determinism():
+    """LightningCLI's ``deterministic: warn`` is process-global: give other tests their setting back."""
+    enabled, warn_only = torch.are_deterministic_algorithms_enabled(), torch.is_deterministic_algorithms_warn_only_enabled()
+    yield
+    torch.use_deterministic_algorithms(enabled, warn_only=warn_only)

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -82,18 +81,6 @@ def check_output_file(path: str | Path, option: str) -> Path:
     if file.exists() and not os.access(file, os.W_OK):
         raise ConfigError(f"{option} {path} exists and is not writable; give another path")
     return file
-
-
-def check_writable_folder(path: str | Path, option: str, need_bytes: int = MIN_FREE_BYTES) -> None:
-    """Create ``path`` and write a probe file there (``navpose fit``'s run folder), or raise naming the option."""
-    folder = check_output_dir(path, option, need_bytes)
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=folder, prefix=".navpose_write_test_", delete=True) as probe:
-            probe.write(b"ok")
-    except OSError as exc:
-        raise ConfigError(f"cannot write to the output folder {folder} ({type(exc).__name__}: {exc}); "
-                          f"give a writable {option}") from exc
 
 
 # ------------------------------------------------------------------------------------ checkpoints

@@ -33,7 +33,6 @@ from navpose_core.commands.common import (
     MIN_FREE_BYTES,
     check_checkpoint_file,
     check_output_dir,
-    check_writable_folder,
     is_learned,
     plugin_help,
     require_weights,
@@ -576,13 +575,13 @@ def lightning_main(argv: list[str]) -> int:
     if any(t in ("-h", "--help") for t in argv[1:]):
         return _print_help(command, argv, registry)
     printing = any(t == "--print_config" or t.startswith("--print_config=") for t in argv)
-    if command == "fit" and not printing:
-        check_writable_folder(_option_value(argv, "--trainer.default_root_dir") or "runs",
-                              "--trainer.default_root_dir", MIN_FREE_BYTES)
     argv = rewrite_config_files(argv, registry)
     argv = [command, *rewrite_aliases(_data_alias(argv[1:]), registry)]
     policy_class, generator_class = _chosen_classes(argv)
     _check_chosen_classes(policy_class, generator_class, registry)
+    if command == "fit" and not printing:  # nothing is created here: Lightning makes the folder when it starts
+        check_output_dir(_option_value(argv, "--trainer.default_root_dir") or "runs", "--trainer.default_root_dir",
+                         MIN_FREE_BYTES)
     ckpt = _option_value(argv, "--ckpt_path")
     trusted = any(t in ("--weights_only=false", "--weights_only=False") for t in argv) or any(
         a == "--weights_only" and b.lower() == "false" for a, b in zip(argv, argv[1:]))

@@ -12,7 +12,7 @@ blended over the crop and the object's axes drawn on the input).
 Convention: images are read as 8-bit colour files (RGB after decoding); masks as single-channel
 files, non-zero = object; boxes as ``y1,x1,y2,x2`` pixels; intrinsics as ``fx,fy,cx,cy`` pixels
 (default: NOCS REAL275); R, t are the object pose in the OpenCV camera frame, t in metres. Images
-must be 16 to 8192 pixels a side; boxes must lie inside their image.
+must be 16 to 4096 pixels a side; boxes must lie inside their image.
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from navpose_core.registry import build_plugin, parse_policy_spec, resolve
 MIN_IMAGE_SIDE = 16
 """Smallest image side accepted (an object crop needs pixels to be matched against a rendering)."""
 
-MAX_IMAGE_SIDE = 8192
+MAX_IMAGE_SIDE = 4096
 """Largest image side accepted: the crop is resized to the generator's size anyway; downscale larger photos."""
 
 
