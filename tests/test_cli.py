@@ -203,6 +203,7 @@ def test_fit_dagger_then_test_from_the_saved_run(tmp_path, capsys, restore_deter
     run = root / "lightning_logs" / "version_0"
     ckpts = sorted((run / "checkpoints").glob("*.ckpt"))
     assert [c.name for c in ckpts] == ["epoch=1-step=6.ckpt"]  # rounds of 32, 64 samples: 2 + 4 batches of 16
+    assert f"checkpoint: {ckpts[0]}" in capsys.readouterr().out  # fit says where its checkpoint went
     saved = yaml.safe_load((run / "config.yaml").read_text())
     assert saved["model"]["class_path"] == DAGGER
     ckpt = torch.load(ckpts[0], map_location="cpu", weights_only=False)
@@ -242,3 +243,116 @@ def test_command_line_model_options_win_over_checkpoint_hparams(tmp_path, restor
                  "--trainer.logger", "false", *QUIET, "--trainer.default_root_dir", str(tmp_path / "t"),
                  "--model.report_dir", str(tmp_path / "wanted")]) == 0
     assert (tmp_path / "wanted" / "report.json").is_file()
+
+
+# ----------------------------------------------------------------------- the newcomer's path (issue 18)
+def _quick_test(tmp_path: Path, *extra: str) -> list[str]:
+    return ["test", *TINY_ARGS, "--data.num_targets", "4", "--data.batch_size", "2", "--trainer.logger", "false",
+            *QUIET, "--trainer.default_root_dir", str(tmp_path / "run"), "--policy.report_dir", str(tmp_path / "rep"),
+            *extra]
+
+
+def test_allow_untrained_runs_a_learned_policy_on_purpose(tmp_path, restore_determinism):
+    assert main(_quick_test(tmp_path, "--policy", "dagger", "--policy.hidden_dim", "8", "--policy.steps", "1",
+                            "--policy.allow_untrained", "true")) == 0
+    assert json.loads((tmp_path / "rep" / "report.json").read_text())["results"]["dagger"]["tiny"]["n"] == 4
+
+
+def test_limit_test_batches_1_means_one_batch_and_reports_get_normal_permissions(tmp_path, restore_determinism,
+                                                                                 capsys):
+    old = os.umask(0o022)
+    try:
+        assert main(_quick_test(tmp_path, "--policy", "gd", "--policy.steps", "2", "--policy.loss", "l1",
+                                "--trainer.limit_test_batches", "1")) == 0
+    finally:
+        os.umask(old)
+    report = tmp_path / "rep" / "report.json"
+    assert json.loads(report.read_text())["results"]["gd"]["tiny"]["n"] == 2  # one batch of 2, not all 4 targets
+    assert report.stat().st_mode & 0o777 == 0o644
+    assert "AP values in percent; report.json holds the same APs as fractions" in capsys.readouterr().out
+
+
+def test_sigterm_stops_navpose_test_cleanly(tmp_path, monkeypatch, capsys, restore_determinism):
+    import signal
+
+    from navpose_core.policies.gd import GDPolicy
+
+    def terminated_mid_batch(self, batch, batch_idx):
+        os.kill(os.getpid(), signal.SIGTERM)  # as `kill PID` would, while the first batch is evaluated
+
+    monkeypatch.setattr(GDPolicy, "test_step", terminated_mid_batch)
+    assert main(_quick_test(tmp_path, "--policy", "gd", "--policy.steps", "2")) == 143
+    assert "stopped by SIGTERM" in capsys.readouterr().err
+    assert not (tmp_path / "rep" / "report.json").exists()
+    from navpose_core.commands.lightning import _raise_terminated
+
+    assert signal.getsignal(signal.SIGTERM) is not _raise_terminated
+
+
+def test_fit_help_lists_the_aliases_and_the_chosen_plugins_options(capsys):
+    assert main(["fit", "--generator", TINY, "--policy", "dagger", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert "--generator NAME" in out and "--policy NAME[+gdN]" in out
+    assert "--policy.samples_per_round" in out and "--policy.allow_untrained" in out  # the chosen policy's options
+    assert "--generator.image_size" in out and "--trainer.max_epochs" in out
+
+
+@pytest.mark.parametrize("flag", ["--model.help", "--policy.help"])
+def test_plugin_help_by_name(flag, capsys):
+    assert main(["fit", flag, "dagger"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("options of policy dagger (navpose_core.policies.imitation.DAggerPolicy)")
+    assert "--policy.samples_per_round" in out and "--policy.generator" not in out
+
+
+def test_predict_takes_dotted_plugin_options_and_lists_them_in_help(tmp_path, capsys):
+    import cv2
+    import numpy as np
+
+    image = tmp_path / "img.png"
+    cv2.imwrite(str(image), np.full((40, 40, 3), 200, np.uint8))
+    out = tmp_path / "p.json"
+    assert main(["predict", str(image), "--cropped", *TINY_ARGS, "--policy", "gd", "--policy.steps", "2",
+                 "--policy.loss", "l1", "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["predictions"][0]["policy"] == "gd"
+    capsys.readouterr()
+    assert main(["predict", "--generator", TINY, "--policy", "dagger+gd", "--help"]) == 0
+    text = capsys.readouterr().out
+    assert "--policy.samples_per_round" in text and "--generator.image_size" in text
+
+
+def test_navpose_help_into_a_closed_pipe_is_quiet(tmp_path):
+    proc = subprocess.run(f"{sys.executable} -m navpose_core --help | head -3", shell=True, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.stdout.startswith("usage: navpose") and proc.stderr == ""
+
+
+def test_a_missing_image_is_reported_before_torch_is_imported(tmp_path):
+    code = ("import sys; from navpose_core.commands.main import main; "
+            "rc = main(['predict', 'nope.png', '--generator', 'voxel']); "
+            "assert rc == 2 and 'torch' not in sys.modules and 'lightning' not in sys.modules, sorted(sys.modules)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stderr.strip() == "error: image nope.png does not exist"
+
+
+def test_test_on_a_dataset_folder_resized_to_the_generator(tmp_path, restore_determinism):
+    from navpose_core.data.synth import SynthConfig, synthesize
+
+    root = synthesize(SynthConfig(category="mug", out=tmp_path / "mug64", instances=10, views=2, size=64, seed=0),
+                      progress=False)
+    assert main(["test", *TINY_ARGS, "--policy", "gd", "--policy.steps", "2", "--policy.loss", "l1",
+                 "--data.root", str(root), "--data.image_size", "16", "--data.batch_size", "4",
+                 "--trainer.logger", "false", *QUIET, "--trainer.default_root_dir", str(tmp_path / "run"),
+                 "--policy.report_dir", str(tmp_path / "rep")]) == 0
+    report = json.loads((tmp_path / "rep" / "report.json").read_text())
+    assert report["results"]["gd"]["tiny"]["n"] == 2  # the test split: 1 instance x 2 views
+
+
+def test_skipped_fixture_tests_say_how_to_enable_them(tmp_path):
+    env = dict(os.environ, NAVPOSE_FIXTURES=str(tmp_path / "absent"))
+    repo = Path(__file__).resolve().parents[1]
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-rs", "-p", "no:randomly",
+                           "tests/networks/test_policy_network.py", "-k", "official"],
+                          capture_output=True, text=True, timeout=300, env=env, cwd=repo)
+    assert "NAVPOSE_FIXTURES" in proc.stdout and "skipped" in proc.stdout, proc.stdout[-2000:]

@@ -428,10 +428,14 @@ class NavposeCLI(LightningCLI):
     def _integer_limits(self, trainer: Any) -> None:
         """``--trainer.limit_test_batches 1`` means one batch (jsonargparse reads ``1`` as the fraction 1.0)."""
         args = getattr(self, "_navpose_args", [])
+        self._batch_limits: dict[str, int] = {}
         for key in LIMIT_KEYS:
             text = _option_value(args, f"--trainer.{key}")
             if text is not None and text.strip().lstrip("+").isdigit():
-                trainer[key] = int(text)
+                self._batch_limits[key] = int(text)
+
+    def instantiate_trainer(self, **kwargs: Any) -> Any:
+        return super().instantiate_trainer(**{**getattr(self, "_batch_limits", {}), **kwargs})
 
     def _name(self) -> str:
         return _alias(type(self.model))

@@ -28,6 +28,9 @@ def _save(fig: "plt.Figure", path: Path) -> Path:
     os.close(fd)
     try:
         fig.savefig(tmp, dpi=100, format="png")
+        umask = os.umask(0o022)  # mkstemp makes 0600 files: give the report the mode a plain open() would
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, path)
     finally:
         plt.close(fig)
