@@ -11,6 +11,7 @@ exit with status 2.
 
 from __future__ import annotations
 
+import argparse
 import os
 import shutil
 import zipfile
@@ -29,6 +30,17 @@ MIN_FREE_BYTES = 200 * 1024 * 1024
 
 CKPT_KEYWORDS = ("best", "last", "hpc", "registry")
 """Values of ``--ckpt_path`` that Lightning resolves itself (not file paths)."""
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """argparse whose errors are one :class:`ConfigError` line (no usage block), naming the command's --help."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        raise ConfigError(f"{self.prog}: {message} (see {self.prog} --help)")
+
+
+OLD_OPTION_FLAGS = {"--generator-option": "--generator", "--policy-option": "--policy"}
+"""Flags of earlier versions, answered with their replacement."""
 
 
 # ----------------------------------------------------------------------------- inputs and outputs
@@ -227,6 +239,11 @@ def split_plugin_args(argv: list[str], kinds: tuple[str, ...] = ("generator", "p
     i = 0
     while i < len(argv):
         token = argv[i]
+        old = next((flag for flag in OLD_OPTION_FLAGS if token == flag or token.startswith(flag + "=")), None)
+        if old is not None:
+            new = OLD_OPTION_FLAGS[old]
+            raise ConfigError(f"{old} KEY=VALUE is now {new}.KEY VALUE (e.g. {new}.steps 10); "
+                              f"{new}.help NAME lists the options")
         kind = next((k for k in kinds if token == f"--{k}" or token.startswith((f"--{k}=", f"--{k}."))), None)
         if kind is None:
             out.rest.append(token)

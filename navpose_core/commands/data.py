@@ -19,6 +19,7 @@ import json
 import sys
 from pathlib import Path
 
+from navpose_core.commands.common import OneLineParser
 from navpose_core.errors import NavposeError
 
 
@@ -32,11 +33,11 @@ def _split(text: str) -> tuple[float, float, float]:
     return vals  # type: ignore[return-value]
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser() -> OneLineParser:
     from navpose_core.data.categories import CATEGORIES, PURPOSES
     from navpose_core.data.synth import BACKGROUNDS, OUTPUT_FORMATS
 
-    parser = argparse.ArgumentParser(prog="navpose data", description="Synthetic posed category datasets.")
+    parser = OneLineParser(prog="navpose data", description="Synthetic posed category datasets.")
     sub = parser.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("synth", help="render procedural instances of a category into a dataset")
@@ -115,9 +116,8 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(sys.argv[1:] if argv is None else argv)
     try:
+        args = build_parser().parse_args(sys.argv[1:] if argv is None else argv)
         return _run(args)
     except NavposeError as exc:
         print(f"error: {exc}", file=sys.stderr)

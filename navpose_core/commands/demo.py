@@ -16,12 +16,18 @@ import time
 from pathlib import Path
 from typing import Any
 
-from navpose_core.commands.common import PluginArgs, check_output_dir, plugin_help, split_plugin_args
+from navpose_core.commands.common import (
+    OneLineParser,
+    PluginArgs,
+    check_output_dir,
+    plugin_help,
+    split_plugin_args,
+)
 from navpose_core.errors import ConfigError, NavposeError
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="navpose demo", description=__doc__.split("\n\n")[0])
+def build_parser() -> OneLineParser:
+    p = OneLineParser(prog="navpose demo", description=__doc__.split("\n\n")[0])
     p.add_argument("--generator", default="voxel",
                    help="generator plugin (default: voxel); its options follow as --generator.KEY VALUE "
                         "(default for voxel: --generator.checkpoint mug)")

@@ -19,6 +19,7 @@ import argparse
 import os
 import sys
 
+from navpose_core.commands.common import OneLineParser
 from navpose_core.errors import NavposeError
 from navpose_core.registry import check_plugin, discover
 
@@ -43,7 +44,7 @@ the options of those plugins (e.g. `navpose fit --generator voxel --policy dagge
 
 
 def plugins_main(argv: list[str]) -> int:
-    parser = argparse.ArgumentParser(prog="navpose plugins", description="installed navpose plugins")
+    parser = OneLineParser(prog="navpose plugins", description="installed navpose plugins")
     sub = parser.add_subparsers(dest="action", required=True)
     sub.add_parser("list", help="list plugins from package metadata (imports nothing)")
     check = sub.add_parser("check", help="import plugins and run the conformance kit")

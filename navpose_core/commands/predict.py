@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from navpose_core.commands.common import (
+    OneLineParser,
     PluginArgs,
     check_checkpoint_file,
     check_input_file,
@@ -103,8 +104,8 @@ def _parse_intrinsics(text: str) -> tuple[float, float, float, float]:
     return fx, fy, cx, cy
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="navpose predict", description=__doc__.split("\n\n")[0], add_help=False,
+def build_parser() -> OneLineParser:
+    p = OneLineParser(prog="navpose predict", description=__doc__.split("\n\n")[0], add_help=False,
                                 epilog="Options of the chosen plugins: add --generator NAME --policy NAME to --help, "
                                        "or --generator.help NAME / --policy.help NAME.")
     p.add_argument("-h", "--help", action="store_true", help="show this help (and the chosen plugins' options)")

@@ -16,7 +16,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from navpose_core.commands.common import check_output_dir
+from navpose_core.commands.common import OneLineParser, check_output_dir
 from navpose_core.errors import ConfigError, NavposeError
 from navpose_core.metrics.nocs_scorer import CATEGORIES
 
@@ -24,8 +24,8 @@ ROTATION_THRESHOLDS = (5.0, 10.0, 15.0, 30.0, 60.0)
 TRANSLATION_THRESHOLDS_CM = (5.0, 10.0, 15.0)
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="navpose score", description=__doc__.split("\n\n")[0])
+def build_parser() -> OneLineParser:
+    p = OneLineParser(prog="navpose score", description=__doc__.split("\n\n")[0])
     p.add_argument("dir", type=Path, help="folder holding results_*.pkl (NOCS layout with pred_RTs_ours)")
     p.add_argument("--compat", action="store_true",
                    help="reproduce the reference NOCS scorer exactly, defects included (8-D box IoU, NaN errors match)")
@@ -42,8 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str]) -> int:
-    args = build_parser().parse_args(argv)
     try:
+        args = build_parser().parse_args(argv)
         if not args.dir.is_dir():
             raise ConfigError(f"{args.dir} is not a folder; give the folder holding the results_*.pkl files")
         out = args.out if args.out is not None else Path("runs") / "score" / (args.dir.resolve().name or "results")
@@ -70,7 +70,7 @@ def main(argv: list[str]) -> int:
                                    "notes": score.notes})
         print(f"wrote {paths.json}, {paths.markdown}, {paths.rotation_plot}, {paths.translation_plot}")
     except NavposeError as exc:
-        print(f"navpose score: error: {exc}", file=sys.stderr)
+        print(f"error: {exc}", file=sys.stderr)
         return 2
     return 0
 
