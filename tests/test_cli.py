@@ -194,8 +194,9 @@ def test_print_config_of_an_alias_yaml_reloads_in_a_fresh_process(tmp_path, caps
     assert report["results"]["gd"]["tiny"]["n"] == 4
 
 
-def test_fit_dagger_then_test_from_the_saved_run(tmp_path, capsys, restore_determinism):
+def test_fit_dagger_then_test_from_the_saved_run(tmp_path, capsys, restore_determinism, recwarn, caplog):
     root = tmp_path / "runs"
+    caplog.set_level("INFO")
     assert main(["fit", *TINY_ARGS, "--policy", "dagger", "--policy.samples_per_round", "32",
                  "--policy.batch_size", "16", "--policy.hidden_dim", "16", "--policy.steps", "2",
                  "--data.num_val_targets", "4", "--data.batch_size", "4", "--trainer.max_epochs", "2",
@@ -204,6 +205,11 @@ def test_fit_dagger_then_test_from_the_saved_run(tmp_path, capsys, restore_deter
     ckpts = sorted((run / "checkpoints").glob("*.ckpt"))
     assert [c.name for c in ckpts] == ["epoch=1-step=6.ckpt"]  # rounds of 32, 64 samples: 2 + 4 batches of 16
     assert f"checkpoint: {ckpts[0]}" in capsys.readouterr().out  # fit says where its checkpoint went
+    # Lightning's notices a navpose user cannot act on are silenced (issue 18): the args notice, the tensorboardX
+    # fallback, the litlogger/litmodels tips, torch's LeafSpec deprecation, the log_every_n_steps warning
+    noise = ("args parameter is intended", "tensorboardX", "LeafSpec", "log_every_n_steps", "litlogger", "litmodels")
+    seen = [str(w.message) for w in recwarn] + [r.getMessage() for r in caplog.records]
+    assert not [m for m in seen if any(n in m for n in noise)], seen
     saved = yaml.safe_load((run / "config.yaml").read_text())
     assert saved["model"]["class_path"] == DAGGER
     ckpt = torch.load(ckpts[0], map_location="cpu", weights_only=False)

@@ -27,7 +27,9 @@ from navpose_core.errors import ConfigError, NavposeError
 
 
 def build_parser() -> OneLineParser:
-    p = OneLineParser(prog="navpose demo", description=__doc__.split("\n\n")[0])
+    p = OneLineParser(prog="navpose demo", description=__doc__.split("\n\n")[0], add_help=False,
+                      epilog="--generator.help NAME / --policy.help dagger list the plugins' options.")
+    p.add_argument("-h", "--help", action="store_true", help="show this help and the chosen plugins' options")
     p.add_argument("--generator", default="voxel",
                    help="generator plugin (default: voxel); its options follow as --generator.KEY VALUE "
                         "(default for voxel: --generator.checkpoint mug)")
@@ -52,9 +54,17 @@ def main(argv: list[str]) -> int:
             for kind, name in plugins.help.items():
                 print(plugin_help(kind, name, {"generator"} if kind == "policy" else set()))
             return 0
-        args = build_parser().parse_args(plugins.rest)
+        parser = build_parser()
+        args = parser.parse_args(plugins.rest)
         args.generator = plugins.names.get("generator", args.generator)
         args.policy = plugins.names.get("policy", args.policy)
+        if args.help:
+            parser.print_help()
+            print()
+            print(plugin_help("generator", args.generator))
+            print()
+            print(plugin_help("policy", args.policy, {"generator"}))
+            return 0
         if args.policy != "dagger":
             raise ConfigError(f"navpose demo trains DAgger (--policy dagger); for {args.policy} use `navpose fit "
                               f"--policy {args.policy}` then `navpose test`")
