@@ -12,9 +12,13 @@ exit with status 2.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import logging
 import os
 import shutil
+import warnings
 import zipfile
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -41,6 +45,43 @@ class OneLineParser(argparse.ArgumentParser):
 
 OLD_OPTION_FLAGS = {"--generator-option": "--generator", "--policy-option": "--policy"}
 """Flags of earlier versions, answered with their replacement."""
+
+
+# ------------------------------------------------------------------------------- Lightning's noise
+QUIET_MESSAGES = (
+    r".*LightningCLI's args parameter is intended",
+    r".*`tensorboardX` has been removed as a dependency",
+    r".*LeafSpec.*deprecated",
+    r".*is smaller than the logging interval Trainer\(log_every_n_steps",
+    r".*The dirpath has changed from",  # `navpose test --ckpt_path` of a run elsewhere: nothing to reload
+)
+"""Warnings navpose's users cannot act on (they come from how navpose drives Lightning)."""
+
+
+class _QuietTips(logging.Filter):
+    """Drops Lightning's advertising ("Tip: ... litlogger / litmodels") from its info log."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        message = str(record.getMessage())
+        return not ("Tip:" in message and ("litlogger" in message or "litmodels" in message))
+
+
+@contextlib.contextmanager
+def quiet_lightning() -> Iterator[None]:
+    """Filter the notices in :data:`QUIET_MESSAGES` and Lightning's tips for the duration of a command."""
+    tips = _QuietTips()
+    loggers = [logging.getLogger(name) for name in ("lightning.pytorch.utilities.rank_zero",
+                                                    "lightning.fabric.utilities.rank_zero")]
+    for logger in loggers:
+        logger.addFilter(tips)
+    with warnings.catch_warnings():
+        for pattern in QUIET_MESSAGES:
+            warnings.filterwarnings("ignore", message=pattern)
+        try:
+            yield
+        finally:
+            for logger in loggers:
+                logger.removeFilter(tips)
 
 
 # ----------------------------------------------------------------------------- inputs and outputs
@@ -209,7 +250,8 @@ def require_weights(policy: Any, has_weights: bool, command: str, name: str) -> 
     """Refuse a learned policy without trained weights unless ``allow_untrained`` is set."""
     if has_weights or not is_learned(type(policy)) or getattr(policy, "allow_untrained", False):
         return
-    if getattr(policy, "actor_checkpoint", None):  # SAC started from a given actor
+    hparams = getattr(policy, "hparams", None) or {}
+    if hparams.get("actor_checkpoint"):  # SAC started from a given actor's weights
         return
     raise ConfigError(
         f"policy {name} is a learned policy and no weights were given: `navpose {command}` would run it with "

@@ -21,6 +21,7 @@ from navpose_core.commands.common import (
     PluginArgs,
     check_output_dir,
     plugin_help,
+    quiet_lightning,
     split_plugin_args,
 )
 from navpose_core.errors import ConfigError, NavposeError
@@ -72,8 +73,6 @@ def main(argv: list[str]) -> int:
             if getattr(args, name) < 1:
                 raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
         check_output_dir(args.out, "--out")
-        from navpose_core.commands.lightning import quiet_lightning
-
         with quiet_lightning():
             return run(args, plugins)
     except NavposeError as exc:

@@ -16,12 +16,10 @@ from __future__ import annotations
 import atexit
 import contextlib
 import io
-import logging
 import os
 import signal
 import sys
 import tempfile
-import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -35,6 +33,7 @@ from navpose_core.commands.common import (
     check_output_dir,
     is_learned,
     plugin_help,
+    quiet_lightning,
     require_weights,
 )
 from navpose_core.errors import ConfigError, NavposeError
@@ -65,42 +64,6 @@ DATA_ALIASES = {"simulator": SIMULATOR_DATA, "folder": FOLDER_DATA,
 """Short names for ``--data``; ``--data.root DIR`` alone means ``folder``."""
 
 LIMIT_KEYS = ("limit_train_batches", "limit_val_batches", "limit_test_batches", "limit_predict_batches")
-
-QUIET_MESSAGES = (
-    r".*LightningCLI's args parameter is intended",
-    r".*`tensorboardX` has been removed as a dependency",
-    r".*LeafSpec.*deprecated",
-    r".*is smaller than the logging interval Trainer\(log_every_n_steps",
-    r".*The dirpath has changed from",  # `navpose test --ckpt_path` of a run elsewhere: nothing to reload
-)
-"""Warnings navpose's users cannot act on (they come from how navpose drives Lightning)."""
-
-
-class _QuietTips(logging.Filter):
-    """Drops Lightning's advertising ("Tip: ... litlogger / litmodels") from its info log."""
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        message = str(record.getMessage())
-        return not ("Tip:" in message and ("litlogger" in message or "litmodels" in message))
-
-
-@contextlib.contextmanager
-def quiet_lightning() -> Iterator[None]:
-    """Filter the notices in :data:`QUIET_MESSAGES` and Lightning's tips for the duration of a command."""
-    tips = _QuietTips()
-    loggers = [logging.getLogger(name) for name in ("lightning.pytorch.utilities.rank_zero",
-                                                    "lightning.fabric.utilities.rank_zero")]
-    for logger in loggers:
-        logger.addFilter(tips)
-    with warnings.catch_warnings():
-        for pattern in QUIET_MESSAGES:
-            warnings.filterwarnings("ignore", message=pattern)
-        try:
-            yield
-        finally:
-            for logger in loggers:
-                logger.removeFilter(tips)
-
 
 class Terminated(BaseException):
     """SIGTERM arrived: stop the loop now (a BaseException, so no ``except Exception`` swallows it)."""

@@ -15,7 +15,6 @@ written), 130/143 when interrupted (Ctrl-C / SIGTERM).
 
 from __future__ import annotations
 
-import argparse
 import os
 import sys
 

@@ -12,7 +12,6 @@ report.json as fractions; exit code 0 on success, 2 on bad input.
 
 from __future__ import annotations
 
-import argparse
 import sys
 from pathlib import Path
 
