@@ -56,11 +56,12 @@ def restore_determinism():
     (["--policy", "dagger+gd"], [f"--model={DAGGER}", "--model.refine_steps=10"]),
     (["--policy", "dagger+gd5"], [f"--model={DAGGER}", "--model.refine_steps=5"]),
     (["--policy.steps", "5"], ["--model.steps", "5"]),
+    (["--policy.refine.loss", "perceptual"], ["--model.refine.loss", "perceptual"]),
     (["--generator", "my_pkg.gen.MyGen"], ["--model.generator=my_pkg.gen.MyGen"]),
     (["--policy", "my_pkg.pol.MyPolicy"], ["--model=my_pkg.pol.MyPolicy"]),
     (["--trainer.max_epochs", "3", "--data.num_targets", "8"], ["--trainer.max_epochs", "3", "--data.num_targets", "8"]),
 ], ids=["generator-space", "generator-equals", "model.generator", "generator-option", "generator-option-equals",
-        "policy", "policy-equals", "hybrid-default-10", "hybrid-5", "policy-option", "dotted-generator",
+        "policy", "policy-equals", "hybrid-default-10", "hybrid-5", "policy-option", "nested-policy-option", "dotted-generator",
         "dotted-policy", "other-options-untouched"])
 def test_rewrite_aliases(registry, argv, expected):
     assert rewrite_aliases(argv, registry) == expected
@@ -72,6 +73,18 @@ def test_policy_tokens_come_first_so_its_options_apply_to_the_chosen_class(regis
         f"--model={DAGGER}", "--model.refine_steps=2",
         "--trainer.max_epochs", "3", "--model.steps", "5", f"--model.generator={VOXEL}",
     ]
+
+
+def test_parse_policy_spec_is_the_one_place_of_the_hybrid_syntax():
+    from navpose_core.registry import DEFAULT_HYBRID_STEPS, PolicySpec, parse_policy_spec
+
+    assert parse_policy_spec("dagger") == PolicySpec("dagger")
+    assert parse_policy_spec("dagger+gd") == PolicySpec("dagger", DEFAULT_HYBRID_STEPS) == PolicySpec("dagger", 10)
+    assert parse_policy_spec("sac+gd3").options() == {"refine_steps": 3}
+    assert parse_policy_spec("my_pkg.mod.MyPolicy+gd2") == PolicySpec("my_pkg.mod.MyPolicy", 2)
+    for bad in ("dagger+gd0", "dagger+sac", ""):
+        with pytest.raises(ConfigError):
+            parse_policy_spec(bad)
 
 
 def test_rewrite_aliases_errors(registry):
