@@ -19,24 +19,19 @@ ROOT = Path(navpose_core.__file__).resolve().parent
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("leaves", ("errors", "state", "geometry", "warp", "validation", "io", "safe_pickle", "losses")),
     ("model", ("protocols", "expert", "networks", "crop_camera", "data.synth_camera", "data.categories", "metrics")),
-    ("simulation", ("env", "descent", "data", "report", "testing.fixtures", "testing.tiny_generator",
-                    "testing.conformance")),
-    ("policies", ("policies", "nocs")),
-    ("commands", ("commands", "cli", "lightning_cli", "predict", "demo", "evaluate", "registry",
-                  "metrics.score_cli", "data.cli", "testing", "__init__")),
+    ("simulation", ("env", "descent", "data", "report", "testing.fixtures", "testing.tiny_generator")),
+    ("policies", ("policies", "nocs", "testing.conformance")),
+    ("commands", ("commands", "evaluate", "registry", "testing", "__init__", "__main__")),
 )
 
 # Known leftovers that other issue-17 branches remove. Each entry must still exist: when one is gone, delete it
 # here, so that it cannot come back unnoticed.
 KNOWN_CYCLES: dict[frozenset[str], str] = {
     frozenset({"policies.base", "policies.gd"}): "gd branch: GD's machinery moves to its own module beside env.py",
-    frozenset({"cli", "demo", "predict"}): "cli branch: the commands move to navpose_core/commands/",
 }
 KNOWN_UPWARD: dict[tuple[str, str], str] = {
-    ("nocs.datamodule", "metrics.score_cli"): "evaluations_from_score belongs below the command that uses it",
 }
 KNOWN_PACKAGE_CYCLES: dict[frozenset[str], str] = {
-    frozenset({"metrics", "report"}): "cli branch: metrics/score_cli.py (a command) moves to commands/",
 }
 
 
@@ -215,5 +210,5 @@ def test_the_import_reader(tmp_path, source, expected):
 
 def test_the_checks_can_fail():
     assert _cycles({"a": {"b"}, "b": {"a"}, "c": {"a"}}) == [frozenset({"a", "b"})]
-    assert layer_of("errors") < layer_of("env") < layer_of("policies.imitation") < layer_of("cli")
+    assert layer_of("errors") < layer_of("env") < layer_of("policies.imitation") < layer_of("commands.main")
     assert layer_of("unknown_module") == -1
