@@ -20,14 +20,13 @@ generator's own prior (the mug: azimuth +-90 deg; ``--no-full-azimuth``, the def
 from __future__ import annotations
 
 import argparse
-import contextlib
 import hashlib
 import json
 import math
 import platform
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -326,19 +325,6 @@ def heldout_dataset(args: argparse.Namespace, generator: Any, instances: int, vi
 
 
 # ---------------------------------------------------------------------------------------------- navigation
-@contextlib.contextmanager
-def start_override(policy: NavPolicyModule, start: NavState | None) -> Iterator[None]:
-    """Make ``policy.navigate`` start from ``start`` (GD multi-start spreads around it as usual)."""
-    if start is None:
-        yield
-        return
-    object.__setattr__(policy, "start_state", lambda target: start.to(target.device, target.dtype))
-    try:
-        yield
-    finally:
-        del policy.__dict__["start_state"]
-
-
 def navigate_batches(policy: NavPolicyModule, images: Tensor, truth: Tensor, starts: NavState | None = None,
                      batch: int = 25) -> dict[str, Any]:
     """Navigate every target image; returns errors and the wall time per image.
@@ -353,8 +339,8 @@ def navigate_batches(policy: NavPolicyModule, images: Tensor, truth: Tensor, sta
         sl = slice(i, i + batch)
         start = starts.index(sl) if starts is not None else None
         t0 = time.perf_counter()
-        with start_override(policy, start), torch.no_grad():
-            final = policy.navigate(images[sl]).final
+        with torch.no_grad():
+            final = policy.navigate(images[sl], start=start).final
         seconds += time.perf_counter() - t0
         gt = truth[sl]
         finals.append(final.pose.detach().cpu())

@@ -81,8 +81,12 @@ class NavSimulator:
         return image
 
     def reset(self, goal: NavState | None = None, target: Tensor | None = None,
-              initial: NavState | None = None) -> Observation:
-        """Start episodes towards ``goal`` (its rendering is the target) and/or an observed ``target``."""
+              initial: NavState | None = None, check_target: bool = True) -> Observation:
+        """Start episodes towards ``goal`` (its rendering is the target) and/or an observed ``target``.
+
+        Without a goal, :meth:`step` computes no reward (navigation at test time needs none);
+        ``check_target`` False skips validating a target the caller validated already.
+        """
         if goal is None and target is None:
             raise InvalidInputError("NavSimulator.reset needs a goal state or a target image (or both)")
         if goal is not None:
@@ -95,7 +99,8 @@ class NavSimulator:
         if target is None:
             assert goal is not None
             target = self.render(goal)
-        check_image_batch(target, self.generator.image_size, "target")
+        if check_target:
+            check_image_batch(target, self.generator.image_size, "target")
         self.goal = goal
         self.target = target
         self.state = initial if initial is not None else initial_state(self.generator, target, self.prior,

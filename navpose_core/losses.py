@@ -11,6 +11,12 @@ Every loss returns one value per sample (so a batch of independent fits can be o
   Chen et al.'s variant is the default: VGG19 ``features[0..14]`` (output of conv3_3 before its
   ReLU), input ``(x + 1) / 2`` then ImageNet normalisation, mean squared error per sample.
 
+Each loss class states ``latent_weight``: the default weight of gradient descent's z prior
+``mean(z^2)`` next to this loss (:mod:`navpose_core.descent`). The prior must be weighed against the
+loss's own scale: Chen et al.'s 1.0 belongs to their VGG loss; next to SSIM+L1 (values ~0.01 near a
+match) it would outweigh the image ~100 : 1 and pull z to the mean appearance. The values are measured
+by ``benchmarks/latent_prior.py`` (``benchmarks/results/latent_prior.md``).
+
 Convention: images are float (B, C, H, W) in [-1, 1] (C = 3, RGB, for the perceptual loss);
 ``rendering`` and ``target`` have the same shape; a mask is (B, 1, H, W) with values in [0, 1]
 (1 = object pixel), and a masked loss is the mask-weighted mean over pixels (and channels).
@@ -32,6 +38,15 @@ from navpose_core.errors import CheckpointError, ConfigError, ImageError
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 _MASK_EPS = 1e-8
+#: Default z-prior weights of gradient descent per loss (see the module docstring).
+#: Chen et al.'s weight for their VGG loss (``lambda_reg = 1``).
+LATENT_WEIGHT_PERCEPTUAL = 1.0
+#: Measured for SSIM+L1 by ``benchmarks/latent_prior.py``.
+LATENT_WEIGHT_SSIM_L1 = 0.01
+#: L1 on [-1, 1] images is ~2-4x SSIM+L1's value at the same residual: the same order as SSIM+L1's weight.
+LATENT_WEIGHT_L1 = 0.01
+#: MSE near a match is ~10x smaller than L1: the weight scales with it.
+LATENT_WEIGHT_MSE = 0.001
 
 
 @runtime_checkable
@@ -81,6 +96,8 @@ class L1Loss(nn.Module):
     Convention: see :mod:`navpose_core.losses`.
     """
 
+    latent_weight: float = LATENT_WEIGHT_L1
+
     def forward(self, rendering: Tensor, target: Tensor, mask: Tensor | None = None) -> Tensor:
         check_pair(rendering, target, mask)
         return masked_mean((rendering - target).abs(), mask)
@@ -91,6 +108,8 @@ class MSELoss(nn.Module):
 
     Convention: see :mod:`navpose_core.losses`.
     """
+
+    latent_weight: float = LATENT_WEIGHT_MSE
 
     def forward(self, rendering: Tensor, target: Tensor, mask: Tensor | None = None) -> Tensor:
         check_pair(rendering, target, mask)
@@ -105,6 +124,8 @@ class SSIML1Loss(nn.Module):
 
     Convention: see :mod:`navpose_core.losses`.
     """
+
+    latent_weight: float = LATENT_WEIGHT_SSIM_L1
 
     def __init__(self, ssim_weight: float = 0.85, l1_weight: float = 0.15, window: int = 7) -> None:
         super().__init__()
@@ -196,6 +217,8 @@ class PerceptualLoss(nn.Module):
     is the per-sample mean of the squared feature difference (mask-weighted at feature resolution).
     """
 
+    latent_weight: float = LATENT_WEIGHT_PERCEPTUAL
+
     def __init__(self, weights_path: str | os.PathLike[str], arch: str = "vgg19", layer: str = "conv3_3",
                  resize_to: int | None = None) -> None:
         super().__init__()
@@ -276,6 +299,13 @@ LOSSES: dict[str, type[nn.Module]] = {
     "perceptual": PerceptualLoss,
 }
 DEFAULT_LOSS = "ssim_l1"
+
+
+def default_latent_weight(name: str = DEFAULT_LOSS) -> float:
+    """The default z-prior weight of gradient descent next to the loss ``name`` (its class's ``latent_weight``)."""
+    if name not in LOSSES:
+        raise ConfigError(f"unknown image loss {name!r}; choose one of {sorted(LOSSES)}")
+    return float(getattr(LOSSES[name], "latent_weight"))
 
 
 def loss_by_name(name: str = DEFAULT_LOSS, **kwargs: object) -> nn.Module:

@@ -26,7 +26,8 @@ def test_gd_converges_from_near_start(tiny):
     init = prior.clamp(_near_start(goal))
     from navpose_core.geometry import state_rotation_error
     before = torch.rad2deg(state_rotation_error(init.rotation, goal.rotation))
-    final, loss = gradient_descent(tiny, target, init, GDConfig(steps=60, loss="ssim_l1", lr_latent=0.05, latent_reg=0.0), prior)
+    res = gradient_descent(tiny, target, init, GDConfig(steps=60, loss="ssim_l1", lr_latent=0.05, latent_reg=0.0), prior)
+    final, loss = res.state, res.loss
     after = torch.rad2deg(state_rotation_error(final.rotation, goal.rotation))
     assert float(after.mean()) < 0.5 * float(before.mean())
     assert final.is_finite() and loss.shape == (6,)
@@ -37,7 +38,7 @@ def test_gd_never_writes_nan(tiny):
     goal = prior.sample(2, 4, generator=torch.Generator().manual_seed(0))
     target = tiny.render(goal).detach()
     cfg = GDConfig(steps=3, lr_azimuth=float("nan"), loss="l1")
-    final, _ = gradient_descent(tiny, target, prior.initial_state(2, 4), cfg, prior)
+    final = gradient_descent(tiny, target, prior.initial_state(2, 4), cfg, prior).state
     assert final.is_finite()
 
 

@@ -15,6 +15,7 @@ targets under the threshold, as the official synthetic evaluation computes it.
 
 from __future__ import annotations
 
+import inspect
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +26,7 @@ import torch
 from torch import Tensor
 from torchmetrics.aggregation import CatMetric, SumMetric
 
+from navpose_core.descent import GDConfig, gradient_descent
 from navpose_core.env import NavSimulator, initial_state
 from navpose_core.errors import CheckpointError, ConfigError, InvalidInputError
 from navpose_core.geometry import state_rotation_error
@@ -41,11 +43,14 @@ TRANSLATION_THRESHOLDS = (0.02, 0.05, 0.1)
 class Trajectory:
     """The states visited in an episode (``states[0]`` the start, ``states[-1]`` the final state).
 
-    ``frames`` holds renderings of the first ``keep_frames`` samples at every step when requested.
+    ``frames`` holds renderings of the first ``keep_frames`` samples at every step when requested;
+    ``refine_image_loss`` the (before, after) image loss (B,) each of the GD refinement when one ran
+    (the refinement's own loss, full image).
     """
 
     states: list[NavState]
     frames: list[Tensor] = field(default_factory=list)
+    refine_image_loss: tuple[Tensor, Tensor] | None = None
 
     @property
     def final(self) -> NavState:
@@ -77,8 +82,13 @@ class NavPolicyModule(L.LightningModule):
         generator: the simulator (a ``Generator`` plugin, e.g. ``voxel``).
         steps: navigation steps T at inference.
         refine_steps: gradient-descent steps after the policy's T steps (the paper's hybrid, e.g.
-            ``--policy dagger+gd`` sets 10); 0 disables.
-        refine_loss: image loss of the refinement (see ``navpose_core.losses``).
+            ``--policy dagger+gd`` sets 10); 0 takes ``refine.steps`` when ``refine`` is given, else none.
+        refine_loss: image loss of ``select_best`` and, when ``refine`` is not given, of the refinement
+            (see ``navpose_core.losses``).
+        refine: every option of the refinement's gradient descent (:class:`navpose_core.descent.GDConfig`:
+            loss, loss_options such as a perceptual loss's ``weights_path``, learning rates, latent_reg,
+            patches, ...), e.g. ``--policy dagger+gd --policy.refine.loss perceptual
+            --policy.refine.loss_options '{weights_path: vgg19.pth}'``; ``refine_steps`` > 0 overrides its steps.
         use_encoder: start from z0 = encoder(target) instead of z0 = 0 (needs a generator encoder).
         full_azimuth: navigate and sample targets over the full azimuth circle.
         report_dir: where ``navpose test`` writes its report (default: the run's log directory).
@@ -93,14 +103,23 @@ class NavPolicyModule(L.LightningModule):
 
     def __init__(self, generator: Generator, steps: int = 10, refine_steps: int = 0, refine_loss: str = "ssim_l1",
                  use_encoder: bool = False, full_azimuth: bool = False, report_dir: str | None = None,
-                 grid_samples: int = 4, step_decay: float = 1.0, select_best: bool = False) -> None:
+                 grid_samples: int = 4, step_decay: float = 1.0, select_best: bool = False,
+                 refine: GDConfig | None = None) -> None:
         super().__init__()
         if not isinstance(generator, Generator):
             raise ConfigError(
                 f"generator must implement navpose_core.Generator (latent_dim, image_size, category, prior(), "
                 f"render(state)), got {type(generator).__name__}"
             )
-        if steps < 0 or refine_steps < 0 or (steps == 0 and refine_steps == 0):
+        if refine is not None and not isinstance(refine, GDConfig):
+            refine = GDConfig.from_value(refine)  # saved hyper-parameters hold the plain mapping
+        if refine is not None and refine_loss != "ssim_l1" and refine.loss != refine_loss:
+            raise ConfigError(f"refine_loss {refine_loss!r} and refine.loss {refine.loss!r} disagree; "
+                              "give the refinement's loss once, as --policy.refine.loss")
+        if refine_steps < 0:
+            raise ConfigError(f"refine_steps must be >= 0, got {refine_steps}")
+        effective_refine = refine_steps or (refine.steps if refine is not None else 0)
+        if steps < 0 or (steps == 0 and effective_refine == 0):
             raise ConfigError(f"steps ({steps}) and refine_steps ({refine_steps}) must be >= 0 and not both 0")
         object.__setattr__(self, "_generator", generator)  # not a submodule: kept out of the state dict
         if isinstance(generator, torch.nn.Module):
@@ -111,8 +130,10 @@ class NavPolicyModule(L.LightningModule):
         self.steps = int(steps)
         self.step_decay = float(step_decay)
         self.select_best = bool(select_best)
-        self.refine_steps = int(refine_steps)
+        self.refine_steps = int(effective_refine)
         self.refine_loss = refine_loss
+        base = refine if refine is not None else GDConfig(loss=refine_loss)
+        self.refine_config: GDConfig | None = base.replace(steps=self.refine_steps) if self.refine_steps else None
         self.use_encoder = bool(use_encoder)
         self.full_azimuth = bool(full_azimuth)
         self.report_dir = report_dir
@@ -122,17 +143,28 @@ class NavPolicyModule(L.LightningModule):
         self.val_metrics = self._make_metrics()
         self._grid: list[dict[str, Tensor]] = []
 
+    def save_hyperparameters(self, *args: Any, ignore: Any = None, frame: Any = None, logger: bool = True) -> None:
+        """Lightning's, with the caller's frame; a ``refine`` GDConfig is stored as its plain mapping so that
+        checkpoints load with ``weights_only=True``."""
+        super().save_hyperparameters(*args, ignore=ignore, frame=frame or inspect.currentframe().f_back,
+                                     logger=logger)
+        if isinstance(self.hparams.get("refine"), GDConfig):
+            self.hparams["refine"] = self.hparams["refine"].as_dict()
+
     # ---------------------------------------------------------------------------------- generator
     @property
     def generator(self) -> Generator:
+        """The simulator; it follows the module's device and dtype moves (see :meth:`_apply`)."""
+        return self._generator
+
+    def _apply(self, fn: Any, *args: Any, **kwargs: Any) -> "NavPolicyModule":
+        """``to`` / ``cuda`` / ``half`` ... move the generator with the module, once, as if it were a submodule
+        (it stays out of the state dict)."""
+        super()._apply(fn, *args, **kwargs)
         gen = self._generator
         if isinstance(gen, torch.nn.Module):
-            dev = self.device
-            for t in list(gen.parameters()) + list(gen.buffers()):
-                if t.device != dev:
-                    gen.to(dev)
-                break
-        return gen
+            gen._apply(fn, *args, **kwargs)
+        return self
 
     @property
     def prior(self) -> StatePrior:
@@ -163,12 +195,24 @@ class NavPolicyModule(L.LightningModule):
     def start_state(self, target: Tensor) -> NavState:
         return initial_state(self.generator, target, self.prior, self.use_encoder)
 
-    def navigate(self, target: Tensor, goal: NavState | None = None, keep_frames: int = 0) -> Trajectory:
-        """Run T policy steps (then the GD refinement) from the mean pose towards ``target``."""
+    def navigate(self, target: Tensor, goal: NavState | None = None, keep_frames: int = 0,
+                 start: NavState | None = None) -> Trajectory:
+        """Run T policy steps (then the GD refinement) towards ``target`` from ``start`` (default: the mean
+        pose, z0 = 0 or the encoder's estimate: :meth:`start_state`).
+
+        ``goal`` (the target's true state, when known) is not needed to navigate: no reward is computed.
+        """
         gen = self.generator
-        check_image_batch(target, gen.image_size, "target")
+        check_image_batch(target, gen.image_size, "target")  # once for the whole episode
+        first = start.to(target.device, target.dtype) if start is not None else self.start_state(target)
+        if self.steps == 0:
+            traj = Trajectory([first])
+            if keep_frames:
+                with torch.no_grad():
+                    traj.frames.append(gen.render(first)[:keep_frames].detach().cpu())
+            return self._refine(traj, target, keep_frames)
         sim = NavSimulator(gen, self.prior, use_encoder=self.use_encoder)
-        obs = sim.reset(goal=goal, target=target, initial=self.start_state(target))
+        obs = sim.reset(target=target, initial=first, check_target=False)
         traj = Trajectory([obs.state])
         if keep_frames:
             traj.frames.append(obs.rendering[:keep_frames].detach().cpu())
@@ -186,23 +230,29 @@ class NavPolicyModule(L.LightningModule):
                     traj.frames.append(obs.rendering[:keep_frames].detach().cpu())
         finally:
             self.end_episode()
-        if image_loss is not None and self.steps:
+        if image_loss is not None:
             best = _keep_best(best, obs.state, image_loss(obs.rendering, target))
-            assert best is not None
             traj.states.append(best[0])
             if keep_frames:
                 with torch.no_grad():
                     traj.frames.append(gen.render(best[0])[:keep_frames].detach().cpu())
-        if self.refine_steps:
-            from navpose_core.policies.gd import GDConfig, gradient_descent
+        return self._refine(traj, target, keep_frames)
 
-            cfg = GDConfig(steps=self.refine_steps, loss=self.refine_loss)
-            with torch.inference_mode(False), torch.enable_grad():
-                final, _ = gradient_descent(gen, target, traj.final, cfg, self.prior)
-            traj.states.append(final)
-            if keep_frames:
-                with torch.no_grad():
-                    traj.frames.append(gen.render(final)[:keep_frames].detach().cpu())
+    def _refine(self, traj: Trajectory, target: Tensor, keep_frames: int) -> Trajectory:
+        """The hybrid's GD refinement (``refine_config``) from the trajectory's last state; records the image
+        loss before and after it."""
+        if self.refine_config is None:
+            return traj
+        gen = self.generator
+        with torch.inference_mode(False), torch.enable_grad():
+            result = gradient_descent(gen, target, traj.final, self.refine_config, self.prior,
+                                      final_image_loss=True, check_target=False)
+        traj.states.append(result.state)
+        assert result.final_image_loss is not None
+        traj.refine_image_loss = (result.start_image_loss, result.final_image_loss)
+        if keep_frames:
+            with torch.no_grad():
+                traj.frames.append(gen.render(result.state)[:keep_frames].detach().cpu())
         return traj
 
     def predict_states(self, target: Tensor) -> NavState:

@@ -32,6 +32,7 @@ import torch
 from torch import Tensor
 from torch.utils.data import DataLoader, TensorDataset
 
+from navpose_core.descent import GDConfig
 from navpose_core.env import initial_state
 from navpose_core.errors import CheckpointError, ConfigError
 from navpose_core.expert import LossWeights, expert_action, imitation_loss
@@ -73,6 +74,7 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
         generator: the simulator.
         steps: navigation steps T at inference (paper: bc 1, dagger 10).
         refine_steps: GD steps after the policy (the hybrid ``+gd``; paper: 10).
+        refine: every GD option of the refinement (``navpose_core.descent.GDConfig``; see ``NavPolicyModule``).
         lr: Adam learning rate.
         batch_size: training batch size.
         samples_per_round: labelled samples added per round (and in round 0).
@@ -112,10 +114,11 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
                  use_encoder: bool = False, full_azimuth: bool = False, report_dir: str | None = None,
                  grid_samples: int = 4, seed: int = 0, cache_renderings: bool = True,
                  passes_per_round: int = 1, clip_expert: bool = True, start_fraction: float = 0.5,
-                 initial_samples: int | None = None, step_decay: float = 0.6, select_best: bool = False) -> None:
+                 initial_samples: int | None = None, step_decay: float = 0.6, select_best: bool = False,
+                 refine: GDConfig | None = None) -> None:
         super().__init__(generator, steps=steps, refine_steps=refine_steps, refine_loss=refine_loss,
                          use_encoder=use_encoder, full_azimuth=full_azimuth, report_dir=report_dir,
-                         grid_samples=grid_samples, step_decay=step_decay, select_best=select_best)
+                         grid_samples=grid_samples, step_decay=step_decay, select_best=select_best, refine=refine)
         for name, value in (("lr", lr), ("batch_size", batch_size), ("samples_per_round", samples_per_round)):
             if value <= 0:
                 raise ConfigError(f"{name} must be > 0, got {value}")

@@ -42,6 +42,7 @@ from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
 from navpose_core.policies.imitation import ANGLE_ACTION_SCALE  # +-90 deg per step (see there)
+from navpose_core.descent import GDConfig
 from navpose_core.env import NavSimulator
 from navpose_core.errors import CheckpointError, ConfigError, InvalidInputError
 from navpose_core.expert import LossWeights
@@ -112,6 +113,7 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
         steps: navigation steps T at inference.
         refine_steps: GD steps after the policy (the hybrid ``sac+gd``).
         refine_loss: image loss of the refinement.
+        refine: every GD option of the refinement (``navpose_core.descent.GDConfig``; see ``NavPolicyModule``).
         horizon: training episode length (official ``max_step`` 5); > 0.
         num_envs: parallel training episodes; > 0.
         buffer_size: replay capacity in transitions; > 0.
@@ -157,10 +159,10 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
                  hindsight: bool = True, success_threshold_deg: float = 10.0, demo_fraction: float = 0.125,
                  demo_noise: float = 0.05, latent_action_scale: float = 3.0, hidden_dim: int = 256,
                  critic: str = "state", steps_per_epoch: int = 200, actor_checkpoint: str | None = None,
-                 save_replay: bool = True, seed: int = 0) -> None:
+                 save_replay: bool = True, seed: int = 0, refine: GDConfig | None = None) -> None:
         super().__init__(generator, steps=steps, refine_steps=refine_steps, refine_loss=refine_loss,
                          use_encoder=use_encoder, full_azimuth=full_azimuth, report_dir=report_dir,
-                         grid_samples=grid_samples)
+                         grid_samples=grid_samples, refine=refine)
         for name, value in (("horizon", horizon), ("num_envs", num_envs), ("buffer_size", buffer_size),
                             ("batch_size", batch_size), ("updates_per_step", updates_per_step),
                             ("steps_per_epoch", steps_per_epoch)):

@@ -1,0 +1,269 @@
+"""Gradient descent through the generator (Chen et al. 2020): its config, the descent, multi-start voting, patches.
+
+This is the machinery behind the GD policy (:class:`navpose_core.policies.gd.GDPolicy`) and behind
+the refinement every policy can run after its own steps (the paper's hybrid, ``X+gd``). It sits beside
+:mod:`navpose_core.env` and imports nothing from :mod:`navpose_core.policies`.
+
+Convention: Adam runs on the state with angles in units of pi (the official ``ax = elevation / pi``
+parametrisation), so the learning rates are Chen et al.'s: z 0.3, azimuth 0.03, elevation 0.01,
+in-plane 0.01, tx/ty/s 0.03, betas (0.5, 0.999). The objective per sample is
+``image_loss(G(state), target) + w * mean(z^2)``, where the z-prior weight ``w`` belongs to the image
+loss (each loss class states its ``latent_weight``, e.g. 1 for Chen's VGG loss; ``GDConfig.latent_reg``
+overrides it). After every step the state is clamped into the prior's limits; a sample whose update
+would become non-finite keeps its last finite state (GD never writes NaN into the state). The
+returned state is the one after the last update.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Mapping
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from navpose_core.errors import ConfigError
+from navpose_core.geometry import rotation_error, state_rotation_matrix
+from navpose_core.losses import LOSSES, default_latent_weight, loss_by_name
+from navpose_core.protocols import Generator, PointRenderer
+from navpose_core.state import NavState, StatePrior
+from navpose_core.validation import check_image_batch
+
+
+@dataclass(frozen=True)
+class GDConfig:
+    """Options of :func:`gradient_descent` (see the module convention for units).
+
+    ``latent_reg`` None uses the loss's own z-prior weight (:func:`navpose_core.losses.default_latent_weight`);
+    ``loss_options`` go to the loss's constructor (``perceptual`` needs ``weights_path``); ``patch_size`` > 0
+    renders only a random square patch of that side per step (GRAF's sampler, scales in [patch_min_scale, 1]).
+    """
+
+    steps: int = 50
+    lr_latent: float = 0.3
+    lr_azimuth: float = 0.03
+    lr_elevation: float = 0.01
+    lr_inplane: float = 0.01
+    lr_translation: float = 0.03
+    lr_scale: float = 0.03
+    betas: tuple[float, float] = (0.5, 0.999)
+    latent_reg: float | None = None
+    optimise_latent: bool = True
+    loss: str = "ssim_l1"
+    loss_options: dict[str, Any] = field(default_factory=dict)
+    patch_size: int = 0
+    patch_min_scale: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.steps <= 0:
+            raise ConfigError(f"GD steps must be > 0, got {self.steps}")
+        if self.patch_size < 0:
+            raise ConfigError(f"GD patch_size must be >= 0 (0 = full image), got {self.patch_size}")
+        if self.loss not in LOSSES:
+            raise ConfigError(f"unknown GD image loss {self.loss!r}; choose one of {sorted(LOSSES)}")
+        if self.latent_reg is not None and not self.latent_reg >= 0:
+            raise ConfigError(f"GD latent_reg must be >= 0 (or None for the loss's own weight), got {self.latent_reg}")
+        if not 0.0 < self.patch_min_scale <= 1.0:
+            raise ConfigError(f"GD patch_min_scale must lie in (0, 1], got {self.patch_min_scale}")
+        object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
+        object.__setattr__(self, "loss_options", dict(self.loss_options or {}))
+
+    @property
+    def latent_weight(self) -> float:
+        """The z-prior weight in force: ``latent_reg`` or, when None, the loss's own default."""
+        return default_latent_weight(self.loss) if self.latent_reg is None else float(self.latent_reg)
+
+    def replace(self, **changes: Any) -> "GDConfig":
+        return GDConfig(**{**self.as_dict(), **changes})
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain values only (checkpoint hyper-parameters load with ``weights_only=True``)."""
+        out = asdict(self)
+        out["betas"] = list(self.betas)
+        return out
+
+    @classmethod
+    def from_value(cls, value: "GDConfig | Mapping[str, Any] | None") -> "GDConfig":
+        """A config from a GDConfig, a mapping of its fields (e.g. saved hyper-parameters) or None (defaults)."""
+        if value is None:
+            return cls()
+        if isinstance(value, GDConfig):
+            return value
+        if not isinstance(value, Mapping):
+            raise ConfigError(f"a GD config must be a GDConfig or a mapping of its fields, got {type(value).__name__}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(value) - known)
+        if unknown:
+            raise ConfigError(f"unknown GD option(s) {unknown}; valid: {sorted(known)}")
+        return cls(**dict(value))
+
+
+@dataclass
+class DescentResult:
+    """What :func:`gradient_descent` returns.
+
+    Convention: ``state`` after the last update; ``loss`` (B,) the objective (image loss + z prior) of
+    the last evaluated state (the one before the last update, as Chen et al. vote on it);
+    ``start_image_loss`` (B,) the image loss of the initial state (free: the first step computes it);
+    ``final_image_loss`` (B,) the image loss of the returned state (one extra render, only when asked),
+    full image even when GD used patches.
+    """
+
+    state: NavState
+    loss: Tensor
+    start_image_loss: Tensor
+    final_image_loss: Tensor | None = None
+
+
+def _patch_points(batch: int, size: int, min_scale: float, generator: torch.Generator | None,
+                  device: torch.device) -> Tensor:
+    """A random square patch grid per sample, (B, size*size, 2) normalised (x, y) (GRAF's flexible sampler)."""
+    scale = min_scale + (1.0 - min_scale) * torch.rand(batch, 1, 1, generator=generator)
+    offset = (torch.rand(batch, 1, 2, generator=generator) * 2.0 - 1.0) * (1.0 - scale)
+    lin = torch.linspace(-1.0, 1.0, size)
+    yy, xx = torch.meshgrid(lin, lin, indexing="ij")
+    base = torch.stack([xx, yy], dim=-1).view(1, -1, 2)
+    return (base * scale + offset).to(device)
+
+
+def _sample_image(image: Tensor, points: Tensor, size: int) -> Tensor:
+    grid = points.view(points.shape[0], size, size, 2).to(image.dtype)
+    return F.grid_sample(image, grid, mode="bilinear", padding_mode="border", align_corners=True)
+
+
+def gradient_descent(generator: Generator, target: Tensor, init: NavState, config: GDConfig = GDConfig(),
+                     prior: StatePrior | None = None, seed: int = 0, final_image_loss: bool = False,
+                     check_target: bool = True) -> DescentResult:
+    """Adam on (rotation, translation, z) from ``init`` towards ``target`` (B, 3, S, S) RGB in [-1, 1].
+
+    ``check_target`` False skips the target's validation (for callers that validated it already);
+    ``final_image_loss`` True renders the final state once more to report its image loss.
+    """
+    prior = prior or generator.prior()
+    if check_target:
+        check_image_batch(target, generator.image_size, "target")
+    init.check_finite("GD initial state")
+    loss_fn = loss_by_name(config.loss, **config.loss_options).to(target.device)
+    latent_weight = config.latent_weight
+    target = target.detach().clone()  # a normal tensor even when called under inference mode
+    rot = init.rotation.detach().clone() / math.pi
+    leaves = {
+        "azimuth": rot[:, 0:1].clone().requires_grad_(True),
+        "elevation": rot[:, 1:2].clone().requires_grad_(True),
+        "inplane": rot[:, 2:3].clone().requires_grad_(True),
+        "txy": init.translation[:, 0:2].detach().clone().requires_grad_(True),
+        "scale": init.translation[:, 2:3].detach().clone().requires_grad_(True),
+        "latent": init.latent.detach().clone().requires_grad_(config.optimise_latent),
+    }
+    lrs = {"azimuth": config.lr_azimuth, "elevation": config.lr_elevation, "inplane": config.lr_inplane,
+           "txy": config.lr_translation, "scale": config.lr_scale, "latent": config.lr_latent}
+    groups = [{"params": [leaves[k]], "lr": lrs[k]} for k in leaves if leaves[k].requires_grad]
+    optim = torch.optim.Adam(groups, betas=config.betas)
+    rng = torch.Generator().manual_seed(seed)
+    use_points = config.patch_size > 0
+
+    def assemble() -> NavState:
+        r = torch.cat([leaves["azimuth"], leaves["elevation"], leaves["inplane"]], dim=1) * math.pi
+        t = torch.cat([leaves["txy"], leaves["scale"]], dim=1)
+        return NavState(r, t, leaves["latent"])
+
+    last_loss = torch.full((target.shape[0],), float("inf"), device=target.device)
+    start_image = last_loss
+    for step in range(config.steps):
+        optim.zero_grad(set_to_none=True)
+        state = assemble()
+        if use_points:
+            pts = _patch_points(target.shape[0], config.patch_size, config.patch_min_scale, rng, target.device)
+            if isinstance(generator, PointRenderer):
+                colours = generator.render_points(state, pts)
+                rendering = colours.view(colours.shape[0], 3, config.patch_size, config.patch_size)
+            else:
+                rendering = _sample_image(generator.render(state), pts, config.patch_size)
+            goal = _sample_image(target, pts, config.patch_size)
+        else:
+            rendering, goal = generator.render(state), target
+        image_term = loss_fn(rendering, goal)
+        if step == 0:
+            start_image = image_term.detach().clone()
+        per_sample = image_term
+        if latent_weight and leaves["latent"].shape[1]:
+            per_sample = per_sample + latent_weight * (leaves["latent"] ** 2).mean(dim=1)
+        per_sample.sum().backward()
+        before = {k: v.detach().clone() for k, v in leaves.items()}
+        optim.step()
+        with torch.no_grad():
+            clamped = prior.clamp(assemble())
+            leaves["azimuth"].copy_(clamped.rotation[:, 0:1] / math.pi)
+            leaves["elevation"].copy_(clamped.rotation[:, 1:2] / math.pi)
+            leaves["inplane"].copy_(clamped.rotation[:, 2:3] / math.pi)
+            leaves["txy"].copy_(clamped.translation[:, 0:2])
+            leaves["scale"].copy_(clamped.translation[:, 2:3])
+            leaves["latent"].copy_(clamped.latent)
+            finite = torch.ones(target.shape[0], dtype=torch.bool, device=target.device)
+            for v in leaves.values():
+                finite &= torch.isfinite(v).all(dim=1)
+            if not bool(finite.all()):
+                for k, v in leaves.items():
+                    v[~finite] = before[k][~finite]
+            loss_now = per_sample.detach()
+            last_loss = torch.where(torch.isfinite(loss_now), loss_now, last_loss)
+    final = assemble().detach()
+    result = DescentResult(final, last_loss, start_image)
+    if final_image_loss:
+        with torch.no_grad():
+            result.final_image_loss = loss_fn(generator.render(final), target).detach()
+    return result
+
+
+def vote(states: NavState, losses: Tensor, starts: int, symmetric: bool, topk: int = 5,
+         threshold_deg: float = 10.0) -> NavState:
+    """Chen et al.'s selection among multi-start results.
+
+    ``states``/``losses`` hold B * starts results (start index fastest). Among each target's
+    ``topk`` lowest-loss starts, the largest cluster of rotations within ``threshold_deg`` of a
+    member wins; its lowest-loss member is returned.
+    """
+    b = losses.shape[0] // starts
+    losses = losses.view(b, starts)
+    k = min(topk, starts)
+    order = losses.argsort(dim=1)[:, :k]  # (b, k) start indices, lowest loss first
+    mats = state_rotation_matrix(states.rotation).view(b, starts, 3, 3)
+    picked = []
+    for i in range(b):
+        cand = mats[i, order[i]]  # (k, 3, 3)
+        a = cand.unsqueeze(1).expand(k, k, 3, 3).reshape(-1, 3, 3)
+        c = cand.unsqueeze(0).expand(k, k, 3, 3).reshape(-1, 3, 3)
+        dist = torch.rad2deg(rotation_error(a, c, symmetric)).view(k, k)
+        support = (dist <= threshold_deg).sum(dim=1)  # cluster size around each candidate
+        centre = int(torch.argmax(support))  # first max = lowest loss among ties
+        members = torch.nonzero(dist[centre] <= threshold_deg).flatten()
+        best = int(members.min())  # candidates are sorted by loss
+        picked.append(i * starts + int(order[i, best]))
+    return states.index(torch.tensor(picked, device=states.rotation.device))
+
+
+def multi_starts(base: NavState, prior: StatePrior, starts: int, latent_noise: float, seed: int) -> NavState:
+    """``starts`` initialisations per sample of ``base`` (start index fastest), Chen et al.'s layout.
+
+    Azimuths spread evenly over the prior's azimuth range (the last point dropped when periodic); the
+    other pose components are the base's; z = base z + ``latent_noise`` * N(0, 1) (the first start keeps
+    the base z itself). Convention: radians, as :mod:`navpose_core.state`.
+    """
+    b, n = base.batch_size, starts
+    rep = base.repeat_interleave(n)
+    if n == 1:
+        return rep
+    device, dtype = base.rotation.device, base.rotation.dtype
+    lo, hi = prior.limits.azimuth
+    az = torch.linspace(lo, hi, n + 1)[:-1] if prior.periodic_azimuth else torch.linspace(lo, hi, n)
+    az = az.to(device, dtype).repeat(b)
+    rot = torch.cat([az.unsqueeze(1), rep.rotation[:, 1:]], dim=1)
+    g = torch.Generator().manual_seed(seed)
+    noise = torch.randn(b * n, base.latent_dim, generator=g).to(device, dtype)
+    noise[::n] = 0.0  # the first start keeps z0 itself
+    return prior.clamp(NavState(rot, rep.translation, rep.latent + latent_noise * noise))
+
+
+__all__ = ["GDConfig", "DescentResult", "gradient_descent", "vote", "multi_starts"]
