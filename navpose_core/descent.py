@@ -22,7 +22,7 @@ from typing import Any, Mapping
 
 import torch
 import torch.nn.functional as F
-from torch import Tensor
+from torch import Tensor, nn
 
 from navpose_core.errors import ConfigError
 from navpose_core.geometry import rotation_error, state_rotation_matrix
@@ -133,19 +133,25 @@ def _sample_image(image: Tensor, points: Tensor, size: int) -> Tensor:
     return F.grid_sample(image, grid, mode="bilinear", padding_mode="border", align_corners=True)
 
 
+def build_loss(config: GDConfig) -> nn.Module:
+    """The image loss of ``config`` (built once per policy: a perceptual loss loads its weights file)."""
+    return loss_by_name(config.loss, **config.loss_options)
+
+
 def gradient_descent(generator: Generator, target: Tensor, init: NavState, config: GDConfig = GDConfig(),
                      prior: StatePrior | None = None, seed: int = 0, final_image_loss: bool = False,
-                     check_target: bool = True) -> DescentResult:
+                     check_target: bool = True, loss_fn: nn.Module | None = None) -> DescentResult:
     """Adam on (rotation, translation, z) from ``init`` towards ``target`` (B, 3, S, S) RGB in [-1, 1].
 
     ``check_target`` False skips the target's validation (for callers that validated it already);
-    ``final_image_loss`` True renders the final state once more to report its image loss.
+    ``final_image_loss`` True renders the final state once more to report its image loss; ``loss_fn`` is
+    ``build_loss(config)`` built by the caller once (default: built here).
     """
     prior = prior or generator.prior()
     if check_target:
         check_image_batch(target, generator.image_size, "target")
     init.check_finite("GD initial state")
-    loss_fn = loss_by_name(config.loss, **config.loss_options).to(target.device)
+    loss_fn = (loss_fn if loss_fn is not None else build_loss(config)).to(target.device)
     latent_weight = config.latent_weight
     target = target.detach().clone()  # a normal tensor even when called under inference mode
     rot = init.rotation.detach().clone() / math.pi
@@ -266,4 +272,4 @@ def multi_starts(base: NavState, prior: StatePrior, starts: int, latent_noise: f
     return prior.clamp(NavState(rot, rep.translation, rep.latent + latent_noise * noise))
 
 
-__all__ = ["GDConfig", "DescentResult", "gradient_descent", "vote", "multi_starts"]
+__all__ = ["GDConfig", "DescentResult", "build_loss", "gradient_descent", "vote", "multi_starts"]

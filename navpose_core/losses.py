@@ -14,8 +14,8 @@ Every loss returns one value per sample (so a batch of independent fits can be o
 Each loss class states ``latent_weight``: the default weight of gradient descent's z prior
 ``mean(z^2)`` next to this loss (:mod:`navpose_core.descent`). The prior must be weighed against the
 loss's own scale: Chen et al.'s 1.0 belongs to their VGG loss; next to SSIM+L1 (values ~0.01 near a
-match) it would outweigh the image ~100 : 1 and pull z to the mean appearance. The values are measured
-by ``benchmarks/latent_prior.py`` (``benchmarks/results/latent_prior.md``).
+match) it would outweigh the image ~100 : 1 and pull z to the mean appearance. The SSIM+L1 value is
+measured by ``benchmarks/latent_prior.py`` (``benchmarks/results/latent_prior.md``).
 
 Convention: images are float (B, C, H, W) in [-1, 1] (C = 3, RGB, for the perceptual loss);
 ``rendering`` and ``target`` have the same shape; a mask is (B, 1, H, W) with values in [0, 1]
@@ -41,12 +41,13 @@ _MASK_EPS = 1e-8
 #: Default z-prior weights of gradient descent per loss (see the module docstring).
 #: Chen et al.'s weight for their VGG loss (``lambda_reg = 1``).
 LATENT_WEIGHT_PERCEPTUAL = 1.0
-#: Measured for SSIM+L1 by ``benchmarks/latent_prior.py``.
-LATENT_WEIGHT_SSIM_L1 = 0.01
-#: L1 on [-1, 1] images is ~2-4x SSIM+L1's value at the same residual: the same order as SSIM+L1's weight.
-LATENT_WEIGHT_L1 = 0.01
-#: MSE near a match is ~10x smaller than L1: the weight scales with it.
-LATENT_WEIGHT_MSE = 0.001
+#: Measured for SSIM+L1 by ``benchmarks/latent_prior.py`` (shipped mug, 40 full-circle targets): every weight > 0
+#: drags z from the exact goal (Adam normalises the step, so even 0.001 takes mean z^2 from 1.01 to 0.62 in 10 steps)
+#: and no weight in 0.001-1 raised the GD or hybrid AP; so SSIM+L1 runs without the prior.
+LATENT_WEIGHT_SSIM_L1 = 0.0
+#: L1 and MSE: the same reasoning (Adam's step does not scale with the weight); not measured separately.
+LATENT_WEIGHT_L1 = 0.0
+LATENT_WEIGHT_MSE = 0.0
 
 
 @runtime_checkable

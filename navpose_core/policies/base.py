@@ -26,7 +26,7 @@ import torch
 from torch import Tensor
 from torchmetrics.aggregation import CatMetric, SumMetric
 
-from navpose_core.descent import GDConfig, gradient_descent
+from navpose_core.descent import GDConfig, build_loss, gradient_descent
 from navpose_core.env import NavSimulator, initial_state
 from navpose_core.errors import CheckpointError, ConfigError, InvalidInputError
 from navpose_core.geometry import state_rotation_error
@@ -100,6 +100,8 @@ class NavPolicyModule(L.LightningModule):
     """
 
     policy_name = "policy"
+    #: attributes holding modules kept out of the state dict that still follow the module's device / dtype
+    _outside_modules: tuple[str, ...] = ("_generator", "_refine_loss_fn")
 
     def __init__(self, generator: Generator, steps: int = 10, refine_steps: int = 0, refine_loss: str = "ssim_l1",
                  use_encoder: bool = False, full_azimuth: bool = False, report_dir: str | None = None,
@@ -134,6 +136,9 @@ class NavPolicyModule(L.LightningModule):
         self.refine_loss = refine_loss
         base = refine if refine is not None else GDConfig(loss=refine_loss)
         self.refine_config: GDConfig | None = base.replace(steps=self.refine_steps) if self.refine_steps else None
+        # built once (a perceptual loss loads its weights here, so a bad path fails at construction); kept out
+        # of the state dict like the generator
+        object.__setattr__(self, "_refine_loss_fn", build_loss(self.refine_config) if self.refine_config else None)
         self.use_encoder = bool(use_encoder)
         self.full_azimuth = bool(full_azimuth)
         self.report_dir = report_dir
@@ -158,12 +163,13 @@ class NavPolicyModule(L.LightningModule):
         return self._generator
 
     def _apply(self, fn: Any, *args: Any, **kwargs: Any) -> "NavPolicyModule":
-        """``to`` / ``cuda`` / ``half`` ... move the generator with the module, once, as if it were a submodule
-        (it stays out of the state dict)."""
+        """``to`` / ``cuda`` / ``half`` ... move the generator (and the refinement's loss) with the module, once,
+        as if they were submodules (they stay out of the state dict)."""
         super()._apply(fn, *args, **kwargs)
-        gen = self._generator
-        if isinstance(gen, torch.nn.Module):
-            gen._apply(fn, *args, **kwargs)
+        for name in self._outside_modules:
+            outside = getattr(self, name, None)
+            if isinstance(outside, torch.nn.Module):
+                outside._apply(fn, *args, **kwargs)
         return self
 
     @property
@@ -246,7 +252,7 @@ class NavPolicyModule(L.LightningModule):
         gen = self.generator
         with torch.inference_mode(False), torch.enable_grad():
             result = gradient_descent(gen, target, traj.final, self.refine_config, self.prior,
-                                      final_image_loss=True, check_target=False)
+                                      final_image_loss=True, check_target=False, loss_fn=self._refine_loss_fn)
         traj.states.append(result.state)
         assert result.final_image_loss is not None
         traj.refine_image_loss = (result.start_image_loss, result.final_image_loss)

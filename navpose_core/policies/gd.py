@@ -12,7 +12,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from navpose_core.descent import GDConfig, DescentResult, gradient_descent, multi_starts, vote
+from navpose_core.descent import DescentResult, GDConfig, build_loss, gradient_descent, multi_starts, vote
 from navpose_core.errors import ConfigError
 from navpose_core.policies.base import NavPolicyModule, Trajectory
 from navpose_core.protocols import Generator, Observation
@@ -42,6 +42,7 @@ class GDPolicy(NavPolicyModule):
     """
 
     policy_name = "gd"
+    _outside_modules = NavPolicyModule._outside_modules + ("_loss_fn",)
 
     def __init__(self, generator: Generator, steps: int = 50, starts: int = 1, start_latent_noise: float = 0.5,
                  loss: str = "ssim_l1", loss_options: dict[str, Any] | None = None, patch_size: int = 0,
@@ -66,7 +67,7 @@ class GDPolicy(NavPolicyModule):
                                lr_translation=base.lr_translation * lr_scale, lr_scale=base.lr_scale * lr_scale,
                                latent_reg=latent_reg, loss=loss, loss_options=dict(loss_options or {}),
                                patch_size=patch_size)
-        self._step_state: tuple[Tensor, NavState] | None = None
+        object.__setattr__(self, "_loss_fn", build_loss(self.config))  # once; out of the state dict
         # a learnable-free policy still needs one parameter for Lightning's device placement
         self.register_buffer("_device_anchor", torch.zeros(1), persistent=False)
         if starts > 1:
@@ -83,7 +84,8 @@ class GDPolicy(NavPolicyModule):
         """
         cfg = self.config.replace(steps=1)
         with torch.enable_grad():
-            new = gradient_descent(generator, observation.target, observation.state, cfg, self.prior, self.seed).state
+            new = gradient_descent(generator, observation.target, observation.state, cfg, self.prior, self.seed,
+                                   loss_fn=self._loss_fn).state
         return new - observation.state
 
     def _starts(self, target: Tensor, start: NavState | None = None) -> NavState:
@@ -99,7 +101,8 @@ class GDPolicy(NavPolicyModule):
         init = self._starts(target, start)
         targets = target.repeat_interleave(self.starts, 0)
         with torch.inference_mode(False), torch.enable_grad():
-            result = gradient_descent(gen, targets, init, self.config, self.prior, self.seed, check_target=False)
+            result = gradient_descent(gen, targets, init, self.config, self.prior, self.seed, check_target=False,
+                                      loss_fn=self._loss_fn)
         final = result.state
         if self.starts > 1:
             final = vote(final, result.loss, self.starts, self.prior.symmetric)

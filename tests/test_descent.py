@@ -1,0 +1,204 @@
+"""GD's machinery (``navpose_core.descent``): the loss's z-prior weight, GD from the goal, the hybrid's ``refine``
+option (down to the real CLI), ``navigate(start=...)`` and an episode loop that wastes nothing."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from navpose_core.descent import GDConfig, build_loss, gradient_descent, multi_starts
+from navpose_core.errors import CheckpointError, ConfigError
+from navpose_core.losses import L1Loss, LOSSES, default_latent_weight
+from navpose_core.policies.base import NavPolicyModule
+from navpose_core.policies.gd import GDPolicy
+from navpose_core.protocols import Observation
+from navpose_core.state import NavState
+
+
+class ZeroPolicy(NavPolicyModule):
+    """A policy that never moves (the refinement alone acts)."""
+
+    policy_name = "zero"
+
+    def __init__(self, generator, **kwargs) -> None:
+        super().__init__(generator, **kwargs)
+        self.save_hyperparameters(ignore=["generator"])
+
+    def act(self, observation: Observation, generator) -> NavState:
+        return NavState.from_vector(torch.zeros_like(observation.state.as_vector()))
+
+
+# ------------------------------------------------------------------------------------------ the prior weight
+def test_every_loss_states_its_latent_weight_and_the_config_uses_it():
+    for name, cls in LOSSES.items():
+        assert isinstance(cls.latent_weight, float) and cls.latent_weight >= 0, name
+    assert default_latent_weight("perceptual") == 1.0  # Chen et al.'s lambda_reg for their VGG loss
+    assert default_latent_weight("ssim_l1") < 0.01  # next to SSIM+L1, 1.0 outweighs the image ~100 : 1
+    assert GDConfig().latent_weight == default_latent_weight("ssim_l1")
+    assert GDConfig(loss="l1").latent_weight == default_latent_weight("l1")
+    assert GDConfig(latent_reg=0.25).latent_weight == 0.25
+    with pytest.raises(ConfigError, match="latent_reg must be >= 0"):
+        GDConfig(latent_reg=-1.0)
+    with pytest.raises(ConfigError, match="unknown GD image loss 'vgg'"):
+        GDConfig(loss="vgg")
+
+
+def test_gd_started_at_the_goal_does_not_make_the_image_worse():
+    """10 GD steps from the exact goal of the shipped mug: the default weight keeps the image and z (Chen's weight
+    1.0 pulled mean z^2 from ~1.3 to 0.005 and the image L1 from 0 to 0.022)."""
+    voxel = pytest.importorskip("navpose_voxel.generator")
+    gen = voxel.VoxelGenerator("mug")
+    prior = gen.prior().with_full_azimuth()
+    goal = prior.sample(8, gen.latent_dim, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        target = gen.render(goal)
+    result = gradient_descent(gen, target, goal, GDConfig(steps=10), prior, final_image_loss=True)
+    with torch.no_grad():
+        l1_after = L1Loss()(gen.render(result.state), target)
+    z2_before, z2_after = float((goal.latent ** 2).mean()), float((result.state.latent ** 2).mean())
+    assert float(result.start_image_loss.max()) < 1e-5  # it did start at the goal
+    assert float(l1_after.mean()) < IMAGE_L1_TOLERANCE, float(l1_after.mean())
+    assert z2_after > 0.8 * z2_before, (z2_before, z2_after)
+    chen = gradient_descent(gen, target, goal, GDConfig(steps=10, latent_reg=1.0), prior, final_image_loss=True)
+    assert float((chen.state.latent ** 2).mean()) < 0.2 * z2_before  # the defect this guards against
+    assert float(result.final_image_loss.mean()) < float(chen.final_image_loss.mean())
+
+
+IMAGE_L1_TOLERANCE = 0.016
+
+
+# ---------------------------------------------------------------------------------------------- the config
+def test_config_round_trips_as_plain_values_and_refuses_unknown_keys():
+    cfg = GDConfig(steps=7, loss="l1", latent_reg=0.5, betas=(0.9, 0.99), loss_options={})
+    plain = cfg.as_dict()
+    assert plain["betas"] == [0.9, 0.99] and GDConfig.from_value(plain) == cfg
+    assert GDConfig.from_value(None) == GDConfig() and GDConfig.from_value(cfg) is cfg
+    with pytest.raises(ConfigError, match=r"unknown GD option\(s\) \['stepz'\]"):
+        GDConfig.from_value({"stepz": 3})
+
+
+def test_descent_reports_the_image_loss_before_and_after(tiny):
+    prior = tiny.prior()
+    goal = prior.sample(3, tiny.latent_dim, generator=torch.Generator().manual_seed(0))
+    target = tiny.render(goal)
+    start = prior.initial_state(3, tiny.latent_dim)
+    cfg = GDConfig(steps=20, loss="l1")
+    res = gradient_descent(tiny, target, start, cfg, prior, final_image_loss=True)
+    loss = build_loss(cfg)
+    assert torch.allclose(res.start_image_loss, loss(tiny.render(start), target))
+    assert torch.allclose(res.final_image_loss, loss(tiny.render(res.state), target))
+    assert bool((res.final_image_loss < res.start_image_loss).all())
+    assert gradient_descent(tiny, target, start, cfg, prior).final_image_loss is None  # no extra render by default
+
+
+def test_multi_starts_spread_azimuth_and_keep_the_first_latent(tiny):
+    prior = tiny.prior()
+    base = prior.initial_state(2, tiny.latent_dim)
+    starts = multi_starts(base, prior, 4, 0.5, seed=0)
+    assert starts.batch_size == 8
+    lo, hi = prior.limits.azimuth
+    assert torch.allclose(starts.rotation[:4, 0], torch.linspace(lo, hi, 4), atol=1e-6)
+    assert torch.equal(starts.latent[0], base.latent[0]) and not torch.equal(starts.latent[1], base.latent[0])
+
+
+# --------------------------------------------------------------------------------------- the refine option
+def test_refine_option_carries_every_gd_option_and_refine_steps_sets_its_steps(tiny):
+    cfg = GDConfig(steps=5, loss="l1", latent_reg=0.0, lr_latent=0.1)
+    policy = ZeroPolicy(tiny, steps=1, refine=cfg)
+    assert policy.refine_steps == 5 and policy.refine_config == cfg
+    hybrid = ZeroPolicy(tiny, steps=1, refine_steps=3, refine=cfg)
+    assert hybrid.refine_steps == 3 and hybrid.refine_config == cfg.replace(steps=3)
+    assert hybrid.display_name == "zero+gd3"
+    assert ZeroPolicy(tiny, steps=1, refine_steps=2).refine_config == GDConfig(steps=2)  # the old behaviour
+    assert ZeroPolicy(tiny, steps=1).refine_config is None
+    with pytest.raises(ConfigError, match="disagree"):
+        ZeroPolicy(tiny, steps=1, refine_loss="mse", refine=cfg)
+    with pytest.raises(CheckpointError, match="perceptual loss weights"):  # built at construction, not mid-run
+        ZeroPolicy(tiny, steps=1, refine=GDConfig(loss="perceptual", loss_options={"weights_path": "/nonexistent"}))
+
+
+def test_refinement_records_the_image_loss_and_the_hparams_load_weights_only(tiny, tmp_path):
+    policy = ZeroPolicy(tiny, steps=1, refine=GDConfig(steps=15, loss="l1"))
+    assert policy.hparams["refine"] == GDConfig(steps=15, loss="l1").as_dict()  # plain values in checkpoints
+    goal = tiny.prior().sample(2, tiny.latent_dim, generator=torch.Generator().manual_seed(1))
+    traj = policy.navigate(tiny.render(goal))
+    before, after = traj.refine_image_loss
+    assert before.shape == after.shape == (2,) and bool((after < before).all())
+    path = tmp_path / "hp.pt"
+    torch.save({"hyper_parameters": dict(policy.hparams)}, path)
+    hp = torch.load(path, weights_only=True)["hyper_parameters"]
+    assert ZeroPolicy(tiny, **hp).refine_config == policy.refine_config
+
+
+def test_hybrid_through_the_real_cli_reaches_a_perceptual_refine_loss(tmp_path, capsys):
+    from navpose_core.cli import main
+    from navpose_core.losses import build_vgg_features
+
+    weights = tmp_path / "vgg19.pt"
+    torch.manual_seed(0)
+    torch.save({"features." + k: v for k, v in build_vgg_features("vgg19", "conv3_3").state_dict().items()}, weights)
+    tiny_args = ["--generator", "navpose_core.testing.TinyGenerator", "--generator.image_size", "16",
+                 "--generator.latent_dim", "2"]
+    common = ["test", *tiny_args, "--policy", "dagger+gd2", "--policy.refine.loss", "perceptual",
+              "--policy.refine.latent_reg", "0.5", "--policy.hidden_dim", "8", "--policy.steps", "1",
+              "--data.num_targets", "2", "--data.batch_size", "2", "--trainer.logger", "false",
+              "--trainer.enable_progress_bar", "false", "--trainer.enable_model_summary", "false"]
+    missing = tmp_path / "missing.pt"
+    assert main([*common, "--policy.refine.loss_options", f"{{weights_path: {missing}}}",
+                 "--trainer.default_root_dir", str(tmp_path / "bad")]) == 2
+    assert "perceptual loss weights" in capsys.readouterr().err  # the nested option reached the loss
+    out = tmp_path / "good"
+    assert main([*common, "--policy.refine.loss_options", f"{{weights_path: {weights}}}",
+                 "--trainer.default_root_dir", str(out)]) == 0
+    report = json.loads((out / "report.json").read_text())
+    assert list(report["results"]) == ["dagger+gd2"]  # +gd2 set the steps of the perceptual refinement
+
+
+# ----------------------------------------------------------------------------------------- the episode loop
+def test_navigate_starts_where_asked(tiny):
+    policy = ZeroPolicy(tiny, steps=2)
+    target = tiny.render(tiny.prior().sample(2, tiny.latent_dim, generator=torch.Generator().manual_seed(2)))
+    start = tiny.prior().sample(2, tiny.latent_dim, generator=torch.Generator().manual_seed(5))
+    traj = policy.navigate(target, start=start)
+    assert torch.equal(traj.states[0].as_vector(), start.as_vector())
+    assert torch.equal(GDPolicy(tiny, steps=1).navigate(target, start=start).states[0].as_vector(), start.as_vector())
+    first = GDPolicy(tiny, steps=1, starts=3).navigate(target, start=start).states[0]  # multi-start spreads azimuth
+    assert torch.equal(first.rotation[:, 1:], start.rotation[:, 1:]) and torch.equal(first.translation, start.translation)
+
+
+def test_the_episode_loop_computes_no_reward_and_checks_the_target_once(tiny, monkeypatch):
+    import navpose_core.env as env
+    import navpose_core.policies.base as base
+
+    def no_reward(*args, **kwargs):
+        raise AssertionError("navigation computed the eq. (3) reward")
+
+    calls = []
+    real_check = base.check_image_batch
+
+    def counting_check(*args, **kwargs):
+        calls.append(args[2] if len(args) > 2 else kwargs.get("what"))
+        return real_check(*args, **kwargs)
+
+    monkeypatch.setattr(env, "reward", no_reward)
+    monkeypatch.setattr(env, "check_image_batch", counting_check)
+    monkeypatch.setattr(base, "check_image_batch", counting_check)
+    policy = ZeroPolicy(tiny, steps=3, refine_steps=2)
+    goal = tiny.prior().sample(2, tiny.latent_dim, generator=torch.Generator().manual_seed(4))
+    policy.navigate(tiny.render(goal), goal=goal)
+    assert calls == ["target"]
+
+
+def test_the_generator_follows_the_module_once_not_on_every_access(tiny):
+    policy = ZeroPolicy(tiny, steps=1, refine=GDConfig(steps=1, loss="l1"))
+    policy.to(torch.float64)
+    assert all(p.dtype == torch.float64 for p in list(tiny.parameters()) + list(tiny.buffers()) if p.is_floating_point())
+    policy.to(torch.float32)
+    moved = []
+    original = tiny.to
+    tiny.to = lambda *a, **k: moved.append(a) or original(*a, **k)  # type: ignore[method-assign]
+    for _ in range(3):
+        assert policy.generator is tiny
+    assert moved == []
