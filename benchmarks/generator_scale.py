@@ -46,7 +46,7 @@ SCALE_GRID = torch.linspace(0.8, 1.5, 141)
 
 def git_commit() -> str:
     try:
-        return subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], text=True).strip()
+        return subprocess.check_output(["git", "describe", "--always", "--dirty"], text=True).strip()
     except Exception:  # noqa: BLE001
         return "unknown"
 
@@ -182,11 +182,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tag", default="")
     p.add_argument("--results", default="benchmarks/results")
     args = p.parse_args(argv)
+    commit = git_commit()  # the code that runs, taken at the start
     torch.set_num_threads(1)
     run = scale_part if args.part == "scale" else heldout_part
     rows = [run(c, args) for c in args.checkpoints.split(",")]
     command = "OMP_NUM_THREADS=1 python benchmarks/generator_scale.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    result = {"command": command, "commit": git_commit(), "part": args.part,
+    result = {"command": command, "commit": commit, "part": args.part,
               "machine": {"threads": 1, "platform": platform.platform(), "torch": torch.__version__,
                           "note": "2-core CPU shared with other jobs"}, "settings": vars(args), "rows": rows}
     stem = f"generator_scale_{args.part}{('_' + args.tag) if args.tag else ''}"

@@ -71,7 +71,7 @@ def scores(final: NavState, goal: NavState, symmetric: bool) -> dict[str, object
 
 def git_commit() -> str:
     try:
-        return subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], text=True).strip()
+        return subprocess.check_output(["git", "describe", "--always", "--dirty"], text=True).strip()
     except Exception:  # noqa: BLE001
         return "unknown"
 
@@ -91,6 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="runs/latent_prior")
     p.add_argument("--results", default="benchmarks/results")
     args = p.parse_args(argv)
+    commit = git_commit()  # the code that runs, taken at the start
     torch.set_num_threads(1)
     L.seed_everything(args.seed, verbose=False)
     weights = [float(w) for w in args.weights.split(",")]
@@ -144,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
             hybrid[str(w)] = entry
             print(f"hybrid w={w}: {json.dumps(entry)}", flush=True)
     command = "OMP_NUM_THREADS=1 python benchmarks/latent_prior.py " + " ".join(sys.argv[1:] if argv is None else argv)
-    result = {"command": command, "commit": git_commit(),
+    result = {"command": command, "commit": commit,
               "machine": {"threads": 1, "platform": platform.platform(), "torch": torch.__version__,
                           "note": "2-core CPU shared with other jobs"},
               "settings": vars(args), "weights": rows, "hybrid": hybrid}
