@@ -35,7 +35,7 @@ class GDPolicy(NavPolicyModule):
         loss_options: options of the loss (``perceptual`` needs ``weights_path``).
         patch_size: render only a random patch of patch_size^2 pixels per step (0 = full image).
         latent_reg: weight of mean(z^2); None (default) takes the loss's own weight
-            (``navpose_core.losses.default_latent_weight``: 1 for Chen's VGG loss, less for SSIM+L1).
+            (``navpose_core.losses.default_latent_weight``: 1 for Chen's VGG loss, 0 for SSIM+L1, as measured).
         lr_scale: multiplies all of Chen's learning rates.
         lr_latent: overrides Chen's z learning rate (0.3, tuned for his VGG loss).
         seed: seed of the patch sampler and of the start latents.
