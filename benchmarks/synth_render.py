@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from navpose_core.data.synth_camera import Intrinsics
-from navpose_core.data.categories import CATEGORIES, category_spec
+from navpose_core.data.categories import CATEGORIES
 from navpose_core.io import atomic_write_bytes, atomic_write_json
 from navpose_core.data.render import PyBulletRenderer
 from navpose_core.data.shapes import make_instance

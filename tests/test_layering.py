@@ -27,7 +27,6 @@ LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
 # Known leftovers that other issue-17 branches remove. Each entry must still exist: when one is gone, delete it
 # here, so that it cannot come back unnoticed.
 KNOWN_CYCLES: dict[frozenset[str], str] = {
-    frozenset({"policies.base", "policies.gd"}): "gd branch: GD's machinery moves to its own module beside env.py",
 }
 KNOWN_UPWARD: dict[tuple[str, str], str] = {
 }
