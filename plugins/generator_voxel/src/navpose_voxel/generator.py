@@ -4,11 +4,17 @@ Convention: ``render`` returns (B, 3, S, S) RGB in [-1, 1] (white background) wi
 the state maps onto the original inputs in :mod:`navpose_voxel.mapping` only; ``encode`` takes RGB
 (B, 3, H, W) in [-1, 1] (resized to S, bilinear with antialias, when H != S) and returns the encoder
 mean (deterministic). Weights are frozen (``requires_grad=False``, eval mode); gradients reach the state.
+
+Rendering runs :mod:`navpose_voxel.fast_render` (the same function as ``VoxelGeneratorNet.forward``
+within float rounding, measured in ``benchmarks/render_speed.py``); ``fast_render=False`` selects the
+reference forward. The decoded volume of the last z is kept (one entry, :class:`VolumeCache`) and
+reused while z is unchanged and no gradient has to reach z or the weights.
 """
 
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
@@ -20,10 +26,24 @@ from navpose_core.state import NavState, StatePrior
 from navpose_core.warp import similarity_warp
 from navpose_voxel.checkpoint import VoxelCheckpoint, check_expectations, load_into, read_checkpoint
 from navpose_voxel.config import VoxelConfig
+from navpose_voxel.fast_render import fast_decode, fast_volume
 from navpose_voxel.mapping import (ChannelOrder, check_channel_order, from_generator_colours, state_to_original,
                                    to_generator_colours)
 from navpose_voxel.networks import VoxelEncoder, VoxelGeneratorNet
 from navpose_voxel.priors import category_prior
+
+
+@dataclass(frozen=True)
+class VolumeCache:
+    """The decoded volume of one z (no autograd history) and what it is valid for.
+
+    Convention: ``key`` = (z shape, device, dtype, inference mode, (data_ptr, version) of every weight of the
+    3D decoder); a hit also needs ``torch.equal(z, latent)``. One entry: memory is bounded by one volume.
+    """
+
+    key: tuple
+    latent: Tensor
+    volume: Tensor
 
 
 class VoxelGenerator(nn.Module, Generator, LatentEncoder):
@@ -38,15 +58,18 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
             category of an original-layout file outside ``<category>/fitting/``.
         latent_dim: expected latent size (refused when the checkpoint's differs).
         config: expected architecture (refused when the checkpoint's differs).
+        fast_render: render with :mod:`navpose_voxel.fast_render` and the volume cache (default); False
+            runs the reference ``VoxelGeneratorNet.forward`` (benchmarks, checks).
     """
 
     def __init__(self, checkpoint: str = "mug", channel_order: str = "rgb", category: str | None = None,
-                 latent_dim: int | None = None, config: VoxelConfig | None = None) -> None:
+                 latent_dim: int | None = None, config: VoxelConfig | None = None, fast_render: bool = True) -> None:
         super().__init__()
         source = f"voxel checkpoint {str(checkpoint)!r}"
         ckpt = read_checkpoint(checkpoint if not isinstance(checkpoint, os.PathLike) else str(checkpoint))
         check_expectations(ckpt, source, config=config, category=category, latent_dim=latent_dim)
         self._setup(ckpt, check_channel_order(channel_order), category, source)
+        self.fast_render = bool(fast_render)
 
     @classmethod
     def untrained(cls, config: VoxelConfig | None = None, category: str = "mug", channel_order: str = "rgb",
@@ -60,6 +83,7 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
         self = cls.__new__(cls)
         nn.Module.__init__(self)
         self._setup(ckpt, check_channel_order(channel_order), category, "untrained voxel generator")
+        self.fast_render = True
         return self
 
     def _setup(self, ckpt: VoxelCheckpoint, channel_order: ChannelOrder, category: str | None, source: str) -> None:
@@ -76,10 +100,46 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
         load_into(self.net_e, ckpt.encoder_state, "encoder (netE)", source)
         self.requires_grad_(False)
         self.eval()
+        self._volume_cache: VolumeCache | None = None
 
     def train(self, mode: bool = True) -> "VoxelGenerator":
         """The simulator stays in eval mode (no spectral-norm power iteration) whatever the caller asks."""
         return super().train(False)
+
+    def _apply(self, fn, *args, **kwargs):  # type: ignore[no-untyped-def]
+        self.clear_cache()  # a device or dtype move must not keep the old volume alive
+        return super()._apply(fn, *args, **kwargs)
+
+    def clear_cache(self) -> None:
+        """Drop the cached volume (it is also invalidated by any change of z, weights, device or dtype)."""
+        self._volume_cache = None
+
+    def _decoder_weights(self) -> list[Tensor]:
+        net = self.net_g
+        mods = [net.enc_1, net.enc_2, net.mlp0, net.mlp1, net.mlp2]
+        return [net.shape_code] + [p for m in mods for p in m.parameters()]
+
+    def _volume(self, z: Tensor) -> Tensor:
+        """The fast-path volume of z, from the cache when z and the weights are unchanged and no grad reaches them."""
+        weights = self._decoder_weights()
+        if torch.is_grad_enabled() and (z.requires_grad or any(w.requires_grad for w in weights)):
+            return fast_volume(self.net_g, z)
+        key = (tuple(z.shape), z.device, z.dtype, torch.is_inference_mode_enabled(),
+               tuple((w.data_ptr(), w._version) for w in weights))
+        cached = self._volume_cache
+        if cached is not None and cached.key == key and torch.equal(cached.latent, z):
+            return cached.volume
+        with torch.no_grad():
+            volume = fast_volume(self.net_g, z)
+            self._volume_cache = VolumeCache(key, z.detach().clone(), volume)
+        return volume
+
+    def _raw(self, inputs) -> Tensor:  # type: ignore[no-untyped-def]
+        dtype = self.net_g.shape_code.dtype
+        z, angle = inputs.latent.to(dtype), inputs.angle_deg.to(dtype)
+        if not self.fast_render:
+            return self.net_g(z, angle)
+        return fast_decode(self.net_g, self._volume(z), z, angle)
 
     # ---------------------------------------------------------------------------------------------
     def prior(self) -> StatePrior:
@@ -88,16 +148,13 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
     def render_centred(self, state: NavState) -> Tensor:
         """The generator's image before the 2D warp (RGB, [-1, 1])."""
         self._check_state(state)
-        inputs = state_to_original(state)
-        dtype = self.net_g.shape_code.dtype
-        raw = self.net_g(inputs.latent.to(dtype), inputs.angle_deg.to(dtype))
-        return from_generator_colours(raw, self.channel_order)
+        return from_generator_colours(self._raw(state_to_original(state)), self.channel_order)
 
     def render(self, state: NavState) -> Tensor:
         self._check_state(state)
         inputs = state_to_original(state)
         dtype = self.net_g.shape_code.dtype
-        raw = self.net_g(inputs.latent.to(dtype), inputs.angle_deg.to(dtype))
+        raw = self._raw(inputs)
         warped = similarity_warp(raw, inputs.inplane.to(dtype), inputs.translation.to(dtype), fill=1.0)
         return from_generator_colours(warped, self.channel_order)
 
