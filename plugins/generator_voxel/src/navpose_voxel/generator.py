@@ -26,8 +26,8 @@ from navpose_core.state import NavState, StatePrior
 from navpose_core.warp import similarity_warp
 from navpose_voxel.checkpoint import VoxelCheckpoint, check_expectations, load_into, read_checkpoint
 from navpose_voxel.config import VoxelConfig
-from navpose_voxel.fast_render import fast_decode, fast_volume
-from navpose_voxel.mapping import (ChannelOrder, check_channel_order, from_generator_colours, state_to_original,
+from navpose_voxel.fast_render import FastWeights, fast_decode, fast_volume, fast_weights
+from navpose_voxel.mapping import (ChannelOrder, OriginalInputs, check_channel_order, from_generator_colours, state_to_original,
                                    to_generator_colours)
 from navpose_voxel.networks import VoxelEncoder, VoxelGeneratorNet
 from navpose_voxel.priors import category_prior
@@ -37,8 +37,8 @@ from navpose_voxel.priors import category_prior
 class VolumeCache:
     """The decoded volume of one z (no autograd history) and what it is valid for.
 
-    Convention: ``key`` = (z shape, device, dtype, inference mode, (data_ptr, version) of every weight of the
-    3D decoder); a hit also needs ``torch.equal(z, latent)``. One entry: memory is bounded by one volume.
+    Convention: ``key`` = (z shape, device, dtype, (data_ptr, version, device, dtype, shape) of every generator
+    weight); a hit also needs ``torch.equal(z, latent)``. One entry: memory is bounded by one volume.
     """
 
     key: tuple
@@ -101,6 +101,7 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
         self.requires_grad_(False)
         self.eval()
         self._volume_cache: VolumeCache | None = None
+        self._weights_cache: tuple[tuple, FastWeights] | None = None
 
     def train(self, mode: bool = True) -> "VoxelGenerator":
         """The simulator stays in eval mode (no spectral-norm power iteration) whatever the caller asks."""
@@ -111,35 +112,45 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
         return super()._apply(fn, *args, **kwargs)
 
     def clear_cache(self) -> None:
-        """Drop the cached volume (it is also invalidated by any change of z, weights, device or dtype)."""
+        """Drop the cached volume and derived weights (any change of z, weights, device or dtype also invalidates them)."""
         self._volume_cache = None
+        self._weights_cache = None
 
-    def _decoder_weights(self) -> list[Tensor]:
-        net = self.net_g
-        mods = [net.enc_1, net.enc_2, net.mlp0, net.mlp1, net.mlp2]
-        return [net.shape_code] + [p for m in mods for p in m.parameters()]
+    def _fast_weights(self, key: tuple | None) -> FastWeights:
+        """The fast path's derived weights, kept while no weight changed (``key`` None: weights need grad)."""
+        if key is None:
+            return fast_weights(self.net_g)
+        if self._weights_cache is None or self._weights_cache[0] != key:
+            with torch.inference_mode(False), torch.no_grad():  # normal tensors: usable in any later graph
+                self._weights_cache = (key, fast_weights(self.net_g))
+        return self._weights_cache[1]
 
-    def _volume(self, z: Tensor) -> Tensor:
-        """The fast-path volume of z, from the cache when z and the weights are unchanged and no grad reaches them."""
-        weights = self._decoder_weights()
-        if torch.is_grad_enabled() and (z.requires_grad or any(w.requires_grad for w in weights)):
-            return fast_volume(self.net_g, z)
-        key = (tuple(z.shape), z.device, z.dtype, torch.is_inference_mode_enabled(),
-               tuple((w.data_ptr(), w._version) for w in weights))
+    def _volume(self, weights: FastWeights, z: Tensor, key: tuple | None) -> Tensor:
+        """The volume of z, from the cache when z and the weights are unchanged and no gradient must reach them."""
+        if key is None or (torch.is_grad_enabled() and z.requires_grad):
+            return fast_volume(self.net_g, weights, z)
+        vkey = (tuple(z.shape), z.device, z.dtype, key)
         cached = self._volume_cache
-        if cached is not None and cached.key == key and torch.equal(cached.latent, z):
+        if cached is not None and cached.key == vkey and torch.equal(cached.latent, z):
             return cached.volume
-        with torch.no_grad():
-            volume = fast_volume(self.net_g, z)
-            self._volume_cache = VolumeCache(key, z.detach().clone(), volume)
+        with torch.inference_mode(False), torch.no_grad():  # a normal tensor without history
+            latent = z.clone()
+            volume = fast_volume(self.net_g, weights, latent)
+        self._volume_cache = VolumeCache(vkey, latent, volume)
         return volume
 
-    def _raw(self, inputs) -> Tensor:  # type: ignore[no-untyped-def]
+    def _raw(self, inputs: OriginalInputs) -> Tensor:
+        """The centred image in the generator's colour order (fast path or reference)."""
         dtype = self.net_g.shape_code.dtype
         z, angle = inputs.latent.to(dtype), inputs.angle_deg.to(dtype)
         if not self.fast_render:
             return self.net_g(z, angle)
-        return fast_decode(self.net_g, self._volume(z), z, angle)
+        params = list(self.net_g.parameters()) + [self.net_g.grid]
+        key: tuple | None = tuple((p.data_ptr(), p._version, p.device, p.dtype, p.shape) for p in params)
+        if torch.is_grad_enabled() and any(p.requires_grad for p in params):
+            key = None  # weights being trained: nothing derived from them may be kept
+        weights = self._fast_weights(key)
+        return fast_decode(self.net_g, weights, self._volume(weights, z, key), z, angle)
 
     # ---------------------------------------------------------------------------------------------
     def prior(self) -> StatePrior:

@@ -1,0 +1,285 @@
+"""Render speed of the voxel generator (issue 21): reference forward vs the fast path, in the same run.
+
+Measures ms per image of ``render`` (no grad) and ``render + backward`` (gradients to rotation,
+translation and z, as GD needs them) at each batch size and thread count, the "before" generator
+(``VoxelGenerator(fast_render=False)``, the reference ``VoxelGeneratorNet.forward``) and the "after"
+one (the default fast path; its volume cache is cleared before every call, so z changes as in GD;
+``after_same_z`` renders a fixed z, the cache's case). Repetitions interleave before/after because the
+machine is shared; every figure is a median over repetitions of wall-clock time AND of process CPU
+time (``time.process_time``: less sensitive to other processes taking the core; with 2 threads it
+sums both threads). It also times the forward's stages (3D decoder, rotation resampling, projection,
+2D decoder, 2D warp) on both paths, prints the top operators of torch.profiler for render+backward,
+and the seconds per image of policies (``policy.navigate`` on the same simulator targets, the work
+``navpose test`` times) with the before and the after generator.
+
+    python benchmarks/render_speed.py --checkpoint mug --batches 1 64 --threads 1 2 --reps 15 \\
+        --policies gd gd32 dagger dagger+gd --policy-targets 4
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import statistics
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import torch
+
+from navpose_core.state import NavState
+from navpose_voxel import fast_render
+from navpose_voxel.generator import VoxelGenerator
+from navpose_voxel.mapping import state_to_original
+from navpose_voxel.networks import euler2mat, rotate_volume
+from navpose_core.warp import similarity_warp
+
+
+def timed(fn: Callable[[], object]) -> tuple[float, float]:
+    w, c = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - w, time.process_time() - c
+
+
+def interleaved(fns: dict[str, Callable[[], object]], reps: int) -> dict[str, dict[str, float]]:
+    """Median wall / CPU seconds of each function, repetitions interleaved (one warm-up call each)."""
+    for f in fns.values():
+        f()
+    wall: dict[str, list[float]] = {k: [] for k in fns}
+    cpu: dict[str, list[float]] = {k: [] for k in fns}
+    for _ in range(reps):
+        for k, f in fns.items():
+            w, c = timed(f)
+            wall[k].append(w)
+            cpu[k].append(c)
+    return {k: {"wall_s": statistics.median(wall[k]), "cpu_s": statistics.median(cpu[k])} for k in fns}
+
+
+def states(gen: VoxelGenerator, batch: int, seed: int) -> NavState:
+    return gen.prior().sample(batch, gen.latent_dim, generator=torch.Generator().manual_seed(seed))
+
+
+def render_fns(before: VoxelGenerator, after: VoxelGenerator, st: NavState) -> dict[str, Callable[[], object]]:
+    weight = torch.linspace(-1.0, 1.0, st.rotation.shape[0] * 3 * before.image_size ** 2)
+    weight = weight.view(-1, 3, before.image_size, before.image_size)
+
+    def fwd(gen: VoxelGenerator, clear: bool) -> Callable[[], object]:
+        def f() -> object:
+            if clear:
+                gen.clear_cache()
+            with torch.no_grad():
+                return gen.render(st)
+        return f
+
+    def fb(gen: VoxelGenerator) -> Callable[[], object]:
+        def f() -> object:
+            s = NavState(st.rotation.clone().requires_grad_(True), st.translation.clone().requires_grad_(True),
+                         st.latent.clone().requires_grad_(True))
+            (gen.render(s) * weight).sum().backward()
+            return s.latent.grad
+        return f
+
+    return {"render/before": fwd(before, False), "render/after": fwd(after, True),
+            "render/after_same_z": fwd(after, False),
+            "render+backward/before": fb(before), "render+backward/after": fb(after)}
+
+
+def stage_fns(gen: VoxelGenerator, st: NavState) -> dict[str, Callable[[], object]]:
+    """Forward stages of both paths (no grad), each fed with the previous stage's output."""
+    net = gen.net_g
+    inputs = state_to_original(st)
+    z, angle = inputs.latent, inputs.angle_deg
+    with torch.no_grad():
+        vol_ref = net.volume(z)
+        rotation = euler2mat(torch.deg2rad(angle))
+        rot_ref = rotate_volume(vol_ref, rotation, net.grid)
+        b, c, d, hh, ww = rot_ref.shape
+        proj_ref = net.proj(rot_ref.reshape(b, c * d, hh, ww))
+        raw = net(z, angle)
+        w = fast_render.fast_weights(net)
+        s = fast_render.styles(w, z)
+        vol_fast = fast_render.fast_volume(net, w, z, s)
+
+    def ref_2d() -> object:
+        h = proj_ref
+        for i in range(net.n_up2d):
+            h = net._style(getattr(net, f"enc_{3 + i}")(h), 3 + i, z)
+        return torch.tanh(getattr(net, f"enc_{3 + net.n_up2d}")(h))
+
+    def nograd(fn: Callable[[], object]) -> Callable[[], object]:
+        def f() -> object:
+            with torch.no_grad():
+                return fn()
+        return f
+
+    return {
+        "before/3d_decoder": nograd(lambda: net.volume(z)),
+        "before/rotation": nograd(lambda: rotate_volume(vol_ref, euler2mat(torch.deg2rad(angle)), net.grid)),
+        "before/projection": nograd(lambda: net.proj(rot_ref.reshape(b, c * d, hh, ww))),
+        "before/2d_decoder": nograd(ref_2d),
+        "after/3d_decoder": nograd(lambda: fast_render.fast_volume(net, w, z, fast_render.styles(w, z))),
+        "after/rotation+projection+2d_decoder": nograd(lambda: fast_render.fast_decode(net, w, vol_fast, z, angle, s)),
+        "both/2d_warp": nograd(lambda: similarity_warp(raw, inputs.inplane, inputs.translation, fill=1.0)),
+    }
+
+
+def profile_table(fn: Callable[[], object], reps: int, rows: int = 10) -> str:
+    from torch.profiler import ProfilerActivity, profile
+
+    fn()
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(reps):
+            fn()
+    return prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows)
+
+
+def policy_seconds(names: list[str], before: VoxelGenerator, after: VoxelGenerator, targets: int,
+                   reps: int, seed: int) -> dict[str, dict[str, float]]:
+    """Seconds per image of each policy's ``navigate`` on the same simulator targets, before vs after."""
+    from navpose_core.policies.gd import GDPolicy
+    from navpose_core.policies.imitation import DAggerPolicy
+
+    def build(name: str, gen: VoxelGenerator) -> torch.nn.Module:
+        torch.manual_seed(seed)  # the same (untrained) DAgger network for both generators
+        if name == "gd":
+            return GDPolicy(gen, steps=50)
+        if name == "gd32":
+            return GDPolicy(gen, steps=50, starts=32)
+        if name == "dagger":
+            return DAggerPolicy(gen, steps=10)
+        if name == "dagger+gd":
+            return DAggerPolicy(gen, steps=10, refine_steps=10)
+        raise SystemExit(f"unknown policy {name!r}: choose from gd, gd32, dagger, dagger+gd")
+
+    goal = states(before, targets, seed + 1)
+    with torch.no_grad():
+        target = before.render(goal)
+    out: dict[str, dict[str, float]] = {}
+    for name in names:
+        pols = {"before": build(name, before).eval(), "after": build(name, after).eval()}
+        finals: dict[str, Tensor] = {}
+
+        def run(key: str) -> Callable[[], object]:
+            def f() -> object:
+                after.clear_cache()
+                with torch.no_grad():
+                    finals[key] = pols[key].navigate(target, goal=goal).final.as_vector()
+                return finals[key]
+            return f
+
+        res = interleaved({"before": run("before"), "after": run("after")}, reps)
+        diff = float((finals["before"] - finals["after"]).abs().max())
+        out[name] = {f"{k}_{m}_per_image": v[m] / targets for k, v in res.items() for m in ("wall_s", "cpu_s")}
+        out[name]["max_abs_final_state_difference"] = diff
+        print(f"{name}: {out[name]}", flush=True)
+    return out
+
+
+Tensor = torch.Tensor
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--checkpoint", default="mug")
+    p.add_argument("--batches", type=int, nargs="+", default=[1, 64])
+    p.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    p.add_argument("--reps", type=int, default=15, help="interleaved repetitions per figure (batch 1: x4)")
+    p.add_argument("--policies", nargs="*", default=["gd", "gd32", "dagger", "dagger+gd"])
+    p.add_argument("--policy-targets", type=int, default=4)
+    p.add_argument("--policy-reps", type=int, default=2)
+    p.add_argument("--policy-threads", type=int, default=1)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default="benchmarks/results/render_speed")
+    args = p.parse_args(argv)
+
+    before = VoxelGenerator(args.checkpoint, fast_render=False)
+    after = VoxelGenerator(args.checkpoint)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    dirty = bool(subprocess.run(["git", "status", "--porcelain"], capture_output=True, text=True).stdout.strip())
+    result: dict = {
+        "command": "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])]),
+        "commit": commit + ("+dirty" if dirty else ""), "torch": torch.__version__, "cpu": platform.processor(),
+        "machine": "shared CPU machine (2 cores, several helpers running at the same time)",
+        "checkpoint": args.checkpoint, "image_size": after.image_size, "render": [], "stages": [], "profiles": {},
+    }
+    for threads in args.threads:
+        torch.set_num_threads(threads)
+        for batch in args.batches:
+            st = states(after, batch, args.seed)
+            reps = args.reps * (4 if batch == 1 else 1)
+            res = interleaved(render_fns(before, after, st), reps)
+            for key, v in res.items():
+                mode, variant = key.split("/")
+                row = {"threads": threads, "batch": batch, "mode": mode, "variant": variant, "reps": reps,
+                       "ms_per_image_wall": 1e3 * v["wall_s"] / batch, "ms_per_image_cpu": 1e3 * v["cpu_s"] / batch}
+                result["render"].append(row)
+                print(row, flush=True)
+            if threads == args.threads[0]:
+                for key, v in interleaved(stage_fns(after, st), reps).items():
+                    path, stage = key.split("/")
+                    result["stages"].append({"threads": threads, "batch": batch, "path": path, "stage": stage,
+                                             "ms_per_image_wall": 1e3 * v["wall_s"] / batch,
+                                             "ms_per_image_cpu": 1e3 * v["cpu_s"] / batch})
+                fns = render_fns(before, after, st)
+                for variant in ("before", "after"):
+                    result["profiles"][f"render+backward/{variant}/batch{batch}"] = profile_table(
+                        fns[f"render+backward/{variant}"], max(2, reps // 4))
+    if args.policies:
+        torch.set_num_threads(args.policy_threads)
+        result["policy_threads"] = args.policy_threads
+        result["policy_targets"] = args.policy_targets
+        result["policies"] = policy_seconds(args.policies, before, after, args.policy_targets, args.policy_reps,
+                                            args.seed)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps(result, indent=2))
+    out.with_suffix(".md").write_text(markdown(result))
+    print(f"wrote {out.with_suffix('.json')} and {out.with_suffix('.md')}")
+    return 0
+
+
+def markdown(r: dict) -> str:
+    lines = [f"# Voxel render speed (issue 21): before vs after, same run", "",
+             f"Command: `{r['command']}`  ", f"Commit: `{r['commit']}`, torch {r['torch']}, {r['machine']}.  ",
+             f"Checkpoint `{r['checkpoint']}`, {r['image_size']} px. Medians over interleaved repetitions; "
+             "wall = wall-clock, cpu = process CPU time (sums threads).", "",
+             "| threads | batch | mode | before ms/img (wall / cpu) | after ms/img (wall / cpu) | speed-up (wall / cpu) | after, same z (wall / cpu) |",
+             "|---|---|---|---|---|---|---|"]
+    rows = {(x["threads"], x["batch"], x["mode"], x["variant"]): x for x in r["render"]}
+    for (t, b, m, v), x in rows.items():
+        if v != "before":
+            continue
+        a = rows[(t, b, m, "after")]
+        same = rows.get((t, b, m, "after_same_z"))
+        same_s = f"{same['ms_per_image_wall']:.3f} / {same['ms_per_image_cpu']:.3f}" if same else "-"
+        lines.append(f"| {t} | {b} | {m} | {x['ms_per_image_wall']:.3f} / {x['ms_per_image_cpu']:.3f} | "
+                     f"{a['ms_per_image_wall']:.3f} / {a['ms_per_image_cpu']:.3f} | "
+                     f"{x['ms_per_image_wall'] / a['ms_per_image_wall']:.2f}x / "
+                     f"{x['ms_per_image_cpu'] / a['ms_per_image_cpu']:.2f}x | {same_s} |")
+    lines += ["", "## Forward stages (no grad)", "", "| threads | batch | path | stage | ms/img wall | ms/img cpu |",
+              "|---|---|---|---|---|---|"]
+    for s in r["stages"]:
+        lines.append(f"| {s['threads']} | {s['batch']} | {s['path']} | {s['stage']} | {s['ms_per_image_wall']:.3f} | "
+                     f"{s['ms_per_image_cpu']:.3f} |")
+    if r.get("policies"):
+        lines += ["", f"## Policies: seconds per image of `navigate` ({r['policy_targets']} simulator targets, "
+                  f"{r['policy_threads']} thread(s); DAgger's network untrained: its cost does not depend on the weights)",
+                  "", "| policy | before s/img (wall / cpu) | after s/img (wall / cpu) | speed-up (wall / cpu) | max |final state difference| |",
+                  "|---|---|---|---|---|"]
+        for name, v in r["policies"].items():
+            lines.append(f"| {name} | {v['before_wall_s_per_image']:.3f} / {v['before_cpu_s_per_image']:.3f} | "
+                         f"{v['after_wall_s_per_image']:.3f} / {v['after_cpu_s_per_image']:.3f} | "
+                         f"{v['before_wall_s_per_image'] / v['after_wall_s_per_image']:.2f}x / "
+                         f"{v['before_cpu_s_per_image'] / v['after_cpu_s_per_image']:.2f}x | "
+                         f"{v['max_abs_final_state_difference']:.2e} |")
+    lines += ["", "## torch.profiler, render+backward (top operators by self CPU time)", ""]
+    for key, table in r["profiles"].items():
+        lines += [f"### {key}", "", "```", table.strip(), "```", ""]
+    return "\n".join(lines) + "\n"
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

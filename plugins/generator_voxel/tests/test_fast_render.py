@@ -1,0 +1,191 @@
+"""The fast render path equals the reference forward, and its caches are correct (issue 21).
+
+The reference is ``VoxelGeneratorNet.forward`` (the code before the fast path, unchanged), selected with
+``VoxelGenerator(fast_render=False)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from navpose_core.state import NavState
+from navpose_core.testing.fixtures import fixtures_dir
+from navpose_voxel import fast_render
+from navpose_voxel.config import VoxelConfig
+from navpose_voxel.generator import VoxelGenerator
+from navpose_voxel.mapping import state_to_original
+
+CHEN = fixtures_dir() / "official" / "chen_voxel" / "model_latest.pth"
+
+
+@pytest.fixture(scope="module")
+def pair() -> tuple[VoxelGenerator, VoxelGenerator]:
+    return VoxelGenerator("mug"), VoxelGenerator("mug", fast_render=False)
+
+
+def fixed_states(gen: VoxelGenerator, batch: int, seed: int = 0) -> NavState:
+    """Prior samples, with the initial pose and the identity pose first (rotated grid points ON voxel centres
+    and on the border, where grid_sample's gradient rules matter)."""
+    st = gen.prior().sample(batch, gen.latent_dim, generator=torch.Generator().manual_seed(seed))
+    rot, tr = st.rotation.clone(), st.translation.clone()
+    rot[0] = torch.tensor([0.0, math.pi / 4, 0.0])
+    tr[0] = torch.tensor([0.0, 0.0, 1.0])
+    if batch > 1:
+        rot[1] = 0.0
+        tr[1] = torch.tensor([0.0, 0.0, 1.0])
+    return NavState(rot, tr, st.latent)
+
+
+def grads(gen: VoxelGenerator, st: NavState, latent: bool = True) -> tuple[torch.Tensor, list[torch.Tensor]]:
+    s = NavState(st.rotation.clone().requires_grad_(True), st.translation.clone().requires_grad_(True),
+                 st.latent.clone().requires_grad_(latent))
+    image = gen.render(s)
+    weight = torch.linspace(-1.0, 1.0, image.numel()).view_as(image)
+    (image * weight).sum().backward()
+    return image.detach(), [t.grad for t in (s.rotation, s.translation, s.latent) if t.grad is not None]
+
+
+def close(a: torch.Tensor, b: torch.Tensor, rel: float = 1e-4) -> None:
+    torch.testing.assert_close(a, b, atol=rel * max(float(b.abs().max()), 1.0), rtol=0)
+
+
+@pytest.mark.parametrize("batch", [1, 3, fast_render.CHANNELS_LAST_MIN_BATCH + 1])
+def test_images_and_gradients_equal_the_reference(pair: tuple[VoxelGenerator, VoxelGenerator], batch: int) -> None:
+    fast, ref = pair
+    st = fixed_states(fast, batch, seed=batch)
+    with torch.no_grad():
+        torch.testing.assert_close(fast.render(st), ref.render(st), atol=1e-4, rtol=0)
+        torch.testing.assert_close(fast.render_centred(st), ref.render_centred(st), atol=1e-4, rtol=0)
+    img_f, g_f = grads(fast, st)
+    img_r, g_r = grads(ref, st)
+    torch.testing.assert_close(img_f, img_r, atol=1e-4, rtol=0)
+    assert len(g_f) == len(g_r) == 3
+    for a, b in zip(g_f, g_r):
+        close(a, b)
+
+
+def test_untrained_other_config_equals_the_reference() -> None:
+    cfg = VoxelConfig(latent_dim=4, volume_size=8, const_channels=8, volume_channels=(8, 4), proj_channels=16,
+                      decoder_channels=(8, 8), encoder_channels=(4, 4, 4, 4), encoder_hidden=8)
+    fast = VoxelGenerator.untrained(cfg, seed=3)
+    ref = VoxelGenerator.untrained(cfg, seed=3)
+    ref.fast_render = False
+    st = fixed_states(fast, 10, seed=1)
+    img_f, g_f = grads(fast, st)
+    img_r, g_r = grads(ref, st)
+    torch.testing.assert_close(img_f, img_r, atol=1e-4, rtol=0)
+    for a, b in zip(g_f, g_r):
+        close(a, b)
+
+
+@pytest.mark.skipif(not CHEN.is_file(), reason="shared fixtures not present")
+def test_original_layout_fast_equals_reference() -> None:
+    fast = VoxelGenerator(str(CHEN), channel_order="bgr", category="mug")
+    ref = VoxelGenerator(str(CHEN), channel_order="bgr", category="mug", fast_render=False)
+    st = fixed_states(fast, 2)
+    with torch.no_grad():
+        torch.testing.assert_close(fast.render(st), ref.render(st), atol=1e-4, rtol=0)
+
+
+def test_volume_is_reused_only_while_z_is_unchanged(pair: tuple[VoxelGenerator, VoxelGenerator]) -> None:
+    fast, ref = pair
+    fast.clear_cache()
+    st = fixed_states(fast, 4)
+    with torch.no_grad():
+        first = fast.render(st)
+        volume = fast._volume_cache.volume
+        moved = NavState(st.rotation + 0.1, st.translation, st.latent)
+        again = fast.render(moved)  # same z, new pose: a hit
+        assert fast._volume_cache.volume is volume
+        torch.testing.assert_close(again, ref.render(moved), atol=1e-4, rtol=0)
+        z = st.latent.clone()
+        st_z = NavState(st.rotation, st.translation, z)
+        fast.render(st_z)
+        z.add_(0.5)  # the same tensor object, changed in place: must not hit
+        torch.testing.assert_close(fast.render(st_z), ref.render(st_z), atol=1e-4, rtol=0)
+        assert fast._volume_cache.volume is not volume
+        other = fixed_states(fast, 2, seed=9)  # another batch size: one entry, the newest
+        fast.render(other)
+        assert fast._volume_cache.volume.shape[0] == 2
+    assert not first.requires_grad
+    fast.clear_cache()
+    assert fast._volume_cache is None and fast._weights_cache is None
+
+
+def test_gradients_reach_z_after_a_cached_render(pair: tuple[VoxelGenerator, VoxelGenerator]) -> None:
+    """GD through z right after a no-grad (even inference-mode) render of the same z."""
+    fast, ref = pair
+    st = fixed_states(fast, 3, seed=4)
+    with torch.inference_mode():
+        fast.render(st)
+    _, g_f = grads(fast, st, latent=True)
+    _, g_r = grads(ref, st, latent=True)
+    assert len(g_f) == 3
+    for a, b in zip(g_f, g_r):
+        close(a, b)
+    # z fixed (GD with optimise_latent=False): the cached volume serves, pose gradients stay exact
+    with torch.no_grad():
+        fast.render(st)
+    _, g_f = grads(fast, st, latent=False)
+    _, g_r = grads(ref, st, latent=False)
+    assert len(g_f) == 2
+    for a, b in zip(g_f, g_r):
+        close(a, b)
+
+
+def test_cache_follows_weight_changes_dtype_moves_and_train_eval() -> None:
+    fast, ref = VoxelGenerator("mug"), VoxelGenerator("mug", fast_render=False)
+    st = fixed_states(fast, 2, seed=5)
+    with torch.no_grad():
+        fast.render(st)
+        other = VoxelGenerator("laptop")
+        fast.net_g.load_state_dict(other.net_g.state_dict())  # in-place copies: version counters move
+        ref.net_g.load_state_dict(other.net_g.state_dict())
+        torch.testing.assert_close(fast.render(st), ref.render(st), atol=1e-4, rtol=0)
+        fast.train()
+        assert not fast.training and not fast.net_g.training
+        fast.double()
+        assert fast._volume_cache is None
+        ref.double()
+        st64 = NavState(st.rotation.double(), st.translation.double(), st.latent.double())
+        out = fast.render(st64)
+        assert out.dtype == torch.float64
+        torch.testing.assert_close(out, ref.render(st64), atol=1e-6, rtol=0)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a GPU")
+def test_device_move() -> None:
+    fast, ref = VoxelGenerator("mug"), VoxelGenerator("mug", fast_render=False)
+    st = fixed_states(fast, 9)
+    with torch.no_grad():
+        fast.render(st)
+        fast.cuda()
+        ref.cuda()
+        st_c = st.to("cuda")
+        torch.testing.assert_close(fast.render(st_c), ref.render(st_c), atol=1e-4, rtol=0)
+
+
+def test_weights_that_need_grad_get_the_reference_gradient() -> None:
+    """Nothing derived from trainable weights is kept; gradients reach them exactly as in the reference."""
+    fast, ref = VoxelGenerator("mug"), VoxelGenerator("mug", fast_render=False)
+    st = fixed_states(fast, 2, seed=6)
+    for gen in (fast, ref):
+        gen.net_g.requires_grad_(True)
+    grads(fast, st)
+    grads(ref, st)
+    assert fast._volume_cache is None and fast._weights_cache is None
+    for (name, a), b in zip(fast.net_g.named_parameters(), ref.net_g.parameters()):
+        assert a.grad is not None, name
+        close(a.grad, b.grad)
+
+
+def test_fast_forward_matches_the_network_forward() -> None:
+    net = VoxelGenerator("mug").net_g
+    st = fixed_states(VoxelGenerator("mug"), 5, seed=7)
+    inputs = state_to_original(st)
+    with torch.no_grad():
+        torch.testing.assert_close(fast_render.fast_forward(net, inputs.latent, inputs.angle_deg),
+                                   net(inputs.latent, inputs.angle_deg), atol=1e-4, rtol=0)
