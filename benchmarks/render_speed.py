@@ -3,7 +3,7 @@
 Measures ms per image of ``render`` (no grad) and ``render + backward`` (gradients to rotation,
 translation and z, as GD needs them) at each batch size and thread count, the "before" generator
 (``VoxelGenerator(fast_render=False)``, the reference ``VoxelGeneratorNet.forward``) and the "after"
-one (the default fast path; its volume cache is cleared before every call, so z changes as in GD;
+one (the default fast path; its volume cache is cleared before every call, as if z changed;
 ``after_same_z`` renders a fixed z, the cache's case). Repetitions interleave before/after because the
 machine is shared; every figure is a median over repetitions of wall-clock time AND of process CPU
 time (``time.process_time``: less sensitive to other processes taking the core; with 2 threads it
@@ -44,9 +44,9 @@ def timed(fn: Callable[[], object]) -> tuple[float, float]:
     return time.perf_counter() - w, time.process_time() - c
 
 
-def interleaved(fns: dict[str, Callable[[], object]], reps: int) -> dict[str, dict[str, float]]:
+def interleaved(fns: dict[str, Callable[[], object]], reps: int, warmup: bool = True) -> dict[str, dict[str, float]]:
     """Median wall / CPU seconds of each function, repetitions interleaved (one warm-up call each)."""
-    for f in fns.values():
+    for f in fns.values() if warmup else ():
         f()
     wall: dict[str, list[float]] = {k: [] for k in fns}
     cpu: dict[str, list[float]] = {k: [] for k in fns}
@@ -170,7 +170,7 @@ def policy_seconds(names: list[str], before: VoxelGenerator, after: VoxelGenerat
                 return finals[key]
             return f
 
-        res = interleaved({"before": run("before"), "after": run("after")}, reps)
+        res = interleaved({"before": run("before"), "after": run("after")}, reps, warmup=False)
         diff = float((finals["before"] - finals["after"]).abs().max())
         out[name] = {f"{k}_{m}_per_image": v[m] / targets for k, v in res.items() for m in ("wall_s", "cpu_s")}
         out[name]["max_abs_final_state_difference"] = diff

@@ -28,7 +28,7 @@ from torch import Tensor
 
 from navpose_voxel.networks import VoxelGeneratorNet, euler2mat
 
-CHANNELS_LAST_MIN_BATCH = 8
+CHANNELS_LAST_MIN_BATCH = 16
 
 
 @dataclass(frozen=True)
