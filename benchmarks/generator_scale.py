@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from navpose_core.data.camera import Intrinsics
+from navpose_core.data.synth_camera import Intrinsics
 from navpose_core.data.categories import category_spec
 from navpose_core.data.render import PyBulletRenderer
 from navpose_core.data.shapes import make_instance

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 import torch
 
-from navpose_core.data.camera import Intrinsics
+from navpose_core.data.synth_camera import Intrinsics
 from navpose_core.data.categories import category_spec
 from navpose_core.data.render import PyBulletRenderer
 from navpose_core.data.shapes import make_instance
