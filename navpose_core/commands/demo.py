@@ -43,8 +43,8 @@ def build_parser() -> OneLineParser:
     p.add_argument("--samples-per-round", type=int, default=1024, help="labelled samples added per round")
     p.add_argument("--passes", type=int, default=3, help="passes over the aggregate per round")
     p.add_argument("--targets", type=int, default=60, help="simulator test targets")
-    p.add_argument("--gd32-targets", type=int, default=6,
-                   help="GD with 32 starts (costly) runs on the first this many of the --targets targets")
+    p.add_argument("--gd32-targets", type=int, default=12,
+                   help="GD with 32 starts (costly) runs on the first this many of the --targets targets (12: the fewest a paired comparison resolves with; see metrics/intervals)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="runs/demo", help="output folder (checkpoint, reports, plots)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
