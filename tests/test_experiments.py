@@ -11,6 +11,7 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -68,14 +69,23 @@ def test_experiment_runs(dirs: tuple[Path, Path], module, name: str, extra: list
         assert data["angles_deg"] == [90, 180] and set(data["curves"]) == {"gd", "bc", "dagger", "dagger+gd", "sac"}
     if name == "table1":
         assert set(data["table"]) == {"simulator targets", "held-out renders"}
-        assert data["table"]["simulator targets"]["gd32"]["n"] == 1
+        # GD-32 ran on the first target only: it is compared on that matched target only, never beside 2-target means
+        assert "gd32" not in data["table"]["simulator targets"]
+        assert data["table_matched"]["simulator targets"]["gd32"]["n"] == 1
+        assert all(v["n"] == 1 for v in data["table_matched"]["simulator targets"].values())
+        assert data["per_target"]["simulator targets"]["gd32"]["rot_err_deg"][0] == pytest.approx(
+            data["table_matched"]["simulator targets"]["gd32"]["rot_err_median_deg"])
+        for entry in data["table"]["simulator targets"].values():  # every AP with its interval
+            lo, hi = entry["AP_rot30_ci95"]
+            assert 0 <= lo <= entry["AP_rot30"] <= hi <= 100
+        assert all("[" in f and "matched targets" in f for f in data["findings"] if "**held**" in f)
         # the RL columns: the SAC plugin trained for --sac-env-steps, and its GD hybrid
         assert {"sac", "sac+gd10"} <= set(data["table"]["held-out renders"])
         assert data["training"]["sac"]["env_steps"] == 320 and data["training"]["sac"]["updates"] > 0
         # the README's main table collects it
         assert summary.main(["--results", str(dirs[1])]) == 0
         rows = [line for line in (dirs[1] / "exp_summary.md").read_text().splitlines() if line.startswith("| mug |")]
-        held = data["table"]["held-out renders"]["dagger+gd10"]["mean_AP_rot"]
+        held = data["table"]["held-out renders"]["dagger+gd10"]["table1_mean_AP_rot"]
         assert len(rows) == 2 and f"{held:.1f}" in rows[1]
     if name == "robustness":
         assert "rl (sac)" in data["table"]
@@ -129,3 +139,28 @@ def test_training_does_not_depend_on_what_ran_before(tmp_path: Path) -> None:
     second, _ = common.trained_policy(args, generator, "bc", log=False)
     for (name, a), b in zip(first.network.state_dict().items(), second.network.state_dict().values()):
         assert torch.equal(a, b), name
+
+
+def test_findings_are_held_only_when_the_paired_interval_says_so() -> None:
+    from experiments import common
+
+    rng = np.random.default_rng(0)
+    base = rng.random(120) < 0.4
+    better = base | (rng.random(120) < 0.3)
+    a = {"rot": torch.where(torch.from_numpy(better), 5.0, 90.0).double(), "trans": torch.zeros(120, dtype=torch.float64)}
+    b = {"rot": torch.where(torch.from_numpy(base), 5.0, 90.0).double(), "trans": torch.zeros(120, dtype=torch.float64)}
+    d = common.paired(a, b, "AP_rot10")
+    assert d.difference == pytest.approx(better.mean() - base.mean()) and common.verdict(d) == "held"
+    assert common.verdict(common.paired(b, a, "AP_rot10")) == "not held"
+    assert common.verdict(common.paired(a, a, "AP_rot10")) == "not resolved"  # a zero difference holds nothing
+    # a tie claim within 2 points: a slightly worse a is still "tied" when its interval stays above -2 points
+    assert common.verdict(common.paired(a, a, "table1_mean_AP_rot"), margin=2.0) == "held"
+    # a prefix: the costly policy's first targets are compared with the others' first targets only
+    short = {"rot": a["rot"][:15], "trans": a["trans"][:15]}
+    assert common.paired(short, b, "AP_rot10").n == 15
+    assert common.verdict(common.paired({"rot": a["rot"][:4], "trans": a["trans"][:4]}, b, "AP_rot10")).startswith(
+        "not resolved")  # too few matched targets
+    s = common.summary({**a, "seconds_per_image": 0.0, "n": 120})
+    lo, hi = s["AP_rot10_ci95"]
+    assert lo < s["AP_rot10"] < hi and s["table1_mean_AP_rot"] == pytest.approx(
+        np.mean([s["AP_rot10"], s["AP_rot30"], s["AP_rot60"]]))

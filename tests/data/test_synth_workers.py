@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from navpose_core.data.cli import main
+from navpose_core.commands.data import main
 from navpose_core.data.format import COMPLETE, DatasetWriter, read_dataset
 from navpose_core.data.synth import SynthConfig, build_meta, synthesize
 from navpose_core.errors import DatasetError, InvalidInputError
@@ -74,7 +74,7 @@ def test_a_killed_multi_worker_run_resumes_to_the_same_dataset(tmp_path: Path) -
             str(KILLED["views"]), "--size", str(KILLED["size"]), "--seed", str(KILLED["seed"]), "--purpose",
             "navigation", "--supersample", "1", "--out", str(out)]
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    proc = subprocess.Popen([sys.executable, "-m", "navpose_core.data.cli", "synth", *args, "--workers", "2",
+    proc = subprocess.Popen([sys.executable, "-m", "navpose_core.commands.data", "synth", *args, "--workers", "2",
                              "--quiet"], env=env, start_new_session=True, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE)
     try:

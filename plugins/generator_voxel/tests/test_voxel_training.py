@@ -15,7 +15,7 @@ from navpose_core.errors import DatasetError
 from navpose_voxel.config import VoxelConfig
 from navpose_voxel.data import ChenHDF5PairDataset, NavposePairDataset
 from navpose_voxel.generator import VoxelGenerator
-from navpose_voxel.train import VoxelData, VoxelTrainer, export_lightning, main
+from navpose_voxel.train import VoxelTrainer, export_lightning, main
 
 TINY = VoxelConfig(latent_dim=4, volume_size=8, const_channels=8, volume_channels=(8, 8), proj_channels=16,
                    decoder_channels=(8, 8), encoder_channels=(8, 8, 8, 8), encoder_hidden=16)

@@ -69,7 +69,7 @@ def test_sac_trains_in_sync_on_two_processes_and_checkpoints_once(tmp_path) -> N
         assert saved["updates"] == live["updates"]
         assert torch.equal(saved["replay"]["data"]["action"], live["replay"]["data"]["action"])
     # validation ran under DDP (the base class's torchmetrics gather both ranks' targets)
-    assert "val/AP_rot30" in trainer.callback_metrics
+    assert any(k.startswith("val/AP_rot30") for k in trainer.callback_metrics)
 
     # the checkpoint loads into a one-process policy (rank 0's state) and navigates
     resumed = SACPolicy(TinyGenerator(image_size=16, latent_dim=2), steps=2, **SMALL)

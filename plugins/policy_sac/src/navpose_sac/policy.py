@@ -60,6 +60,7 @@ from torchrl.modules import ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import SACLoss, SoftUpdate, ValueEstimators
 
 from navpose_core.policies.imitation import ANGLE_ACTION_SCALE  # +-90 deg per step (see there)
+from navpose_core.descent import GDConfig
 from navpose_core.env import NavSimulator
 import numpy as np
 import torch.distributed as dist
@@ -181,6 +182,7 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
         steps: navigation steps T at inference.
         refine_steps: GD steps after the policy (the hybrid ``sac+gd``).
         refine_loss: image loss of the refinement.
+        refine: every GD option of the refinement (``navpose_core.descent.GDConfig``; see ``NavPolicyModule``).
         horizon: training episode length (official ``max_step`` 5); > 0.
         num_envs: parallel training episodes; > 0.
         buffer_size: replay capacity in transitions; > 0.
@@ -212,6 +214,7 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
             checkpoint); its latent size and image size must match the generator's.
         save_replay: keep the replay buffer in checkpoints (resume with the same data).
         seed: seed of goal sampling and exploration noise (rank r > 0 of a DDP run: :func:`rank_seed`).
+        allow_untrained: run without trained weights (see :class:`NavPolicyModule`).
     """
 
     policy_name = "sac"
@@ -226,10 +229,11 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
                  hindsight: bool = True, success_threshold_deg: float = 10.0, demo_fraction: float = 0.125,
                  demo_noise: float = 0.05, latent_action_scale: float = 3.0, hidden_dim: int = 256,
                  critic: str = "state", steps_per_epoch: int = 200, actor_checkpoint: str | None = None,
-                 save_replay: bool = True, seed: int = 0) -> None:
+                 save_replay: bool = True, seed: int = 0, allow_untrained: bool = False,
+                 refine: GDConfig | None = None) -> None:
         super().__init__(generator, steps=steps, refine_steps=refine_steps, refine_loss=refine_loss,
                          use_encoder=use_encoder, full_azimuth=full_azimuth, report_dir=report_dir,
-                         grid_samples=grid_samples)
+                         grid_samples=grid_samples, allow_untrained=allow_untrained, refine=refine)
         for name, value in (("horizon", horizon), ("num_envs", num_envs), ("buffer_size", buffer_size),
                             ("batch_size", batch_size), ("updates_per_step", updates_per_step),
                             ("steps_per_epoch", steps_per_epoch)):
@@ -472,12 +476,19 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
                 "final_rotation_error_deg": float(err.mean()),
                 "success_rate": float((err <= self.success_threshold_deg).float().mean())}
 
-    def evaluate(self, num_goals: int = 64, seed: int = 1234, horizon: int | None = None) -> dict[str, float]:
+    def evaluate(self, num_goals: int = 64, seed: int = 1234, horizon: int | None = None) -> dict[str, Any]:
         """Deterministic episodes towards ``num_goals`` fixed goals: mean return (eq. 3) and rotation AP.
 
-        AP here is the fraction (in %) of final rotation errors under 10 and 30 degrees, as the
-        official synthetic evaluation computes it.
+        The APs come from navpose's metric module (:mod:`navpose_core.metrics.pose_metrics`, the one
+        ``navpose test`` uses): the percentage of final rotation errors under 10 and 30 degrees
+        (``AP_rot10``/``AP_rot30``, as the official synthetic evaluation computes them) with their 95 %
+        Wilson intervals (``AP_rot10_ci95``/``AP_rot30_ci95``, percent), and the report mean over
+        5/10/15/30/60 degrees and the Table 1 mean over 10/30/60 degrees.
         """
+        from navpose_core.geometry import state_rotation_error
+        from navpose_core.metrics.pose_metrics import NavigationMetric, summarize_records
+        from navpose_core.metrics.thresholds import NORMALISED
+
         gen = self.generator
         goal = self.prior.sample(num_goals, gen.latent_dim, generator=torch.Generator().manual_seed(seed))
         sim = NavSimulator(gen, self.prior, use_encoder=self.use_encoder, weights=self.weights)
@@ -487,13 +498,17 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
             obs, rew = sim.step(self.act(obs, gen))
             assert rew is not None
             total = total + rew
-        from navpose_core.geometry import state_rotation_error
-
         assert sim.goal is not None
         err = torch.rad2deg(state_rotation_error(obs.state.rotation, sim.goal.rotation, self.prior.symmetric))
-        return {"return": float(total.mean()), "AP_rot10": float((err <= 10).float().mean()) * 100.0,
-                "AP_rot30": float((err <= 30).float().mean()) * 100.0,
-                "rotation_error_mean_deg": float(err.mean())}
+        trans = (obs.state.translation - sim.goal.translation).norm(dim=1)
+        metric = NavigationMetric()
+        metric.update(torch.arange(num_goals), err, trans, 0.0, sim.goal.as_vector(), obs.state.as_vector())
+        s = summarize_records(metric.compute(), NORMALISED)
+        return {"return": float(total.mean()), "AP_rot10": 100.0 * s.ap_rot[10.0],
+                "AP_rot10_ci95": [100.0 * v for v in s.ap_rot_ci[10.0]], "AP_rot30": 100.0 * s.ap_rot[30.0],
+                "AP_rot30_ci95": [100.0 * v for v in s.ap_rot_ci[30.0]], "mean_AP_rot": 100.0 * s.mean_ap_rot,
+                "table1_mean_AP_rot": 100.0 * s.table1_mean_ap_rot, "rotation_error_mean_deg": s.mean_rot_err_deg,
+                "n": float(s.n)}
 
     # ---------------------------------------------------------------------------------- training
     @property
