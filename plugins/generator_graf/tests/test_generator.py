@@ -117,7 +117,7 @@ def test_near_not_before_far_is_refused():
 
 def test_untrained_generator_is_refused_and_random_must_be_asked_for():
     with pytest.raises(CheckpointError, match="untrained"):
-        GrafGenerator()
+        GrafGenerator(None)
     gen = GrafGenerator("random", preset="cpu")
     assert gen.latent_dim == 64 and gen.image_size == 32
 
@@ -147,3 +147,23 @@ def test_encode_exists_only_with_an_encoder(tiny_checkpoint):
     assert z.shape == (3, gen.latent_dim)
     with pytest.raises(ConfigError, match="z of length 3"):
         gen.set_encoder(ConvEncoder(EncoderConfig(image_size=8, latent_dim=3, width=4)))
+
+
+def test_shipped_car_loads_by_default_renders_and_conforms():
+    """`GrafGenerator()` is the shipped car (package data, read with weights_only=True), with its z encoder."""
+    from navpose_core.testing.conformance import check_generator
+    from navpose_graf.checkpoint import read_checkpoint
+    from navpose_graf.generator import shipped_checkpoint
+
+    data = read_checkpoint(shipped_checkpoint("car"))  # torch.load(weights_only=True)
+    assert data["objective"] == "posed" and "encoder" in data and data["config"]["category"] == "car"
+    gen = GrafGenerator(image_size=16, n_samples=8)
+    assert gen.config.radius == 1.25 and gen.config.bound_radius == 0.5 and gen.latent_dim == 32
+    check_generator(gen)
+    state = gen.prior().sample(2, gen.latent_dim, generator=torch.Generator().manual_seed(0))
+    with torch.no_grad():
+        img = gen.render(state)
+        z = gen.encode(img)
+    assert img.shape == (2, 3, 16, 16) and torch.isfinite(img).all() and img.min() >= -1 and img.max() <= 1
+    assert img.std() > 0.05  # not a blank image: a car on white
+    assert z.shape == (2, 32) and torch.isfinite(z).all()

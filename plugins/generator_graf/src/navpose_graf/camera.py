@@ -111,12 +111,17 @@ def object_rotation_in_camera(cam_to_world: Tensor) -> Tensor:
     return flip @ cam_to_world.transpose(1, 2) @ o2w
 
 
-def pixel_directions(cols: Tensor, rows: Tensor, width: int, height: int, focal: float) -> Tensor:
+def pixel_directions(cols: Tensor, rows: Tensor, width: int, height: int, focal: float,
+                     centred_principal: bool = False) -> Tensor:
     """Camera-frame ray directions of (possibly fractional) pixel coordinates, GRAF's ``get_rays``.
 
-    Convention: ``[(i - W/2)/f, -(j - H/2)/f, -1]`` for column i, row j (OpenGL camera, no half-pixel offset).
+    Convention: ``[(i - cx)/f, -(j - cy)/f, -1]`` for column i, row j (OpenGL camera); GRAF's principal point
+    ``(cx, cy) = (W/2, H/2)`` (no half-pixel offset), or ``((W-1)/2, (H-1)/2)`` with ``centred_principal``
+    (the navpose dataset convention: pixel centres at integer coordinates).
     """
-    return torch.stack([(cols - width * 0.5) / focal, -(rows - height * 0.5) / focal, -torch.ones_like(cols)], dim=-1)
+    off = 0.5 if centred_principal else 0.0
+    cx, cy = width * 0.5 - off, height * 0.5 - off
+    return torch.stack([(cols - cx) / focal, -(rows - cy) / focal, -torch.ones_like(cols)], dim=-1)
 
 
 def normalised_to_pixels(points: Tensor, size: int) -> tuple[Tensor, Tensor]:
@@ -125,10 +130,11 @@ def normalised_to_pixels(points: Tensor, size: int) -> tuple[Tensor, Tensor]:
     return pixels[..., 0], pixels[..., 1]
 
 
-def rays_for_points(cam_to_world: Tensor, position: Tensor, points: Tensor, size: int, focal: float) -> tuple[Tensor, Tensor]:
+def rays_for_points(cam_to_world: Tensor, position: Tensor, points: Tensor, size: int, focal: float,
+                    centred_principal: bool = False) -> tuple[Tensor, Tensor]:
     """World rays (origins, unnormalised directions), each (B, N, 3), through normalised image points (B, N, 2)."""
     cols, rows = normalised_to_pixels(points, size)
-    dirs_cam = pixel_directions(cols, rows, size, size, focal)  # (B, N, 3)
+    dirs_cam = pixel_directions(cols, rows, size, size, focal, centred_principal)  # (B, N, 3)
     dirs = dirs_cam @ cam_to_world.transpose(1, 2)
     return position.unsqueeze(1).expand_as(dirs), dirs
 

@@ -20,7 +20,9 @@ ARCHITECTURE_FIELDS: tuple[str, ...] = (
     "netdepth", "netwidth", "skips", "multires", "multires_views", "dim_shape", "dim_appearance", "use_viewdirs",
 )
 # Fields of the scene the field was trained in (camera distance, lens, pose distribution).
-SCENE_FIELDS: tuple[str, ...] = ("radius", "fov_deg", "near", "far", "white_bkgd", "u_range", "v_range")
+SCENE_FIELDS: tuple[str, ...] = (
+    "radius", "fov_deg", "near", "far", "white_bkgd", "u_range", "v_range", "centred_principal", "bound_radius",
+)
 # Fields that may change freely at render time.
 RENDER_FIELDS: tuple[str, ...] = ("image_size", "n_samples", "chunk")
 
@@ -54,6 +56,11 @@ class GrafConfig:
         inplane_deg: half-range of the in-plane rotation the navigation prior allows (2D warp).
         chunk: rays evaluated per chunk (bounds memory; no effect on values).
         category: object category reported to navpose.
+        centred_principal: principal point at ((W-1)/2, (H-1)/2), the navpose dataset convention
+            (``docs/dataset_format.md``); False = GRAF's (W/2, H/2) (no half-pixel offset).
+        bound_radius: > 0: the object lies inside the sphere of this radius around the world origin; rays are
+            sampled only inside it (``n_samples`` over the chord, within [near, far]) and rays that miss it see the
+            background. 0: GRAF's samples over [near, far].
     """
 
     netdepth: int = 8
@@ -76,6 +83,8 @@ class GrafConfig:
     inplane_deg: float = 50.0
     chunk: int = 1024
     category: str = "car"
+    centred_principal: bool = False
+    bound_radius: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("netdepth", "netwidth", "n_samples", "image_size", "chunk"):
@@ -107,6 +116,11 @@ class GrafConfig:
             raise ConfigError(f"GrafConfig.u_range must be (low, high) with low <= high <= low + 1, got {self.u_range}")
         if not (0.0 <= v0 <= v1 <= 1.0):
             raise ConfigError(f"GrafConfig.v_range must satisfy 0 <= low <= high <= 1, got {self.v_range}")
+        if not (self.bound_radius >= 0.0):
+            raise ConfigError(f"GrafConfig.bound_radius must be >= 0 (0 = no bounding sphere), got {self.bound_radius}")
+        if 0.0 < self.radius <= self.bound_radius:
+            raise ConfigError(f"GrafConfig.bound_radius ({self.bound_radius}) must be smaller than the camera radius "
+                              f"({self.radius}): the camera cannot sit inside the object's bounding sphere")
         if not (0.0 <= self.inplane_deg <= 180.0):
             raise ConfigError(f"GrafConfig.inplane_deg must be in [0, 180], got {self.inplane_deg}")
 
@@ -129,6 +143,11 @@ class GrafConfig:
         """Focal length in pixels: ``W / 2 / tan(fov / 2)`` (GRAF ``config.py``)."""
         w = image_size or self.image_size
         return w / 2.0 / math.tan(math.radians(self.fov_deg) / 2.0)
+
+    def principal(self, image_size: int | None = None) -> float:
+        """Principal point coordinate (same for x and y) in pixels: ``(W - 1) / 2`` or GRAF's ``W / 2``."""
+        w = image_size or self.image_size
+        return (w - 1) / 2.0 if self.centred_principal else w / 2.0
 
     def elevation_range(self) -> tuple[float, float]:
         """(min, max) elevation in radians of the pose distribution: ``pi/2 - arccos(1 - 2 v)``."""
@@ -177,10 +196,14 @@ PRESETS: dict[str, GrafConfig] = {
     # A CPU-sized field: 4 x 128 MLP, 32 samples per ray, 32 x 32 images, z = 32 + 32.
     "cpu": GrafConfig(netdepth=4, netwidth=128, skips=(2,), multires=6, multires_views=2, dim_shape=32,
                       dim_appearance=32, image_size=32, n_samples=32, chunk=2048),
-    # The small car model trained here (scripts/render_car_images.py): objects normalised to a unit bounding-box
-    # diagonal (navpose synthetic instances), so the camera is 2.5 units away and the depth range is tighter.
+    # The car model trained here on posed navpose data (`navpose-graf-train --objective posed`): the camera of
+    # `navpose data synth` (distance 1.25 bounding-box diagonals, focal 70 px at 64 px = 35 px at 32 px, principal
+    # point at the pixel centre); the object (unit diagonal) lies inside the sphere of radius 0.5, rays are sampled
+    # only there. Elevation 0..90 deg (v in [0, 0.5]) as the generator dataset.
     "car": GrafConfig(netdepth=4, netwidth=64, skips=(2,), multires=6, multires_views=2, dim_shape=16,
-                      dim_appearance=16, image_size=32, n_samples=16, radius=2.5, near=1.8, far=3.2, chunk=2048),
+                      dim_appearance=16, image_size=32, n_samples=24, radius=1.25,
+                      fov_deg=2.0 * math.degrees(math.atan(32.0 / 70.0)), near=0.7, far=1.8, v_range=(0.0, 0.5),
+                      chunk=4096, centred_principal=True, bound_radius=0.5),
 }
 
 

@@ -27,6 +27,19 @@ from navpose_graf.nerf import ConditionalNeRF
 from navpose_graf.rendering import RayOutputs, RenderOptions, render_rays
 
 RANDOM = "random"
+SHIPPED: dict[str, str] = {"car": "car.pt"}
+"""Checkpoints shipped as package data (``navpose_graf/checkpoints/``), by name."""
+
+
+def shipped_checkpoint(name: str) -> str:
+    """The file path of a shipped checkpoint (``car``); a clear error when the package data is missing."""
+    from importlib.resources import files
+
+    path = files("navpose_graf").joinpath("checkpoints", SHIPPED[name])
+    if not path.is_file():
+        raise CheckpointError(f"the shipped GRAF checkpoint {name!r} is missing from the installed package ({path}); "
+                              "reinstall navpose-generator-graf, or pass checkpoint=PATH")
+    return str(path)
 
 
 def render_view_points(net: ConditionalNeRF, config: GrafConfig, azimuth: Tensor, elevation: Tensor, z: Tensor,
@@ -36,7 +49,8 @@ def render_view_points(net: ConditionalNeRF, config: GrafConfig, azimuth: Tensor
     ``image_size``; returns per-ray outputs flattened over (B, N)."""
     b, n = points.shape[:2]
     rot, pos = state_camera(azimuth, elevation, config.radius)
-    rays_o, rays_d = rays_for_points(rot, pos, points, image_size, config.focal(image_size))
+    rays_o, rays_d = rays_for_points(rot, pos, points, image_size, config.focal(image_size),
+                                     config.centred_principal)
     z_rays = z.unsqueeze(1).expand(b, n, z.shape[1]).reshape(b * n, -1)
     return render_rays(net, rays_o.reshape(b * n, 3), rays_d.reshape(b * n, 3), z_rays, opts, keep_raw, generator)
 
@@ -53,9 +67,10 @@ class GrafGenerator(nn.Module, Generator):
     """GRAF radiance-field generator.
 
     Args:
-        checkpoint: path of a GRAF checkpoint (navpose layout from ``navpose-graf-train``, or the original
-            GAN_stability layout with ``generator_test``), or ``"random"`` for untrained weights (tests only).
-            ``None`` is an error: an untrained generator is never used silently.
+        checkpoint: a shipped name (``car``: the procedural-car field trained with ``navpose-graf-train --objective
+            posed``, with its z encoder; the default), a path of a GRAF checkpoint (navpose layout from
+            ``navpose-graf-train``, or the original GAN_stability layout with ``generator_test``), or ``"random"``
+            for untrained weights (tests only). ``None`` is an error: an untrained generator is never used silently.
         preset: configuration to insist on (``carla`` = the original size, ``cpu`` = small). For a navpose
             checkpoint ``None`` uses the embedded config and a different preset is refused; an original
             checkpoint stores no camera, so ``None`` means ``carla``.
@@ -72,10 +87,10 @@ class GrafGenerator(nn.Module, Generator):
 
     @classmethod
     def conformance_example(cls) -> "GrafGenerator":
-        """A small randomly initialised generator for ``navpose plugins check graf`` (no checkpoint is shipped)."""
-        return cls(checkpoint=RANDOM, preset="cpu", image_size=16, n_samples=8)
+        """The shipped car at 16 px and 8 samples per ray for ``navpose plugins check graf`` (fast)."""
+        return cls(image_size=16, n_samples=8)
 
-    def __init__(self, checkpoint: str | None = None, preset: str | None = None, image_size: int | None = None,
+    def __init__(self, checkpoint: str | None = "car", preset: str | None = None, image_size: int | None = None,
                  n_samples: int | None = None, chunk: int | None = None, use_ema: bool = True,
                  grad_checkpoint: bool = True, seed: int = 0) -> None:
         super().__init__()
@@ -90,6 +105,8 @@ class GrafGenerator(nn.Module, Generator):
             config = get_preset(preset or "carla")
             nerf_state = None
         else:
+            if checkpoint in SHIPPED:
+                checkpoint = shipped_checkpoint(checkpoint)
             requested = get_preset(preset) if preset is not None else None
             parsed = parse_checkpoint(read_checkpoint(checkpoint), requested, use_ema, source=f"checkpoint {checkpoint!r}")
             config, nerf_state = parsed.config, parsed.nerf_state
@@ -201,7 +218,7 @@ class GrafGenerator(nn.Module, Generator):
     def _opts(self) -> RenderOptions:
         c = self.config
         return RenderOptions(near=c.near, far=c.far, n_samples=c.n_samples, white_bkgd=c.white_bkgd, chunk=c.chunk,
-                             grad_checkpoint=self.grad_checkpoint)
+                             grad_checkpoint=self.grad_checkpoint, bound_radius=c.bound_radius)
 
     def _fill(self) -> float:
         return 1.0 if self.config.white_bkgd else -1.0

@@ -5,6 +5,11 @@ camera-z depth); points ``o + t d``; ``dist_k = (t_{k+1} - t_k) |d|``, last ``1e
 ``alpha = 1 - exp(-relu(sigma) dist)``; ``w = alpha * cumprod([1, 1 - alpha + 1e-10])[:-1]``;
 ``rgb = sum w sigmoid(rgb_logit)`` (+ ``1 - acc`` on a white background); outputs in [0, 1] before
 the generator maps them to [-1, 1].
+
+With a bounding sphere (``bound_radius`` r > 0, centred at the world origin) each ray's depth range is its chord
+through the sphere intersected with [near, far]: ``t_k = t_in (1 - k/(N-1)) + t_out k/(N-1)``; the last interval is
+the regular spacing (nothing lies behind the sphere's exit), and a ray that misses the sphere is not evaluated: it
+is the background (rgb 1 on white, else 0; acc, depth and disp 0).
 """
 
 from __future__ import annotations
@@ -35,6 +40,7 @@ class RenderOptions:
     perturb: bool = False
     raw_noise_std: float = 0.0
     grad_checkpoint: bool = False
+    bound_radius: float = 0.0
 
 
 @dataclass
@@ -48,11 +54,33 @@ class RayOutputs:
     raw: Tensor | None = None
 
 
+def sphere_interval(rays_o: Tensor, rays_d: Tensor, radius: float, near: float, far: float) -> tuple[Tensor, Tensor]:
+    """Per-ray depth interval (t_in, t_out) (R,) of the chord through the origin-centred sphere of ``radius``,
+    clipped to [near, far]; ``t_out <= t_in`` where the ray misses it.
+
+    Convention: points ``o + t d`` with the unnormalised direction d (t in the same units as near/far).
+    """
+    a = (rays_d * rays_d).sum(-1)
+    b = (rays_o * rays_d).sum(-1)
+    c = (rays_o * rays_o).sum(-1) - radius * radius
+    disc = b * b - a * c
+    root = torch.sqrt(disc.clamp_min(0.0))
+    t_in = ((-b - root) / a).clamp(min=near, max=far)
+    t_out = ((-b + root) / a).clamp(min=near, max=far)
+    t_out = torch.where(disc > 0, t_out, t_in)
+    return t_in, t_out
+
+
 def sample_depths(n_rays: int, opts: RenderOptions, dtype: torch.dtype, device: torch.device,
-                  generator: torch.Generator | None = None) -> Tensor:
-    """(R, N) sample depths, linear between near and far, stratified when ``opts.perturb``."""
+                  generator: torch.Generator | None = None, near: Tensor | None = None,
+                  far: Tensor | None = None) -> Tensor:
+    """(R, N) sample depths, linear between near and far (per ray (R,) when given, else the options'),
+    stratified when ``opts.perturb``."""
     t = torch.linspace(0.0, 1.0, opts.n_samples, dtype=dtype, device=device)
-    z = (opts.near * (1.0 - t) + opts.far * t).expand(n_rays, opts.n_samples)
+    if near is None or far is None:
+        z = (opts.near * (1.0 - t) + opts.far * t).expand(n_rays, opts.n_samples)
+    else:
+        z = near.unsqueeze(-1) * (1.0 - t) + far.unsqueeze(-1) * t
     if opts.perturb:
         mids = 0.5 * (z[:, 1:] + z[:, :-1])
         upper = torch.cat([mids, z[:, -1:]], dim=-1)
@@ -63,10 +91,17 @@ def sample_depths(n_rays: int, opts: RenderOptions, dtype: torch.dtype, device: 
 
 
 def composite(raw: Tensor, z_vals: Tensor, rays_d: Tensor, white_bkgd: bool,
-              noise: Tensor | None = None) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """raw (R, N, 4), depths (R, N), directions (R, 3) -> rgb (R, 3), acc, disp, depth (R,)."""
+              noise: Tensor | None = None, bounded: bool = False) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """raw (R, N, 4), depths (R, N), directions (R, 3) -> rgb (R, 3), acc, disp, depth (R,).
+
+    Convention: the last interval is 1e10 (NeRF), or with ``bounded`` the mean spacing of the ray's samples.
+    """
     dists = z_vals[:, 1:] - z_vals[:, :-1]
-    dists = torch.cat([dists, torch.full_like(dists[:, :1], 1e10)], dim=-1)
+    if bounded:
+        last = (z_vals[:, -1:] - z_vals[:, :1]) / max(1, z_vals.shape[1] - 1)
+    else:
+        last = torch.full_like(dists[:, :1], 1e10)
+    dists = torch.cat([dists, last], dim=-1)
     dists = dists * rays_d.norm(dim=-1, keepdim=True)
     rgb = torch.sigmoid(raw[..., :3])
     sigma = raw[..., 3] if noise is None else raw[..., 3] + noise
@@ -83,7 +118,7 @@ def composite(raw: Tensor, z_vals: Tensor, rays_d: Tensor, white_bkgd: bool,
 
 
 def _render_chunk(net: ConditionalNeRF, rays_o: Tensor, rays_d: Tensor, z_shape: Tensor, z_app: Tensor,
-                  z_vals: Tensor, noise: Tensor | None, white_bkgd: bool) -> tuple[Tensor, ...]:
+                  z_vals: Tensor, noise: Tensor | None, white_bkgd: bool, bounded: bool = False) -> tuple[Tensor, ...]:
     cfg = net.config
     n_rays, n_samples = z_vals.shape
     pts = rays_o.unsqueeze(1) + rays_d.unsqueeze(1) * z_vals.unsqueeze(-1)  # (R, N, 3)
@@ -93,7 +128,7 @@ def _render_chunk(net: ConditionalNeRF, rays_o: Tensor, rays_d: Tensor, z_shape:
     views_in = torch.cat([positional_encoding(viewdirs, cfg.multires_views).unsqueeze(1).expand(n_rays, n_samples, -1),
                           z_app.unsqueeze(1).expand(n_rays, n_samples, -1)], dim=-1)
     raw = net(pts_in.reshape(n_rays * n_samples, -1), views_in.reshape(n_rays * n_samples, -1)).view(n_rays, n_samples, 4)
-    rgb, acc, disp, depth = composite(raw, z_vals, rays_d, white_bkgd, noise)
+    rgb, acc, disp, depth = composite(raw, z_vals, rays_d, white_bkgd, noise, bounded)
     return rgb, acc, disp, depth, raw
 
 
@@ -104,24 +139,50 @@ def render_rays(net: ConditionalNeRF, rays_o: Tensor, rays_d: Tensor, z: Tensor,
     Convention: ``z[:, :dim_shape]`` = z_shape, ``z[:, -dim_appearance:]`` = z_app (GRAF ``run_network``).
     """
     cfg = net.config
+    n_rays = rays_o.shape[0]
+    bounded = opts.bound_radius > 0
+    hit_idx: Tensor | None = None
+    if bounded:
+        t_in, t_out = sphere_interval(rays_o, rays_d, opts.bound_radius, opts.near, opts.far)
+        hit = t_out > t_in
+        if not bool(hit.all()):
+            hit_idx = hit.nonzero().squeeze(1)
+            rays_o, rays_d, z, t_in, t_out = (x.index_select(0, hit_idx) for x in (rays_o, rays_d, z, t_in, t_out))
+        z_vals = sample_depths(rays_o.shape[0], opts, rays_o.dtype, rays_o.device, generator, t_in, t_out)
+    else:
+        z_vals = sample_depths(n_rays, opts, rays_o.dtype, rays_o.device, generator)
     z_shape = z[:, : cfg.dim_shape]
     z_app = z[:, z.shape[1] - cfg.dim_appearance:]
-    n_rays = rays_o.shape[0]
-    z_vals = sample_depths(n_rays, opts, rays_o.dtype, rays_o.device, generator)
     noise = None
     if opts.raw_noise_std > 0:
         noise = torch.randn(z_vals.shape, dtype=z_vals.dtype, device=z_vals.device, generator=generator) * opts.raw_noise_std
     outs: list[tuple[Tensor, ...]] = []
     use_ckpt = opts.grad_checkpoint and torch.is_grad_enabled()
-    for start in range(0, n_rays, opts.chunk):
+    for start in range(0, rays_o.shape[0], opts.chunk):
         sl = slice(start, start + opts.chunk)
         args = (rays_o[sl], rays_d[sl], z_shape[sl], z_app[sl], z_vals[sl], None if noise is None else noise[sl])
         if use_ckpt:
-            res = torch_checkpoint.checkpoint(_render_chunk, net, *args, opts.white_bkgd, use_reentrant=False)
+            res = torch_checkpoint.checkpoint(_render_chunk, net, *args, opts.white_bkgd, bounded, use_reentrant=False)
         else:
-            res = _render_chunk(net, *args, opts.white_bkgd)
+            res = _render_chunk(net, *args, opts.white_bkgd, bounded)
         if not keep_raw:
             res = res[:4]
         outs.append(res)
-    cat = [torch.cat([o[i] for o in outs], dim=0) for i in range(len(outs[0]))]
+    n_out = 5 if keep_raw else 4
+    if outs:
+        cat = [torch.cat([o[i] for o in outs], dim=0) for i in range(n_out)]
+    else:  # every ray missed the bounding sphere
+        dt, dev = rays_o.dtype, rays_o.device
+        cat = [torch.zeros(0, 3, dtype=dt, device=dev)] + [torch.zeros(0, dtype=dt, device=dev)] * 3
+        if keep_raw:
+            cat.append(torch.zeros(0, opts.n_samples, 4, dtype=dt, device=dev))
+    if hit_idx is not None:
+        cat = [_scatter_rays(x, hit_idx, n_rays, fill) for x, fill in
+               zip(cat, [1.0 if opts.white_bkgd else 0.0, 0.0, 0.0, 0.0, 0.0])]
     return RayOutputs(rgb=cat[0], acc=cat[1], disp=cat[2], depth=cat[3], raw=cat[4] if keep_raw else None)
+
+
+def _scatter_rays(values: Tensor, index: Tensor, n_rays: int, fill: float) -> Tensor:
+    """(H, ...) values of the rays ``index`` placed into (n_rays, ...) filled with ``fill`` (differentiable)."""
+    full = torch.full((n_rays, *values.shape[1:]), fill, dtype=values.dtype, device=values.device)
+    return full.index_copy(0, index, values)

@@ -1,4 +1,5 @@
-"""Training GRAF from unposed images (Lightning), command ``navpose-graf-train``.
+"""Training GRAF from unposed images (Lightning), command ``navpose-graf-train`` (``--objective gan``; the posed
+recipe, ``--objective posed``, is :mod:`navpose_graf.train_posed`).
 
 GRAF's recipe (``docs/original_code.md`` §2): poses drawn only from the known pose distribution
 (u, v of the config, uniform on the sphere), z ~ N(0, I); fake 32 x 32 patches rendered through the
@@ -39,6 +40,9 @@ from navpose_graf.generator import render_view_points
 from navpose_graf.nerf import ConditionalNeRF
 from navpose_graf.patches import PatchSampler, extract_patches
 from navpose_graf.rendering import RenderOptions
+from navpose_graf.train_posed import PosedConfig, train_posed
+
+OBJECTIVES: tuple[str, ...] = ("gan", "posed")
 
 
 @dataclass(frozen=True)
@@ -159,7 +163,7 @@ class GrafGAN(L.LightningModule):
         grids = self.sampler.sample(batch, self.iteration, rng)
         noise = self.gan.raw_noise_std * max(0.0, 1.0 - self.iteration / max(1, self.gan.noise_anneal_steps))
         opts = RenderOptions(near=cfg.near, far=cfg.far, n_samples=cfg.n_samples, white_bkgd=cfg.white_bkgd,
-                             chunk=cfg.chunk, perturb=True, raw_noise_std=noise)
+                             chunk=cfg.chunk, perturb=True, raw_noise_std=noise, bound_radius=cfg.bound_radius)
         dev = self.device
         out = render_view_points(self.generator, cfg, az.to(dev), el.to(dev), z.to(dev), grids.view(batch, p * p, 2).to(dev),
                                  cfg.image_size, opts, generator=None)
@@ -220,6 +224,16 @@ class GrafGAN(L.LightningModule):
                        d_scheduler=ds.state_dict())
         return out
 
+    def init_generator(self, data: dict[str, Any], config: GrafConfig, source: str) -> None:
+        """Start G and its EMA from a trained field (``generator_test``, e.g. a posed checkpoint); D starts fresh."""
+        if data.get("format") != FORMAT or "generator_test" not in data:
+            raise CheckpointError(f"{source} is not a navpose-graf checkpoint with a trained field ('generator_test')")
+        bad = GrafConfig.from_dict(data["config"]).mismatches(config, ARCHITECTURE_FIELDS + SCENE_FIELDS)
+        if bad:
+            raise CheckpointError(f"cannot start from {source}: its config differs: " + "; ".join(bad))
+        self.generator.load_state_dict(data["generator_test"])
+        self.generator_test.load_state_dict(data["generator_test"])
+
     def load_checkpoint_dict(self, data: dict[str, Any]) -> None:
         self.generator.load_state_dict(data["generator"])
         self.generator_test.load_state_dict(data["generator_test"])
@@ -255,19 +269,28 @@ def check_resume(data: dict[str, Any], config: GrafConfig, source: str) -> None:
                               + ". Use the same preset/model options, or a new --out path.")
 
 
-def train(data: str, out: str, layout: str = "carla", preset: str = "cpu", model: GrafConfig | None = None,
-          gan: GanConfig | None = None, steps: int = 1000, image_size: int | None = None, crop: int | None = 108,
+def train(data: str, out: str, objective: str = "gan", layout: str = "carla", preset: str = "cpu",
+          model: GrafConfig | None = None, gan: GanConfig | None = None, posed: PosedConfig | None = None,
+          init: str | None = None, steps: int = 1000, image_size: int | None = None, crop: int | None = 108,
           split: str = "train", limit: int | None = None, resume: bool = True, checkpoint_every: int = 100,
           seed: int = 0, threads: int | None = None, accelerator: str = "auto", progress: bool = True) -> Path:
-    """Train a GRAF generator on unposed images and write its checkpoint.
+    """Train a GRAF generator and write its checkpoint.
+
+    ``--objective gan``: GRAF's adversarial recipe on unposed images (any layout). ``--objective posed``: the
+    auto-decoder recipe (:mod:`navpose_graf.train_posed`) on a posed navpose dataset (``--layout`` is ignored,
+    ``--limit`` counts instances). A GAN run can start from a posed checkpoint's field with ``--init PATH``
+    (GAN fine-tuning after posed training).
 
     Args:
-        data: the image folder.
+        data: the image folder (posed: a navpose dataset of centred views, ``--purpose generator``).
         out: checkpoint path (navpose-graf format); an existing file is resumed when ``resume``.
+        objective: ``gan`` or ``posed``.
         layout: ``carla`` (PNG folder), ``celeba`` (JPG/PNG folder, centre-cropped) or ``navpose`` (dataset format).
         preset: base model config (``cpu`` or ``carla``); ``model`` replaces it entirely when given.
         model: full model config.
         gan: GAN hyper-parameters (default GRAF's; ``batch_size`` 8).
+        posed: posed-recipe hyper-parameters (:class:`navpose_graf.train_posed.PosedConfig`).
+        init: GAN only: start the generator (and its EMA) from this checkpoint's field (e.g. a posed one).
         steps: total training steps (a resumed run continues up to this count).
         image_size: training resolution (default: the model config's).
         crop: centre-crop side for the ``celeba`` layout.
@@ -280,11 +303,17 @@ def train(data: str, out: str, layout: str = "carla", preset: str = "cpu", model
         accelerator: Lightning accelerator.
         progress: show Lightning's progress bar.
     """
+    if objective not in OBJECTIVES:
+        raise ConfigError(f"unknown --objective {objective!r}; choose one of {', '.join(OBJECTIVES)}")
     if threads is not None:
         torch.set_num_threads(int(threads))
     config = model or get_preset(preset)
     if image_size is not None:
         config = config.with_render(image_size=image_size)
+    if objective == "posed":
+        if init is not None:
+            raise ConfigError("--init applies to --objective gan (fine-tuning a trained field); drop it for posed training")
+        return train_posed(data, out, config, posed, steps, split, limit, resume, checkpoint_every, seed, progress)
     gan = gan or GanConfig()
     out_path = Path(out)
     module = GrafGAN(config, gan, seed)
@@ -292,6 +321,8 @@ def train(data: str, out: str, layout: str = "carla", preset: str = "cpu", model
         saved = read_checkpoint(out_path)
         check_resume(saved, config, f"checkpoint {str(out_path)!r}")
         module.load_checkpoint_dict(saved)
+    elif init is not None:
+        module.init_generator(read_checkpoint(init), config, f"checkpoint {init!r}")
     if steps - module.iteration <= 0:
         return out_path
     module.target_steps = steps
