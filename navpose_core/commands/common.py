@@ -253,11 +253,36 @@ def require_weights(policy: Any, has_weights: bool, command: str, name: str) -> 
     hparams = getattr(policy, "hparams", None) or {}
     if hparams.get("actor_checkpoint"):  # SAC started from a given actor's weights
         return
+    from navpose_core.policies.shipped import describe_shipped
+
+    shipped = describe_shipped(shipped_prefix(name))
     raise ConfigError(
         f"policy {name} is a learned policy and no weights were given: `navpose {command}` would run it with "
-        f"random weights. Pass --ckpt_path CKPT (a checkpoint written by `navpose fit --policy {name}`), or "
-        "--policy.allow_untrained true to run it untrained on purpose"
+        f"random weights. Pass {shipped + ', ' if shipped else ''}--ckpt_path CKPT (a checkpoint written by "
+        f"`navpose fit --policy {name}`), or --policy.allow_untrained true to run it untrained on purpose"
     )
+
+
+def shipped_prefix(policy: str) -> str:
+    """The shipped-file prefix of a policy name: ``dagger`` for ``dagger`` and the hybrid ``dagger+gd``."""
+    return policy.rpartition(".")[2].split("+")[0].lower()
+
+
+def take_policy_checkpoint(options: list[str], policy: str, ckpt_path: str | None) -> str | None:
+    """Remove ``checkpoint=NAME|PATH`` (``--policy.checkpoint``) from ``options``; the file it names, else ``ckpt_path``.
+
+    A shipped name (:mod:`navpose_core.policies.shipped`) or a path; giving it with ``--ckpt_path`` is refused.
+    """
+    values = [o.split("=", 1)[1] for o in options if o.split("=", 1)[0] == "checkpoint"]
+    if not values:
+        return ckpt_path
+    options[:] = [o for o in options if o.split("=", 1)[0] != "checkpoint"]
+    if ckpt_path:
+        raise ConfigError("give the policy's weights once: --policy.checkpoint NAME|PATH or --ckpt_path CKPT, "
+                          "not both")
+    from navpose_core.policies.shipped import resolve_checkpoint
+
+    return resolve_checkpoint(shipped_prefix(policy), values[-1])
 
 
 # --------------------------------------------------------------------------------- plugin options

@@ -7,7 +7,8 @@ paper's Table 1-shaped comparison of every policy on the matched targets (with 9
 paired differences), the other policies on all targets, and the paths of the reports and plots. Every size is an
 option, so the same command scales from a quick CPU check to a full run.
 ``--generator.KEY VALUE`` sets a generator option (default for voxel: ``--generator.checkpoint mug``),
-``--policy.KEY VALUE`` an option of the trained DAgger policy (e.g. ``--policy.hidden_dim 128``).
+``--policy.KEY VALUE`` an option of the trained DAgger policy (e.g. ``--policy.hidden_dim 128``);
+``--policy.checkpoint mug`` (a shipped DAgger policy, or a checkpoint path) evaluates it without training.
 """
 
 from __future__ import annotations
@@ -21,12 +22,15 @@ from typing import Any
 from navpose_core.commands.common import (
     OneLineParser,
     PluginArgs,
+    check_checkpoint_file,
     check_output_dir,
     plugin_help,
     quiet_lightning,
     split_plugin_args,
+    take_policy_checkpoint,
 )
 from navpose_core.errors import ConfigError, NavposeError
+from navpose_core.registry import resolve
 
 
 def build_parser() -> OneLineParser:
@@ -76,6 +80,9 @@ def main(argv: list[str]) -> int:
             if getattr(args, name) < 1:
                 raise ConfigError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
         check_output_dir(args.out, "--out")
+        args.checkpoint = take_policy_checkpoint(plugins.options.setdefault("policy", []), "dagger", None)
+        if args.checkpoint:
+            check_checkpoint_file(args.checkpoint, policy_class=resolve("policy", "dagger"))
         with quiet_lightning():
             return run(args, plugins)
     except NavposeError as exc:
@@ -102,21 +109,21 @@ def run(args: argparse.Namespace, plugins: PluginArgs | None = None) -> int:
     generator: Any = build_plugin("generator", args.generator, options)
     dagger_options = plugin_options(DAggerPolicy, plugins.options.get("policy", []), skip={"generator"},
                                     prefix="--policy", name="dagger")
-    print(f"[demo] generator {args.generator} ({generator.category}, z={generator.latent_dim}, "
-          f"{generator.image_size}px); training DAgger: {args.initial_samples} samples, then {args.rounds} rounds x "
-          f"{args.samples_per_round} samples, {args.passes} passes per round")
     start = time.perf_counter()
-    dagger = DAggerPolicy(generator, **{"steps": 10, "samples_per_round": args.samples_per_round,
-                                        "initial_samples": args.initial_samples, "passes_per_round": args.passes,
-                                        "seed": args.seed, **dagger_options})
-    trainer = L.Trainer(max_epochs=args.rounds, reload_dataloaders_every_n_epochs=1, inference_mode=False,
-                        default_root_dir=str(out), enable_progress_bar=not args.no_progress, devices=1,
-                        logger=L.pytorch.loggers.CSVLogger(str(out), name="dagger"), log_every_n_steps=5)
-    trainer.fit(dagger, datamodule=SimulatorTargets(num_targets=args.targets, num_val_targets=32, seed=args.seed))
-    train_s = time.perf_counter() - start
-    ckpt = out / "dagger.ckpt"
-    trainer.save_checkpoint(ckpt)
-    print(f"[demo] DAgger trained in {train_s:.0f} s, checkpoint {ckpt}")
+    checkpoint = getattr(args, "checkpoint", None)
+    if checkpoint:
+        saved = torch.load(checkpoint, map_location="cpu", weights_only=True)
+        dagger_options = {**saved.get("hyper_parameters", {}), **dagger_options}
+        dagger = DAggerPolicy(generator, **dagger_options)
+        dagger.on_load_checkpoint(saved)  # refuses a policy trained with another generator
+        dagger.load_state_dict(saved["state_dict"])
+        print(f"[demo] generator {args.generator} ({generator.category}); DAgger loaded from {checkpoint} (no training)")
+        train_s = 0.0
+    else:
+        print(f"[demo] generator {args.generator} ({generator.category}, z={generator.latent_dim}, "
+              f"{generator.image_size}px); training DAgger: {args.initial_samples} samples, then {args.rounds} "
+              f"rounds x {args.samples_per_round} samples, {args.passes} passes per round")
+        dagger, train_s = _train(args, generator, dagger_options, out)
     hybrid = DAggerPolicy(generator, **{"steps": 10, "samples_per_round": args.samples_per_round, **dagger_options,
                                         "refine_steps": 10})
     hybrid.load_state_dict(dagger.state_dict())
@@ -141,3 +148,25 @@ def run(args: argparse.Namespace, plugins: PluginArgs | None = None) -> int:
         if plot is not None:
             print(f"               {plot}")
     return 0
+
+
+def _train(args: argparse.Namespace, generator: Any, dagger_options: dict[str, Any], out: Path) -> tuple[Any, float]:
+    """DAgger trained with the demo's recipe; (policy, seconds); its checkpoint is ``out/dagger.ckpt``."""
+    import lightning as L
+
+    from navpose_core.data.simulator import SimulatorTargets
+    from navpose_core.policies.imitation import DAggerPolicy
+
+    start = time.perf_counter()
+    dagger = DAggerPolicy(generator, **{"steps": 10, "samples_per_round": args.samples_per_round,
+                                        "initial_samples": args.initial_samples, "passes_per_round": args.passes,
+                                        "seed": args.seed, **dagger_options})
+    trainer = L.Trainer(max_epochs=args.rounds, reload_dataloaders_every_n_epochs=1, inference_mode=False,
+                        default_root_dir=str(out), enable_progress_bar=not args.no_progress, devices=1,
+                        logger=L.pytorch.loggers.CSVLogger(str(out), name="dagger"), log_every_n_steps=5)
+    trainer.fit(dagger, datamodule=SimulatorTargets(num_targets=args.targets, num_val_targets=32, seed=args.seed))
+    train_s = time.perf_counter() - start
+    ckpt = out / "dagger.ckpt"
+    trainer.save_checkpoint(ckpt)
+    print(f"[demo] DAgger trained in {train_s:.0f} s, checkpoint {ckpt}")
+    return dagger, train_s

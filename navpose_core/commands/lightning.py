@@ -29,12 +29,14 @@ from lightning.pytorch.cli import LightningCLI
 
 from navpose_core.commands.common import (
     MIN_FREE_BYTES,
+    _alias_of,
     check_checkpoint_file,
     check_output_dir,
     is_learned,
     plugin_help,
     quiet_lightning,
     require_weights,
+    take_policy_checkpoint,
 )
 from navpose_core.errors import ConfigError, NavposeError
 from navpose_core.policies.base import NavPolicyModule
@@ -263,6 +265,33 @@ def rewrite_config_files(argv: list[str], registry: Registry | None = None) -> l
             yaml.safe_dump(cfg, f, sort_keys=False)
         out.extend(["--config", tmp])
     return out
+
+
+def _policy_checkpoint(argv: list[str], command: str, policy_class: str | None, registry: Registry) -> list[str]:
+    """``--policy.checkpoint NAME|PATH`` (a shipped policy or a file) as ``--ckpt_path FILE``; fit is refused."""
+    options: list[str] = []
+    rest: list[str] = []
+    i = 0
+    while i < len(argv):
+        token = argv[i]
+        if token == "--model.checkpoint" and i + 1 < len(argv):
+            options.append(f"checkpoint={argv[i + 1]}")
+            i += 2
+            continue
+        if token.startswith("--model.checkpoint="):
+            options.append(f"checkpoint={token.split('=', 1)[1]}")
+        else:
+            rest.append(token)
+        i += 1
+    if not options:
+        return argv
+    if command == "fit":
+        raise ConfigError("--policy.checkpoint chooses trained weights for test/validate/predict/demo; "
+                          "`navpose fit` resumes a run with --ckpt_path CKPT")
+    if not policy_class:
+        raise ConfigError("--policy.checkpoint needs --policy NAME (e.g. --policy dagger --policy.checkpoint mug)")
+    ckpt = take_policy_checkpoint(options, _alias_of(policy_class, registry), _option_value(rest, "--ckpt_path"))
+    return [*rest, "--ckpt_path", str(ckpt)]
 
 
 def _option_value(argv: list[str], name: str) -> str | None:
@@ -549,6 +578,7 @@ def lightning_main(argv: list[str]) -> int:
     if command == "fit" and not printing:  # nothing is created here: Lightning makes the folder when it starts
         check_output_dir(_option_value(argv, "--trainer.default_root_dir") or "runs", "--trainer.default_root_dir",
                          MIN_FREE_BYTES)
+    argv = _policy_checkpoint(argv, command, policy_class, registry)
     ckpt = _option_value(argv, "--ckpt_path")
     trusted = any(t in ("--weights_only=false", "--weights_only=False") for t in argv) or any(
         a == "--weights_only" and b.lower() == "false" for a, b in zip(argv, argv[1:]))

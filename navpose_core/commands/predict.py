@@ -32,6 +32,7 @@ from navpose_core.commands.common import (
     plugin_help,
     require_weights,
     split_plugin_args,
+    take_policy_checkpoint,
 )
 from navpose_core.errors import ConfigError, ImageError, NavposeError
 from navpose_core.registry import build_plugin, parse_policy_spec, resolve
@@ -113,7 +114,8 @@ def build_parser() -> OneLineParser:
     p.add_argument("--policy", default="gd", help="policy: gd, bc, dagger, sac, NAME+gd[N] (the hybrid) or a class "
                                                   "path; its options follow as --policy.KEY VALUE "
                                                   "(e.g. --policy.steps 10)")
-    p.add_argument("--ckpt_path", help="a trained policy checkpoint (navpose fit output)")
+    p.add_argument("--ckpt_path", help="a trained policy checkpoint (navpose fit output); or --policy.checkpoint "
+                                       "NAME for a shipped one (e.g. --policy dagger --policy.checkpoint mug)")
     p.add_argument("--masks", nargs="*", default=None, help="one mask file per image")
     p.add_argument("--boxes", nargs="*", default=None, help="one box y1,x1,y2,x2 per image")
     p.add_argument("--cropped", action="store_true", help="images are already object crops")
@@ -139,6 +141,7 @@ def _main(argv: list[str]) -> int:
     args = parser.parse_args(plugins.rest)
     args.policy = plugins.names.get("policy", args.policy)
     args.generator = plugins.names.get("generator", args.generator)
+    args.ckpt_path = take_policy_checkpoint(plugins.options.get("policy", []), args.policy, args.ckpt_path)
     if plugins.help:
         for kind, name in plugins.help.items():
             print(plugin_help(kind, name, {"generator"} if kind == "policy" else set()))
