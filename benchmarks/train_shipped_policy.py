@@ -28,6 +28,8 @@ def main() -> int:
     p.add_argument("name", help="voxel generator checkpoint name (mug, laptop, bottle)")
     p.add_argument("--out", default=str(ROOT / "runs" / "shipped"))
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--strip-only", action="store_true",
+                   help="no training: rewrite the shipped file from --out/NAME/dagger_full.ckpt (provenance kept)")
     args = p.parse_args()
 
     import lightning as L
@@ -46,6 +48,13 @@ def main() -> int:
     recipe = {"steps": 10, "samples_per_round": 1024, "initial_samples": 4096, "passes_per_round": 3,
               "seed": args.seed}
     rounds = 6
+    if args.strip_only:
+        target = SHIPPED / f"dagger_{args.name}.ckpt"
+        full = torch.load(out / "dagger_full.ckpt", map_location="cpu", weights_only=True)
+        torch.save(strip_checkpoint(full), target.with_suffix(".ckpt.tmp"))
+        os.replace(target.with_suffix(".ckpt.tmp"), target)
+        print(f"[ship] {args.name}: re-stripped -> {target} ({target.stat().st_size} bytes)")
+        return 0
     policy = DAggerPolicy(generator, **recipe)
     trainer = L.Trainer(max_epochs=rounds, reload_dataloaders_every_n_epochs=1, inference_mode=False,
                         default_root_dir=str(out), enable_progress_bar=False, devices=1, accelerator="cpu",

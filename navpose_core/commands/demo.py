@@ -113,7 +113,8 @@ def run(args: argparse.Namespace, plugins: PluginArgs | None = None) -> int:
     checkpoint = getattr(args, "checkpoint", None)
     if checkpoint:
         saved = torch.load(checkpoint, map_location="cpu", weights_only=True)
-        dagger_options = {**saved.get("hyper_parameters", {}), **dagger_options}
+        hparams = {k: v for k, v in saved.get("hyper_parameters", {}).items() if not k.startswith("_")}
+        dagger_options = {**hparams, **dagger_options}
         dagger = DAggerPolicy(generator, **dagger_options)
         dagger.on_load_checkpoint(saved)  # refuses a policy trained with another generator
         dagger.load_state_dict(saved["state_dict"])

@@ -441,6 +441,12 @@ class NavposeCLI(LightningCLI):
     def _check_evaluation(self, subcommand: str) -> None:
         ckpt = self.config[subcommand].get("ckpt_path")
         require_weights(self.model, bool(ckpt), subcommand, self._name())
+        if ckpt and Path(ckpt).is_file() and isinstance(self.model, NavPolicyModule):  # before anything is written
+            import torch
+
+            info = torch.load(ckpt, map_location="cpu", weights_only=True, mmap=True).get("navpose")
+            if isinstance(info, dict):
+                self.model.check_checkpoint_generator(info)
         _check_data_size(self.datamodule, self.model)
 
     def before_test(self) -> None:

@@ -469,6 +469,10 @@ class NavPolicyModule(L.LightningModule):
                 "this checkpoint has no 'navpose' section: it was not written by a navpose policy; "
                 "train one with `navpose fit` or load official weights with the policy's official loader"
             )
+        self.check_checkpoint_generator(info)
+
+    def check_checkpoint_generator(self, info: dict[str, Any]) -> None:
+        """Refuse a checkpoint's ``navpose`` section whose generator differs from this policy's (category, sizes)."""
         saved = info.get("generator", {})
         current = generator_identity(self._generator)
         for key in ("category", "latent_dim", "image_size"):

@@ -56,8 +56,11 @@ def strip_checkpoint(checkpoint: dict[str, Any]) -> dict[str, Any]:
     if "navpose" not in checkpoint or "state_dict" not in checkpoint:
         raise CheckpointError("not a navpose policy checkpoint (no 'navpose' or 'state_dict' section)")
     out: dict[str, Any] = {key: checkpoint[key] for key in
-                           ("state_dict", "hyper_parameters", "navpose", "pytorch-lightning_version",
-                            "epoch", "global_step") if key in checkpoint}
+                           ("state_dict", "navpose", "pytorch-lightning_version", "epoch", "global_step")
+                           if key in checkpoint}
+    # LightningCLI reads a checkpoint's hyper-parameters as the init args of ``_class_path`` (navpose fit writes it)
+    hparams = {k: v for k, v in dict(checkpoint.get("hyper_parameters") or {}).items() if k != "_instantiator"}
+    out["hyper_parameters"] = {"_class_path": checkpoint["navpose"]["policy"], **hparams}
     imitation = checkpoint.get("imitation")
     if imitation is not None:
         dim = int(imitation["goals"].shape[-1])
