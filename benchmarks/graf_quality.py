@@ -162,7 +162,7 @@ def figure(gen: GrafGenerator, root: Path, z_of: dict[int, torch.Tensor], out: P
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from navpose_core.data.camera import Intrinsics
+    from navpose_core.data.synth_camera import Intrinsics
     from navpose_core.data.categories import category_spec
     from navpose_core.data.render import PyBulletRenderer
     from navpose_core.data.shapes import make_instance

@@ -15,7 +15,7 @@ from navpose_graf.generator import GrafGenerator
 from navpose_graf.nerf import ConditionalNeRF
 from navpose_graf.rendering import RenderOptions, render_rays, sphere_interval
 from navpose_graf.train_gan import train
-from navpose_graf.train_posed import PosedConfig, PosedTrainer, load_posed_views, train_posed
+from navpose_graf.train_posed import PosedConfig, PosedTrainer, load_posed_views
 
 TINY_POSED = PosedConfig(images_per_step=2, rays_per_image=16, lr=5e-3, code_lr=5e-3, val_views=1)
 

@@ -19,7 +19,7 @@ from navpose_core.errors import CheckpointError, ConfigError, InvalidInputError
 from navpose_core.protocols import Generator
 from navpose_core.state import NavState, PoseRange, StatePrior
 from navpose_core.warp import out_of_bounds, similarity_warp, warp_points
-from navpose_graf.camera import full_image_points, rays_for_points, state_camera
+from navpose_graf.camera import rays_for_points, state_camera
 from navpose_graf.checkpoint import parse_checkpoint, read_checkpoint
 from navpose_graf.config import GrafConfig, preset as get_preset
 from navpose_graf.encoder import ConvEncoder, EncoderConfig

@@ -19,7 +19,6 @@ file at ``out`` and refuses a different architecture or scene.
 from __future__ import annotations
 
 import copy
-import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any

@@ -37,7 +37,8 @@ from tqdm import tqdm
 from navpose_core.errors import CheckpointError, ConfigError, DatasetError
 from navpose_graf.checkpoint import FORMAT, VERSION, atomic_save, read_checkpoint
 from navpose_graf.config import ARCHITECTURE_FIELDS, SCENE_FIELDS, GrafConfig
-from navpose_graf.data import load_rgb, to_tensor
+from navpose_core.io import read_image
+from navpose_graf.data import to_tensor
 from navpose_graf.generator import render_view_points
 from navpose_graf.nerf import ConditionalNeRF
 from navpose_graf.rendering import RenderOptions
@@ -133,8 +134,8 @@ def load_posed_views(root: str | Path, image_size: int, split: str = "train", va
     index = {inst: k for k, inst in enumerate(sorted(keep_set & {r.instance for r in recs}))}
     images, masks = [], []
     for r in recs:
-        images.append(to_tensor(load_rgb(root / r.image), image_size).add(1.0).mul(0.5).clamp(0.0, 1.0))
-        masks.append(to_tensor(load_rgb(root / r.mask), image_size)[0].add(1.0).mul(0.5).round())
+        images.append(to_tensor(read_image(root / r.image, "rgb"), image_size).add(1.0).mul(0.5).clamp(0.0, 1.0))
+        masks.append(to_tensor(read_image(root / r.mask, "rgb"), image_size)[0].add(1.0).mul(0.5).round())
     views_per = {}
     for r in recs:
         views_per.setdefault(r.instance, []).append(r.view)
