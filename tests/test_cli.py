@@ -288,7 +288,7 @@ def test_limit_test_batches_1_means_one_batch_and_reports_get_normal_permissions
     report = tmp_path / "rep" / "report.json"
     assert json.loads(report.read_text())["results"]["gd"]["tiny"]["n"] == 2  # one batch of 2, not all 4 targets
     assert report.stat().st_mode & 0o777 == 0o644
-    assert "AP values in percent; report.json holds the same APs as fractions" in capsys.readouterr().out
+    assert "AP values in percent; report.json holds the same APs in percent" in capsys.readouterr().out
 
 
 def test_sigterm_stops_navpose_test_cleanly(tmp_path, monkeypatch, capsys, restore_determinism):

@@ -471,7 +471,7 @@ class NavposeCLI(LightningCLI):
         if table and self.trainer.is_global_zero:
             print()
             print(table)
-            print("\n(AP values in percent; report.json holds the same APs as fractions)")
+            print("\n(AP values in percent; report.json holds the same APs in percent, *_pct keys, with 95 % intervals)")
             print(f"\nreport: {paths.json}\n        {paths.markdown}")
             for plot in getattr(paths, "plots", []):
                 print(f"        {plot}")
