@@ -44,17 +44,24 @@ def timed(fn: Callable[[], object]) -> tuple[float, float]:
     return time.perf_counter() - w, time.process_time() - c
 
 
-def interleaved(fns: dict[str, Callable[[], object]], reps: int, warmup: bool = True) -> dict[str, dict[str, float]]:
-    """Median wall / CPU seconds of each function, repetitions interleaved (one warm-up call each)."""
+def interleaved(fns: dict[str, Callable[[], object]], reps: int, warmup: bool = True,
+                inner: int = 1) -> dict[str, dict[str, float]]:
+    """Median wall / CPU seconds per call of each function (one warm-up call each).
+
+    Rounds interleave the functions (the machine is shared: load drifts); within a round each function
+    runs ``inner`` times in a row and every call is one sample, so the samples measure a warm path (as in
+    GD's or DAgger's loop of renders) rather than the cache misses of switching paths on every call.
+    """
     for f in fns.values() if warmup else ():
         f()
     wall: dict[str, list[float]] = {k: [] for k in fns}
     cpu: dict[str, list[float]] = {k: [] for k in fns}
     for _ in range(reps):
         for k, f in fns.items():
-            w, c = timed(f)
-            wall[k].append(w)
-            cpu[k].append(c)
+            for _ in range(inner):
+                w, c = timed(f)
+                wall[k].append(w)
+                cpu[k].append(c)
     return {k: {"wall_s": statistics.median(wall[k]), "cpu_s": statistics.median(cpu[k])} for k in fns}
 
 
@@ -69,7 +76,7 @@ def render_fns(before: VoxelGenerator, after: VoxelGenerator, st: NavState) -> d
     def fwd(gen: VoxelGenerator, clear: bool) -> Callable[[], object]:
         def f() -> object:
             if clear:
-                gen.clear_cache()
+                gen.clear_volume_cache()
             with torch.no_grad():
                 return gen.render(st)
         return f
@@ -164,7 +171,7 @@ def policy_seconds(names: list[str], before: VoxelGenerator, after: VoxelGenerat
 
         def run(key: str) -> Callable[[], object]:
             def f() -> object:
-                after.clear_cache()
+                after.clear_volume_cache()
                 with torch.no_grad():
                     finals[key] = pols[key].navigate(target, goal=goal).final.as_vector()
                 return finals[key]

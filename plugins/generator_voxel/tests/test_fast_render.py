@@ -52,7 +52,7 @@ def close(a: torch.Tensor, b: torch.Tensor, rel: float = 1e-4) -> None:
     torch.testing.assert_close(a, b, atol=rel * max(float(b.abs().max()), 1.0), rtol=0)
 
 
-@pytest.mark.parametrize("batch", [1, 3, fast_render.CHANNELS_LAST_MIN_BATCH + 1])
+@pytest.mark.parametrize("batch", [1, 3, 17])
 def test_images_and_gradients_equal_the_reference(pair: tuple[VoxelGenerator, VoxelGenerator], batch: int) -> None:
     fast, ref = pair
     st = fixed_states(fast, batch, seed=batch)
@@ -189,3 +189,50 @@ def test_fast_forward_matches_the_network_forward() -> None:
     with torch.no_grad():
         torch.testing.assert_close(fast_render.fast_forward(net, inputs.latent, inputs.angle_deg),
                                    net(inputs.latent, inputs.angle_deg), atol=1e-4, rtol=0)
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+def test_phase_conv_transpose_is_the_transposed_conv(dims: int) -> None:
+    """The sub-pixel (phase) GEMM and the oneDNN branch equal ConvTranspose(k4, s2, p1), values and gradients."""
+    g = torch.Generator().manual_seed(dims)
+    cin, cout, size, batch = 5, 3, 3, 2
+    weight = torch.randn(cin, cout, *([4] * dims), generator=g, dtype=torch.float64, requires_grad=True)
+    bias = torch.randn(cout, generator=g, dtype=torch.float64, requires_grad=True)
+    x = torch.randn(batch, *([size] * dims), cin, generator=g, dtype=torch.float64, requires_grad=True)
+    conv = torch.nn.functional.conv_transpose2d if dims == 2 else torch.nn.functional.conv_transpose3d
+    ref = conv(x.movedim(-1, 1), weight, bias, 2, 1).movedim(1, -1)
+
+    def phase(x: torch.Tensor, weight: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+        w = fast_render.up_weights(weight, bias)
+        return fast_render.PhaseConvTranspose.apply(x, w.phase, w.taps, w.bias)
+
+    torch.testing.assert_close(phase(x, weight, bias), ref, atol=1e-12, rtol=0)
+    assert torch.autograd.gradcheck(phase, (x, weight, bias))
+    big = torch.randn(fast_render.PHASE_MAX_OUTPUTS, *([size] * dims), cin, dtype=torch.float64)  # oneDNN branch
+    torch.testing.assert_close(fast_render.conv_transpose_up(big, fast_render.up_weights(weight, bias)),
+                               conv(big.movedim(-1, 1), weight, bias, 2, 1).movedim(1, -1), atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("offset", [0.0, 300.0])
+def test_adain_leaky_is_the_reference_adain(offset: float) -> None:
+    """Channels-last AdaIN + LeakyReLU equals networks.adain; a large mean takes the re-centred variance."""
+    from navpose_voxel.networks import adain
+
+    g = torch.Generator().manual_seed(1)
+    x = (torch.randn(3, 4, 5, 6, generator=g, dtype=torch.float64) + offset).requires_grad_(True)
+    style = torch.rand(3, 12, generator=g, dtype=torch.float64, requires_grad=True)
+    ref = torch.nn.functional.leaky_relu(adain(x.movedim(-1, 1), style), 0.2).movedim(1, -1)
+    torch.testing.assert_close(fast_render.adain_leaky(x, style), ref, atol=1e-10, rtol=0)
+    assert torch.autograd.gradcheck(lambda a, b: fast_render.adain_leaky(a, b), (x, style))
+    # float32, mean 1000 x the spread: sum(x^2) - N mean^2 would lose ~6 % of the variance; re-centred instead
+    x32 = torch.randn(2, 64, 8, generator=g) * 0.05 + 50.0
+    s32 = torch.rand(2, 16, generator=g)
+    ref32 = torch.nn.functional.leaky_relu(adain(x32.double().movedim(-1, 1), s32.double()), 0.2).movedim(1, -1)
+    torch.testing.assert_close(fast_render.adain_leaky(x32, s32).double(), ref32, atol=1e-3, rtol=0)
+
+
+def test_rotation_matrix_is_euler2mat() -> None:
+    from navpose_voxel.networks import euler2mat
+
+    angle = torch.randn(7, 3, dtype=torch.float64) * 90.0
+    torch.testing.assert_close(fast_render.rotation_matrix(angle), euler2mat(torch.deg2rad(angle)), atol=1e-12, rtol=0)

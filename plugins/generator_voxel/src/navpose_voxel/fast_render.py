@@ -3,19 +3,24 @@
 The reference forward (``VoxelGeneratorNet.forward``) stays the definition; this module computes the same
 image with fewer and cheaper kernels (measured in ``benchmarks/render_speed.py``):
 
-* AdaIN + LeakyReLU as ONE ``F.batch_norm`` over a (1, B*C, ...) view plus an in-place LeakyReLU
-  (``aten::var`` is ~50x slower than a sum on this CPU, and every temporary of a (64, 64, 32, 32) batch
-  is a page-faulted allocation; the reference spends more time in AdaIN than in its convolutions);
+* every activation stays channels-last, (B, spatial..., C) contiguous, from the learned constant to the
+  final 3x3 conv: no layout copies between the convolutions and the normalisations;
+* AdaIN + LeakyReLU as one autograd function on that layout (:class:`AdaINLeaky`): the statistics are two
+  vectorised sums (``aten::var`` and ``batch_norm`` over a (1, B*C, N) view need NCHW and are 3-20x
+  slower here), the backward is the closed-form instance-norm gradient;
+* the stride-2 4x4 transposed convolutions: oneDNN's channels-last kernel for large outputs; for small
+  ones (batch x output voxels <= ``PHASE_MAX_OUTPUTS``, e.g. batch 1) the exact sub-pixel (phase)
+  decomposition, 2^n dense 2^n-tap convolutions of the un-upsampled input as ONE batched GEMM plus an
+  interleave (:class:`PhaseConvTranspose`), where oneDNN's small-problem overhead dominates;
 * the five style MLPs as one matrix product, the learned constant normalised once (:class:`FastWeights`);
 * the rotation resampling written directly in (h, w, d, c) order, so that the channel-depth merge and
   the 1x1 projection are ONE matrix product whose output is already the channels-last image;
-* the 2D decoder in channels-last memory format (oneDNN's fast path) from ``CHANNELS_LAST_MIN_BATCH``
-  on (at batch 1 the blocked-format reorders cost more than they save), the final 3x3 transposed conv as
-  the equivalent ordinary conv.
+* the final 3x3 transposed conv as the equivalent ordinary conv.
 
 Convention: inputs and outputs are those of ``VoxelGeneratorNet.forward`` (``networks`` module docstring):
 z (B, D), angle_deg (B, 3) -> (B, 3, S, S) in [-1, 1]. The volume of a z is (B, V, V, V, C)
-channels-last, axes (d, h, w, c). Gradients reach z, the angles and (when they require it) the weights.
+channels-last, axes (d, h, w, c); 2D activations are (B, H, W, C). Gradients reach z, the angles and
+(when they require it) the weights; the custom autograd functions are once differentiable.
 """
 
 from __future__ import annotations
@@ -25,10 +30,168 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 from torch import Tensor
+from torch.autograd.function import once_differentiable
 
-from navpose_voxel.networks import VoxelGeneratorNet, euler2mat
+from navpose_voxel.networks import VoxelGeneratorNet
 
-CHANNELS_LAST_MIN_BATCH = 16
+PHASE_MAX_OUTPUTS = 512  # batch x output voxels up to which the phase GEMM beats oneDNN (measured, 1 thread)
+_TAPS = ((3, 1), (2, 0))  # phase p, padded offset a -> kernel tap of a stride-2, pad-1, size-4 transposed conv
+
+
+@dataclass(frozen=True)
+class UpWeights:
+    """One stride-2 4x4 transposed conv (2D or 3D) in the forms the fast path uses.
+
+    Convention: ``weight`` (Cin, Cout, 4, ...) and ``bias`` (Cout,) are the layer's own tensors;
+    ``phase`` (2^n, 2^n * Cin, Cout): phase (p1..pn)'s kernel over its 2^n input taps, rows (a1..an, ci),
+    tap a of phase p reads padded input index m + p + a with kernel index ``_TAPS[p][a]``; ``taps``
+    (Cin, 4^n * Cout) the kernel with columns (k1..kn, co) (the backward's im2col GEMM).
+    """
+
+    weight: Tensor
+    bias: Tensor
+    phase: Tensor
+    taps: Tensor
+
+
+def up_weights(weight: Tensor, bias: Tensor) -> UpWeights:
+    """Derive :class:`UpWeights` from a ConvTranspose{2,3}d(k=4, s=2, p=1) weight (differentiable)."""
+    n = weight.ndim - 2
+    cin, cout = weight.shape[:2]
+    idx = torch.tensor(_TAPS, device=weight.device).reshape(-1)
+    k = weight
+    for d in range(n):  # kernel dim -> (phase, offset)
+        k = k.index_select(2 + 2 * d, idx).unflatten(2 + 2 * d, (2, 2))
+    perm = [2 + 2 * d for d in range(n)] + [3 + 2 * d for d in range(n)] + [0, 1]
+    phase = k.permute(*perm).reshape(2 ** n, 2 ** n * cin, cout).contiguous()
+    taps = weight.permute(0, *range(2, 2 + n), 1).reshape(cin, -1).contiguous()
+    return UpWeights(weight=weight, bias=bias, phase=phase, taps=taps)
+
+
+def _phase_gather(x: Tensor) -> Tensor:
+    """(B, s1..sn, Cin) -> (2^n, B*s1*..*sn, 2^n*Cin): every phase's 2^n input taps (zero padding)."""
+    n = x.ndim - 2
+    xp = F.pad(x, [0, 0] + [1, 1] * n)
+    st = xp.stride()
+    sp = [st[1 + d] for d in range(n)]
+    sizes = [2] * n + list(x.shape[:-1]) + [2] * n + [x.shape[-1]]
+    strides = sp + [st[0]] + sp + sp + [1]
+    return xp.as_strided(sizes, strides).reshape(2 ** n, x.shape[:-1].numel(), -1)
+
+
+def _interleave(y: Tensor, shape: torch.Size) -> Tensor:
+    """(2^n, B*s1*..*sn, C) phase outputs -> (B, 2s1..2sn, C)."""
+    n = len(shape) - 2
+    t = y.view(*([2] * n), *shape[:-1], y.shape[-1])
+    perm = [n] + [i for d in range(n) for i in (n + 1 + d, d)] + [2 * n + 1]
+    return t.permute(*perm).reshape(shape[0], *[2 * s for s in shape[1:-1]], y.shape[-1])
+
+
+def _deinterleave(g: Tensor) -> Tensor:
+    """The adjoint of :func:`_interleave`: (B, 2s1..2sn, C) -> (2^n, B*s1*..*sn, C)."""
+    n = g.ndim - 2
+    b, c = g.shape[0], g.shape[-1]
+    t = g.reshape(b, *[x for s in g.shape[1:-1] for x in (s // 2, 2)], c)
+    perm = [2 + 2 * d for d in range(n)] + [0] + [1 + 2 * d for d in range(n)] + [2 * n + 1]
+    return t.permute(*perm).reshape(2 ** n, -1, c)
+
+
+def _im2col(g: Tensor) -> Tensor:
+    """(B, 2s1..2sn, C) output gradient -> (B*s1*..*sn, 4^n*C): the gradient of every input voxel's taps."""
+    n = g.ndim - 2
+    gp = F.pad(g, [0, 0] + [1, 1] * n)
+    st = gp.stride()
+    s = [x // 2 for x in g.shape[1:-1]]
+    sizes = [g.shape[0], *s, *([4] * n), g.shape[-1]]
+    strides = [st[0], *[2 * st[1 + d] for d in range(n)], *[st[1 + d] for d in range(n)], 1]
+    return gp.as_strided(sizes, strides).reshape(g.shape[0] * torch.Size(s).numel(), -1)
+
+
+class PhaseConvTranspose(torch.autograd.Function):
+    """ConvTranspose{2,3}d(k=4, s=2, p=1) on channels-last (B, s.., Cin) -> (B, 2s.., Cout), exactly.
+
+    Forward: the 2^n output phases as one batched GEMM over gathered taps; backward: the input gradient
+    as one GEMM over the output gradient's im2col (the stride-2 conv), weight gradients per phase.
+    """
+
+    @staticmethod
+    def forward(ctx, x: Tensor, phase: Tensor, taps: Tensor, bias: Tensor) -> Tensor:  # type: ignore[override]
+        y = torch.baddbmm(bias, _phase_gather(x), phase)
+        ctx.save_for_backward(x, taps)
+        return _interleave(y, x.shape)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g: Tensor):  # type: ignore[override]
+        x, taps = ctx.saved_tensors
+        g = g.contiguous()
+        gx = gphase = gbias = None
+        if ctx.needs_input_grad[0]:
+            gx = (_im2col(g) @ taps.t()).view(x.shape)
+        if ctx.needs_input_grad[1]:
+            gphase = torch.bmm(_phase_gather(x).transpose(1, 2), _deinterleave(g))
+        if ctx.needs_input_grad[3]:
+            gbias = g.reshape(-1, g.shape[-1]).sum(0)
+        return gx, gphase, None, gbias
+
+
+def conv_transpose_up(x: Tensor, w: UpWeights) -> Tensor:
+    """Stride-2 4x4 transposed conv of channels-last (B, s.., Cin) -> contiguous (B, 2s.., Cout)."""
+    n = x.ndim - 2
+    if x.shape[:-1].numel() * 2 ** n <= PHASE_MAX_OUTPUTS:
+        return PhaseConvTranspose.apply(x, w.phase, w.taps, w.bias)
+    conv = F.conv_transpose2d if n == 2 else F.conv_transpose3d
+    out = conv(x.movedim(-1, 1), w.weight, w.bias, 2, 1)  # oneDNN: channels-last in, channels-last out
+    return out.movedim(1, -1).contiguous()
+
+
+class AdaINLeaky(torch.autograd.Function):
+    """``leaky_relu(networks.adain(h, style), slope)`` for channels-last h (B, N, C), style (B, 2C) = [mean | std].
+
+    Per (b, c) over the N positions, unbiased variance. The statistics come from the sum and the 2-norm
+    (two reads, no temporary); where the mean is large against the spread (mean^2 > ``RECENTRE`` * var, so
+    that sum(x^2) - N mean^2 would lose digits) the variance is recomputed from centred values.
+    """
+
+    RECENTRE = 1e3
+
+    @staticmethod
+    def forward(ctx, x: Tensor, style: Tensor, slope: float, eps: float) -> Tensor:  # type: ignore[override]
+        n, c = x.shape[1], x.shape[2]
+        mean = x.sum(1) / n
+        sq = torch.linalg.vector_norm(x, 2, dim=1)
+        var = ((sq * sq) - n * mean * mean).clamp_min_(0.0) / (n - 1)
+        if bool((mean * mean > AdaINLeaky.RECENTRE * var).any()):
+            xc = x - mean.unsqueeze(1)
+            var = torch.linalg.vector_norm(xc, 2, dim=1).square_() / (n - 1)
+        inv = (var + eps).rsqrt_()  # (B, C)
+        s_std = style[:, c:]
+        a = s_std * inv
+        y = torch.addcmul(torch.addcmul(style[:, :c], mean, a, value=-1.0).unsqueeze(1), x, a.unsqueeze(1))
+        F.leaky_relu_(y, slope)
+        ctx.save_for_backward(x, y, mean, inv, s_std)
+        ctx.slope = slope
+        return y
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g: Tensor):  # type: ignore[override]
+        x, y, mean, inv, s_std = ctx.saved_tensors
+        n = x.shape[1]
+        dy = torch.ops.aten.leaky_relu_backward(g, y, ctx.slope, True)  # y > 0 exactly where the input was
+        sum_dy = dy.sum(1)
+        sum_dy_xhat = ((dy * x).sum(1) - mean * sum_dy) * inv  # sum dy * (x - mean) * inv
+        k = s_std * inv
+        c1 = -k * inv * sum_dy_xhat / (n - 1)
+        c0 = -k * sum_dy / n - c1 * mean
+        gx = torch.addcmul(torch.addcmul(c0.unsqueeze(1), x, c1.unsqueeze(1)), dy, k.unsqueeze(1))
+        return gx, torch.cat([sum_dy, sum_dy_xhat], 1), None, None
+
+
+def adain_leaky(h: Tensor, style: Tensor, slope: float = 0.2, eps: float = 1e-5) -> Tensor:
+    """AdaIN + LeakyReLU of channels-last (B, spatial..., C) ``h``; same shape out."""
+    b, c = h.shape[0], h.shape[-1]
+    return AdaINLeaky.apply(h.reshape(b, -1, c), style, slope, eps).view(h.shape)
 
 
 @dataclass(frozen=True)
@@ -36,16 +199,19 @@ class FastWeights:
     """Tensors derived from a ``VoxelGeneratorNet``'s weights for the fast forward.
 
     Convention: ``style_weight`` (sum 2C_i, D) / ``style_bias`` stack the style MLPs mlp0, mlp1, ... in
-    order, ``style_sizes`` their widths 2C_i; ``code`` is the learned constant (1, C0, v, v, v) normalised
-    per channel (unbiased std, eps 1e-5); ``proj_weight`` (V*C, K) is the 1x1 projection with input rows in
-    (d, c) order; ``grid`` (3, V^3) the identity points in (h, w, d) order; ``last_weight`` the final
-    transposed 3x3 conv as a conv2d kernel (3, C, 3, 3).
+    order, ``style_sizes`` their widths 2C_i; ``code`` is the learned constant normalised per channel
+    (unbiased std, eps 1e-5), channels-last (1, v, v, v, C0); ``up3d`` / ``up2d`` the transposed convs
+    enc_1, enc_2 / enc_3, ... (:class:`UpWeights`); ``proj_weight`` (V*C, K) is the 1x1 projection with
+    input rows in (d, c) order; ``grid`` (3, V^3) the identity points in (h, w, d) order; ``last_weight``
+    the final transposed 3x3 conv as a conv2d kernel (3, C, 3, 3).
     """
 
     style_weight: Tensor
     style_bias: Tensor
     style_sizes: tuple[int, ...]
     code: Tensor
+    up3d: tuple[UpWeights, ...]
+    up2d: tuple[UpWeights, ...]
     proj_weight: Tensor
     grid: Tensor
     last_weight: Tensor
@@ -63,9 +229,12 @@ def fast_weights(net: VoxelGeneratorNet) -> FastWeights:
     v, k = net.config.volume_size, proj.out_channels
     c = proj.in_channels // v
     last = getattr(net, f"enc_{3 + net.n_up2d}")[0]
+    ups = [net.enc_1[0], net.enc_2[0]] + [getattr(net, f"enc_{3 + i}")[0] for i in range(net.n_up2d)]
+    up = [up_weights(m.weight, m.bias) for m in ups]
     return FastWeights(
         style_weight=torch.cat([fc.weight for fc in fcs]), style_bias=torch.cat([fc.bias for fc in fcs]),
-        style_sizes=tuple(fc.out_features for fc in fcs), code=normed,
+        style_sizes=tuple(fc.out_features for fc in fcs), code=normed.permute(0, 2, 3, 4, 1).contiguous(),
+        up3d=tuple(up[:2]), up2d=tuple(up[2:]),
         # ConvTranspose2d 1x1 weight (C*V, K, 1, 1): input channel c * V + d -> row d * C + c
         proj_weight=proj.weight.view(c, v, k).transpose(0, 1).reshape(v * c, k),
         grid=net.grid.view(3, v, v, v).permute(0, 2, 3, 1).reshape(3, -1),
@@ -74,19 +243,14 @@ def fast_weights(net: VoxelGeneratorNet) -> FastWeights:
     )
 
 
-def adain_leaky(h: Tensor, style: Tensor, slope: float = 0.2, eps: float = 1e-5) -> Tensor:
-    """``leaky_relu(networks.adain(h, style), slope)`` for (B, C, ...) ``h`` in one normalisation kernel.
-
-    ``F.batch_norm`` in training mode over a (1, B*C, ...) view is AdaIN with the BIASED variance; with
-    n values per channel ``(x - m) / sqrt(var_u + eps) = sqrt((n-1)/n) (x - m) / sqrt(var_b + eps (n-1)/n)``,
-    so its weight is the style std times sqrt((n-1)/n) and its eps is eps (n-1)/n.
-    """
-    b, c = h.shape[:2]
-    n = h[0, 0].numel()
-    weight = (style[:, c:] * ((n - 1) / n) ** 0.5).reshape(-1)
-    out = F.batch_norm(h.reshape(1, b * c, -1), None, None, weight, style[:, :c].reshape(-1), True, 0.0,
-                       eps * (n - 1) / n)
-    return F.leaky_relu_(out, slope).view(h.shape)  # batch_norm saves its input, not its output
+def rotation_matrix(angle_deg: Tensor) -> Tensor:
+    """``networks.euler2mat(deg2rad(angle_deg))`` = Rz(z) Ry(y) Rx(x), (B, 3) degrees -> (B, 3, 3), in closed form."""
+    cx, cy, cz = torch.deg2rad(angle_deg).cos().unbind(1)
+    sx, sy, sz = torch.deg2rad(angle_deg).sin().unbind(1)
+    sysx, sycx = sy * sx, sy * cx
+    return torch.stack([cz * cy, cz * sysx - sz * cx, cz * sycx + sz * sx,
+                        sz * cy, sz * sysx + cz * cx, sz * sycx - cz * sx,
+                        -sy, cy * sx, cy * cx], 1).view(-1, 3, 3)
 
 
 def styles(w: FastWeights, z: Tensor) -> list[Tensor]:
@@ -97,12 +261,12 @@ def styles(w: FastWeights, z: Tensor) -> list[Tensor]:
 def fast_volume(net: VoxelGeneratorNet, w: FastWeights, z: Tensor, style: list[Tensor] | None = None) -> Tensor:
     """The un-rotated feature volume of z, (B, V, V, V, C) channels-last (axes d, h, w, c)."""
     s = style if style is not None else styles(w, z)
-    c0 = w.code.shape[1]
-    shape = (z.shape[0], c0, 1, 1, 1)
+    c0 = w.code.shape[-1]
+    shape = (z.shape[0], 1, 1, 1, c0)
     h = F.leaky_relu_(torch.addcmul(s[0][:, :c0].reshape(shape), w.code, s[0][:, c0:].reshape(shape)), 0.2)
-    h = adain_leaky(net.enc_1(h), s[1])
-    h = adain_leaky(net.enc_2(h), s[2])
-    return h.permute(0, 2, 3, 4, 1).contiguous()
+    for i, up in enumerate(w.up3d):
+        h = adain_leaky(conv_transpose_up(h, up), s[1 + i])
+    return h
 
 
 def fast_decode(net: VoxelGeneratorNet, w: FastWeights, volume: Tensor, z: Tensor, angle_deg: Tensor,
@@ -110,26 +274,19 @@ def fast_decode(net: VoxelGeneratorNet, w: FastWeights, volume: Tensor, z: Tenso
     """Rotation, channel-depth merge, projection and 2D decoder of a :func:`fast_volume` -> (B, 3, S, S)."""
     s = style if style is not None else styles(w, z)
     b, d, hh, ww, c = volume.shape
-    rotation = euler2mat(torch.deg2rad(angle_deg)).to(volume.dtype)
+    rotation = rotation_matrix(angle_deg.to(volume.dtype))
     # output points in (h, w, d) order: the resampled volume comes out as (B, C, H, W, D)
     pts = (rotation @ w.grid.to(volume.dtype).unsqueeze(0)).view(b, 3, hh, ww, d).permute(0, 2, 3, 4, 1)
     rot = F.grid_sample(volume.permute(0, 4, 1, 2, 3), pts, mode="bilinear", padding_mode="border",
                         align_corners=True)
     rows = rot.permute(0, 2, 3, 4, 1).reshape(b * hh * ww, d * c)  # rows (b, h, w), columns (d, c)
     proj = net.proj[0]
-    k = proj.out_channels
     h = F.leaky_relu_(torch.addmm(proj.bias, rows, w.proj_weight), 0.2)  # addmm saves its inputs only
-    h = h.view(b, hh, ww, k).permute(0, 3, 1, 2)  # (B, K, H, W) with channels-last strides
-    channels_last = b >= CHANNELS_LAST_MIN_BATCH
-    if not channels_last:
-        h = h.contiguous()
-    for i in range(net.n_up2d):
-        conv = getattr(net, f"enc_{3 + i}")[0]
-        if channels_last:
-            h = h.contiguous(memory_format=torch.channels_last)
-        h = adain_leaky(conv(h).contiguous(), s[3 + i])
+    h = h.view(b, hh, ww, proj.out_channels)
+    for i, up in enumerate(w.up2d):
+        h = adain_leaky(conv_transpose_up(h, up), s[3 + i])
     last = getattr(net, f"enc_{3 + net.n_up2d}")[0]
-    return torch.tanh(F.conv2d(h, w.last_weight, last.bias, padding=1))
+    return torch.tanh(F.conv2d(h.permute(0, 3, 1, 2), w.last_weight, last.bias, padding=1))
 
 
 def fast_forward(net: VoxelGeneratorNet, z: Tensor, angle_deg: Tensor, w: FastWeights | None = None) -> Tensor:

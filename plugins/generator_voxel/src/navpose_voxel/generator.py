@@ -116,6 +116,10 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
         self._volume_cache = None
         self._weights_cache = None
 
+    def clear_volume_cache(self) -> None:
+        """Drop the cached volume only (the next render decodes z again; the derived weights stay)."""
+        self._volume_cache = None
+
     def _fast_weights(self, key: tuple | None) -> FastWeights:
         """The fast path's derived weights, kept while no weight changed (``key`` None: weights need grad)."""
         if key is None:
