@@ -3,17 +3,19 @@
 Measures ms per image of ``render`` (no grad) and ``render + backward`` (gradients to rotation,
 translation and z, as GD needs them) at each batch size and thread count, the "before" generator
 (``VoxelGenerator(fast_render=False)``, the reference ``VoxelGeneratorNet.forward``) and the "after"
-one (the default fast path; its volume cache is cleared before every call, as if z changed;
-``after_same_z`` renders a fixed z, the cache's case). Repetitions interleave before/after because the
-machine is shared; every figure is a median over repetitions of wall-clock time AND of process CPU
-time (``time.process_time``: less sensitive to other processes taking the core; with 2 threads it
-sums both threads). It also times the forward's stages (3D decoder, rotation resampling, projection,
-2D decoder, 2D warp) on both paths, prints the top operators of torch.profiler for render+backward,
-and the seconds per image of policies (``policy.navigate`` on the same simulator targets, the work
-``navpose test`` times) with the before and the after generator.
+one (the default fast path; its volume cache is cleared before every call, as if z changed, its
+weight-derived tensors are kept as in any render loop; ``after_same_z`` renders a fixed z, the cache's
+case). Rounds interleave before/after because the machine is shared; within a round each variant runs
+several times in a row (a warm path, as in GD's loop); every figure is a median over calls of wall-clock
+time AND of process CPU time (``time.process_time``: less sensitive to other processes taking the core;
+with 2 threads it sums both threads). It also times the forward's stages (3D decoder, rotation
+resampling, projection, 2D decoder, 2D warp) on both paths, prints the top operators of torch.profiler
+for render+backward, the seconds per image of policies (``policy.navigate`` on the same simulator
+targets, the work ``navpose test`` times) with the before and the after generator, and profiles the
+shipped GRAF car's render (ms per image and top operators; GRAF itself is not changed here).
 
-    python benchmarks/render_speed.py --checkpoint mug --batches 1 64 --threads 1 2 --reps 15 \\
-        --policies gd gd32 dagger dagger+gd --policy-targets 4
+    python benchmarks/render_speed.py --checkpoint mug --batches 1 64 --threads 1 --reps 15 \\
+        --policies gd gd32 dagger dagger+gd --policy-targets 4 --graf-batches 1 64
 """
 
 from __future__ import annotations
@@ -143,6 +145,39 @@ def profile_table(fn: Callable[[], object], reps: int, rows: int = 10) -> str:
     return prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=rows)
 
 
+def graf_profile(batches: list[int], reps: int, seed: int) -> dict:
+    """ms per image of the shipped GRAF car's render and render+backward (32 px), and its top operators.
+
+    A profile only (issue 21): the GRAF code is not changed here. Gradients reach rotation, translation and z.
+    """
+    from navpose_graf.generator import GrafGenerator
+
+    graf = GrafGenerator("car", image_size=32)
+    out: dict = {"image_size": graf.image_size, "n_samples": graf.config.n_samples, "rows": [], "profiles": {}}
+    for batch in batches:
+        st = states(graf, batch, seed)  # type: ignore[arg-type]
+
+        def fwd() -> object:
+            with torch.no_grad():
+                return graf.render(st)
+
+        def fb() -> object:
+            s = NavState(st.rotation.clone().requires_grad_(True), st.translation.clone().requires_grad_(True),
+                         st.latent.clone().requires_grad_(True))
+            graf.render(s).sum().backward()
+            return s.latent.grad
+
+        res = interleaved({"render": fwd, "render+backward": fb}, reps)
+        for mode, v in res.items():
+            row = {"batch": batch, "mode": mode, "reps": reps, "ms_per_image_wall": 1e3 * v["wall_s"] / batch,
+                   "ms_per_image_cpu": 1e3 * v["cpu_s"] / batch}
+            out["rows"].append(row)
+            print("graf", row, flush=True)
+        if batch == min(batches):
+            out["profiles"][f"graf render+backward/batch{batch}"] = profile_table(fb, 2)
+    return out
+
+
 def policy_seconds(names: list[str], before: VoxelGenerator, after: VoxelGenerator, targets: int,
                    reps: int, seed: int) -> dict[str, dict[str, float]]:
     """Seconds per image of each policy's ``navigate`` on the same simulator targets, before vs after."""
@@ -192,12 +227,16 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", default="mug")
     p.add_argument("--batches", type=int, nargs="+", default=[1, 64])
-    p.add_argument("--threads", type=int, nargs="+", default=[1, 2])
-    p.add_argument("--reps", type=int, default=15, help="interleaved repetitions per figure (batch 1: x4)")
+    p.add_argument("--threads", type=int, nargs="+", default=[1])
+    p.add_argument("--reps", type=int, default=15,
+                   help="interleaved rounds per figure; each round runs every variant 8x in a row at batch 1, 2x above")
     p.add_argument("--policies", nargs="*", default=["gd", "gd32", "dagger", "dagger+gd"])
     p.add_argument("--policy-targets", type=int, default=4)
     p.add_argument("--policy-reps", type=int, default=2)
     p.add_argument("--policy-threads", type=int, default=1)
+    p.add_argument("--graf-batches", type=int, nargs="*", default=[1, 64],
+                   help="profile the shipped GRAF car at these batch sizes (none: skip)")
+    p.add_argument("--graf-reps", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="benchmarks/results/render_speed")
     args = p.parse_args(argv)
@@ -216,16 +255,16 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(threads)
         for batch in args.batches:
             st = states(after, batch, args.seed)
-            reps = args.reps * (4 if batch == 1 else 1)
-            res = interleaved(render_fns(before, after, st), reps)
+            reps, inner = args.reps, (8 if batch == 1 else 2)
+            res = interleaved(render_fns(before, after, st), reps, inner=inner)
             for key, v in res.items():
                 mode, variant = key.split("/")
-                row = {"threads": threads, "batch": batch, "mode": mode, "variant": variant, "reps": reps,
+                row = {"threads": threads, "batch": batch, "mode": mode, "variant": variant, "reps": reps * inner,
                        "ms_per_image_wall": 1e3 * v["wall_s"] / batch, "ms_per_image_cpu": 1e3 * v["cpu_s"] / batch}
                 result["render"].append(row)
                 print(row, flush=True)
             if threads == args.threads[0]:
-                for key, v in interleaved(stage_fns(after, st), reps).items():
+                for key, v in interleaved(stage_fns(after, st), reps, inner=inner).items():
                     path, stage = key.split("/")
                     result["stages"].append({"threads": threads, "batch": batch, "path": path, "stage": stage,
                                              "ms_per_image_wall": 1e3 * v["wall_s"] / batch,
@@ -240,6 +279,9 @@ def main(argv: list[str] | None = None) -> int:
         result["policy_targets"] = args.policy_targets
         result["policies"] = policy_seconds(args.policies, before, after, args.policy_targets, args.policy_reps,
                                             args.seed)
+    if args.graf_batches:
+        torch.set_num_threads(args.threads[0])
+        result["graf"] = graf_profile(args.graf_batches, args.graf_reps, args.seed)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps(result, indent=2))
@@ -282,6 +324,14 @@ def markdown(r: dict) -> str:
                          f"{v['before_wall_s_per_image'] / v['after_wall_s_per_image']:.2f}x / "
                          f"{v['before_cpu_s_per_image'] / v['after_cpu_s_per_image']:.2f}x | "
                          f"{v['max_abs_final_state_difference']:.2e} |")
+    if r.get("graf"):
+        g = r["graf"]
+        lines += ["", f"## GRAF car (shipped `car`, {g['image_size']} px, {g['n_samples']} samples per ray): profile only, "
+                  "GRAF code unchanged", "", "| batch | mode | ms/img wall | ms/img cpu |", "|---|---|---|---|"]
+        for x in g["rows"]:
+            lines.append(f"| {x['batch']} | {x['mode']} | {x['ms_per_image_wall']:.1f} | {x['ms_per_image_cpu']:.1f} |")
+        for key, table in g["profiles"].items():
+            lines += ["", f"### {key} (top operators by self CPU time)", "", "```", table.strip(), "```"]
     lines += ["", "## torch.profiler, render+backward (top operators by self CPU time)", ""]
     for key, table in r["profiles"].items():
         lines += [f"### {key}", "", "```", table.strip(), "```", ""]
