@@ -13,8 +13,8 @@ image with fewer and cheaper kernels (measured in ``benchmarks/render_speed.py``
   decomposition, 2^n dense 2^n-tap convolutions of the un-upsampled input as ONE batched GEMM plus an
   interleave (:class:`PhaseConvTranspose`), where oneDNN's small-problem overhead dominates;
 * the five style MLPs as one matrix product, the learned constant normalised once (:class:`FastWeights`);
-* the rotation resampling written directly in (h, w, d, c) order, so that the channel-depth merge and
-  the 1x1 projection are ONE matrix product whose output is already the channels-last image;
+* the channel-depth merge and the 1x1 projection as ONE batched matrix product over the transposed view
+  of the resampled volume (no copy), whose output is already the channels-last (B, H, W, K) image;
 * the final 3x3 transposed conv as the equivalent ordinary conv.
 
 Convention: inputs and outputs are those of ``VoxelGeneratorNet.forward`` (``networks`` module docstring):
@@ -201,8 +201,9 @@ class FastWeights:
     Convention: ``style_weight`` (sum 2C_i, D) / ``style_bias`` stack the style MLPs mlp0, mlp1, ... in
     order, ``style_sizes`` their widths 2C_i; ``code`` is the learned constant normalised per channel
     (unbiased std, eps 1e-5), channels-last (1, v, v, v, C0); ``up3d`` / ``up2d`` the transposed convs
-    enc_1, enc_2 / enc_3, ... (:class:`UpWeights`); ``proj_weight`` (V*C, K) is the 1x1 projection with
-    input rows in (d, c) order; ``grid`` (3, V^3) the identity points in (h, w, d) order; ``last_weight``
+    enc_1, enc_2 / enc_3, ... (:class:`UpWeights`); ``proj_weight`` (C*V, K) is the 1x1 projection with
+    input rows in (c, d) order (the merge's channel c * V + d); ``grid`` (3, V^3) the identity points in
+    (d, h, w) order (the network's); ``last_weight``
     the final transposed 3x3 conv as a conv2d kernel (3, C, 3, 3).
     """
 
@@ -235,9 +236,8 @@ def fast_weights(net: VoxelGeneratorNet) -> FastWeights:
         style_weight=torch.cat([fc.weight for fc in fcs]), style_bias=torch.cat([fc.bias for fc in fcs]),
         style_sizes=tuple(fc.out_features for fc in fcs), code=normed.permute(0, 2, 3, 4, 1).contiguous(),
         up3d=tuple(up[:2]), up2d=tuple(up[2:]),
-        # ConvTranspose2d 1x1 weight (C*V, K, 1, 1): input channel c * V + d -> row d * C + c
-        proj_weight=proj.weight.view(c, v, k).transpose(0, 1).reshape(v * c, k),
-        grid=net.grid.view(3, v, v, v).permute(0, 2, 3, 1).reshape(3, -1),
+        proj_weight=proj.weight.view(c * v, k),  # ConvTranspose2d 1x1 weight (C*V, K, 1, 1), rows c * V + d
+        grid=net.grid,
         # ConvTranspose2d(k3, s1, p1) == conv2d with the kernel flipped and in/out swapped
         last_weight=last.weight.transpose(0, 1).flip(2, 3),
     )
@@ -275,13 +275,14 @@ def fast_decode(net: VoxelGeneratorNet, w: FastWeights, volume: Tensor, z: Tenso
     s = style if style is not None else styles(w, z)
     b, d, hh, ww, c = volume.shape
     rotation = rotation_matrix(angle_deg.to(volume.dtype))
-    # output points in (h, w, d) order: the resampled volume comes out as (B, C, H, W, D)
-    pts = (rotation @ w.grid.to(volume.dtype).unsqueeze(0)).view(b, 3, hh, ww, d).permute(0, 2, 3, 4, 1)
+    pts = (rotation @ w.grid.to(volume.dtype).unsqueeze(0)).view(b, 3, d, hh, ww).permute(0, 2, 3, 4, 1)
     rot = F.grid_sample(volume.permute(0, 4, 1, 2, 3), pts, mode="bilinear", padding_mode="border",
-                        align_corners=True)
-    rows = rot.permute(0, 2, 3, 4, 1).reshape(b * hh * ww, d * c)  # rows (b, h, w), columns (d, c)
+                        align_corners=True)  # (B, C, D, H, W) contiguous
     proj = net.proj[0]
-    h = F.leaky_relu_(torch.addmm(proj.bias, rows, w.proj_weight), 0.2)  # addmm saves its inputs only
+    k = proj.out_channels
+    # channel-depth merge + 1x1 projection: rows (h, w) of the transposed (C*D, H*W) view, straight to (B, H*W, K)
+    h = torch.baddbmm(proj.bias, rot.view(b, c * d, hh * ww).transpose(1, 2), w.proj_weight.expand(b, c * d, k))
+    F.leaky_relu_(h, 0.2)
     h = h.view(b, hh, ww, proj.out_channels)
     for i, up in enumerate(w.up2d):
         h = adain_leaky(conv_transpose_up(h, up), s[3 + i])
