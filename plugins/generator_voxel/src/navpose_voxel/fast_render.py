@@ -148,9 +148,9 @@ def conv_transpose_up(x: Tensor, w: UpWeights) -> Tensor:
 class AdaINLeaky(torch.autograd.Function):
     """``leaky_relu(networks.adain(h, style), slope)`` for channels-last h (B, N, C), style (B, 2C) = [mean | std].
 
-    Per (b, c) over the N positions, unbiased variance. The statistics come from the sum and the 2-norm
-    (two reads, no temporary); where the mean is large against the spread (mean^2 > ``RECENTRE`` * var, so
-    that sum(x^2) - N mean^2 would lose digits) the variance is recomputed from centred values.
+    Per (b, c) over the N positions, unbiased variance. On the CPU the statistics come from the sum and the
+    2-norm (two reads, no temporary); where the mean is large against the spread (mean^2 > ``RECENTRE`` *
+    var, so that sum(x^2) - N mean^2 would lose digits), and on other devices, from centred values.
     """
 
     RECENTRE = 1e3
@@ -159,11 +159,14 @@ class AdaINLeaky(torch.autograd.Function):
     def forward(ctx, x: Tensor, style: Tensor, slope: float, eps: float) -> Tensor:  # type: ignore[override]
         n, c = x.shape[1], x.shape[2]
         mean = x.sum(1) / n
-        sq = torch.linalg.vector_norm(x, 2, dim=1)
-        var = ((sq * sq) - n * mean * mean).clamp_min_(0.0) / (n - 1)
-        if bool((mean * mean > AdaINLeaky.RECENTRE * var).any()):
-            xc = x - mean.unsqueeze(1)
-            var = torch.linalg.vector_norm(xc, 2, dim=1).square_() / (n - 1)
+        var = None
+        if x.device.type == "cpu":  # elsewhere the check below would be a device sync per layer
+            sq = torch.linalg.vector_norm(x, 2, dim=1)
+            var = ((sq * sq) - n * mean * mean).clamp_min_(0.0) / (n - 1)
+            if bool((mean * mean > AdaINLeaky.RECENTRE * var).any()):
+                var = None
+        if var is None:
+            var = torch.linalg.vector_norm(x - mean.unsqueeze(1), 2, dim=1).square_() / (n - 1)
         inv = (var + eps).rsqrt_()  # (B, C)
         s_std = style[:, c:]
         a = s_std * inv
