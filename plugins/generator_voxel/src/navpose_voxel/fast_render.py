@@ -6,8 +6,8 @@ image with fewer and cheaper kernels (measured in ``benchmarks/render_speed.py``
 * every activation stays channels-last, (B, spatial..., C) contiguous, from the learned constant to the
   final 3x3 conv: no layout copies between the convolutions and the normalisations;
 * AdaIN + LeakyReLU as one autograd function on that layout (:class:`AdaINLeaky`): the statistics are two
-  vectorised sums (``aten::var`` and ``batch_norm`` over a (1, B*C, N) view need NCHW and are 3-20x
-  slower here), the backward is the closed-form instance-norm gradient;
+  vectorised sums (``aten::var_mean`` over the position axis and ``batch_norm`` over an NCHW (1, B*C, N)
+  view are 3-35x slower here), the backward is the closed-form instance-norm gradient;
 * the stride-2 4x4 transposed convolutions: oneDNN's channels-last kernel for large outputs; for small
   ones (batch x output voxels <= ``PHASE_MAX_OUTPUTS``, e.g. batch 1) the exact sub-pixel (phase)
   decomposition, 2^n dense 2^n-tap convolutions of the un-upsampled input as ONE batched GEMM plus an
