@@ -54,21 +54,33 @@ QUIET_MESSAGES = (
     r".*LeafSpec.*deprecated",
     r".*is smaller than the logging interval Trainer\(log_every_n_steps",
     r".*The dirpath has changed from",  # `navpose test --ckpt_path` of a run elsewhere: nothing to reload
+    # DDP: navpose logs test/* and val/* computed from the records of every rank (gathered by torchmetrics), the
+    # same value on each rank, so there is nothing left to synchronise
+    r".*It is recommended to use `self\.log\('(test|val)/.*sync_dist=True\)` when logging on epoch level",
 )
 """Warnings navpose's users cannot act on (they come from how navpose drives Lightning)."""
 
+QUIET_INFO_PREFIXES = ("GPU available:", "TPU available:", "HPU available:")
+"""Lightning's info lines at every Trainer's start that navpose does not show (the chosen accelerator is in the
+command line; Lightning still warns when a GPU is present but unused)."""
+
 
 class _QuietTips(logging.Filter):
-    """Drops Lightning's advertising ("Tip: ... litlogger / litmodels") from its info log."""
+    """Drops Lightning's advertising ("Tip: ... litlogger / litmodels") and its accelerator lines
+    (:data:`QUIET_INFO_PREFIXES`) from its info log."""
 
     def filter(self, record: logging.LogRecord) -> bool:
         message = str(record.getMessage())
+        if message.startswith(QUIET_INFO_PREFIXES):
+            return False
         return not ("Tip:" in message and ("litlogger" in message or "litmodels" in message))
 
 
 @contextlib.contextmanager
 def quiet_lightning() -> Iterator[None]:
-    """Filter the notices in :data:`QUIET_MESSAGES` and Lightning's tips for the duration of a command."""
+    """Filter the notices in :data:`QUIET_MESSAGES`, Lightning's tips and accelerator lines for the duration of a
+    command (in this process; :class:`navpose_core.commands.lightning.NavposeConsole` does the same in the
+    processes that ``ddp_spawn`` starts)."""
     tips = _QuietTips()
     loggers = [logging.getLogger(name) for name in ("lightning.pytorch.utilities.rank_zero",
                                                     "lightning.fabric.utilities.rank_zero")]

@@ -168,6 +168,6 @@ def _train(args: argparse.Namespace, generator: Any, dagger_options: dict[str, A
     trainer.fit(dagger, datamodule=SimulatorTargets(num_targets=args.targets, num_val_targets=32, seed=args.seed))
     train_s = time.perf_counter() - start
     ckpt = out / "dagger.ckpt"
-    trainer.save_checkpoint(ckpt)
+    trainer.save_checkpoint(ckpt, weights_only=False)  # the full state (loops, callbacks), said explicitly
     print(f"[demo] DAgger trained in {train_s:.0f} s, checkpoint {ckpt}")
     return dagger, train_s

@@ -464,17 +464,42 @@ class NavposeCLI(LightningCLI):
             print(f"\ncheckpoint: {best}\n  test it: navpose test --config {Path(best).parents[1] / 'config.yaml'} "
                   f"--ckpt_path {best}")
 
-    def after_test(self) -> None:
-        model = self.model
-        paths = getattr(model, "last_report_paths", None)
+
+
+class NavposeConsole(L.Callback):
+    """What ``navpose fit|validate|test`` shows, in whichever process is rank 0 (every launcher: one process,
+    ``ddp``, ``ddp_spawn``/``ddp_fork``, torchrun, SLURM).
+
+    Each process runs with navpose's filters of Lightning's notices (:func:`quiet_lightning`: the processes of
+    ``ddp_spawn`` start fresh and get them here); at the end of a test, rank 0 prints the report's table and files
+    (the process that wrote them: under ``ddp_spawn`` the launching process never sees the policy's results).
+    """
+
+    def __init__(self) -> None:
+        self._quiet: contextlib.ExitStack | None = None
+
+    def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        if self._quiet is None:
+            self._quiet = contextlib.ExitStack()
+            self._quiet.enter_context(quiet_lightning())
+
+    def teardown(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        if self._quiet is not None:
+            self._quiet.close()
+            self._quiet = None
+
+    def on_test_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        paths = getattr(pl_module, "last_report_paths", None)
         table = getattr(paths, "table", None) if paths is not None else None
-        if table and self.trainer.is_global_zero:
-            print()
-            print(table)
-            print("\n(AP values in percent; report.json holds the same APs in percent, *_pct keys, with 95 % intervals)")
-            print(f"\nreport: {paths.json}\n        {paths.markdown}")
-            for plot in getattr(paths, "plots", []):
-                print(f"        {plot}")
+        if not table or not trainer.is_global_zero:
+            return
+        print()
+        print(table)
+        print("\n(AP values in percent; report.json holds the same APs in percent, *_pct keys, with 95 % intervals)")
+        print(f"\nreport: {paths.json}\n        {paths.markdown}")
+        for plot in getattr(paths, "plots", []):
+            print(f"        {plot}")
+        sys.stdout.flush()
 
 
 def _alias(policy_class: type) -> str:
@@ -506,7 +531,7 @@ def run_lightning_cli(argv: list[str]) -> NavposeCLI:
         datamodule_class=L.LightningDataModule,
         subclass_mode_model=True,
         subclass_mode_data=True,
-        trainer_defaults=TRAINER_DEFAULTS,
+        trainer_defaults={**TRAINER_DEFAULTS, "callbacks": [NavposeConsole()]},
         save_config_kwargs={"overwrite": True},
         auto_configure_optimizers=False,
         seed_everything_default=0,

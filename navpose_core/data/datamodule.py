@@ -2,7 +2,9 @@
 
 Convention: each item is a dict ``{"image": (3, S, S) float32 RGB in [-1, 1] on white,
 "mask": (1, S, S) float32 in {0, 1}, "state": (6,) float32 (az, el, ip, tx, ty, s),
-"R": (3, 3) float32, "t": (3,) float32, "instance": int, "category": str}``. Splits are by instance
+"R": (3, 3) float32, "t": (3,) float32, "instance": int, "category": str, "index": int}``; ``index`` is the
+item's position in its split (the target's identity: records of ``navpose test`` are keyed and ordered by it,
+on one process or several, and two policies' records match by it). Splits are by instance
 as listed in ``meta.json``: test instances never appear in training. With ``image_size`` set, S is that
 size: images are resized with area averaging (bilinear when enlarged), masks with nearest neighbours;
 the state is unchanged (its translation is in normalised image units, independent of the pixel size).
@@ -20,6 +22,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
 from navpose_core.data.format import SPLITS, Record, read_dataset, split_instances
+from navpose_core.data.sharding import evaluation_sampler
 from navpose_core.errors import ImageError, InvalidInputError
 from navpose_core.io import image_to_tensor, read_image
 
@@ -72,6 +75,7 @@ class NavposeDataset(Dataset[dict[str, Any]]):
             "t": torch.tensor(r.t, dtype=torch.float32),
             "instance": r.instance,
             "category": self.category,
+            "index": int(index),
         }
 
 
@@ -114,11 +118,14 @@ class NavposeDataModule(L.LightningDataModule):
                 self.datasets[split] = NavposeDataset(self.root, split, self.image_size)
 
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
+        """Training: shuffled; val/test: in order, one shard per process under DDP (:mod:`navpose_core.data.sharding`)."""
         self.setup()
         ds = self.datasets[split]
         gen = torch.Generator().manual_seed(self.seed) if shuffle else None
+        sampler = None if shuffle else evaluation_sampler(ds, getattr(self, "_trainer", None), f"{split} images")
         return DataLoader(ds, batch_size=self.batch_size, shuffle=shuffle, num_workers=self.num_workers, generator=gen,
-                          drop_last=self.drop_last and shuffle, persistent_workers=self.num_workers > 0)
+                          sampler=sampler, drop_last=self.drop_last and shuffle,
+                          persistent_workers=self.num_workers > 0)
 
     def train_dataloader(self) -> DataLoader:
         return self._loader("train", shuffle=True)

@@ -7,7 +7,10 @@ test`` (the policies' test and validation loops), SAC's evaluation, the demo and
 bare errors (with class ids and detection scores).
 
 The states are lists concatenated across processes (``dist_reduce_fx="cat"``), so under DDP every
-rank computes the numbers of the whole set, the same as one process would.
+rank computes the numbers of the whole set, the same as one process would. Records are keyed by the target's
+index: a target that reaches the metric twice (a sampler that pads the last shard by repeating samples, as
+``torch``'s ``DistributedSampler`` does) counts once, in index order. :class:`IndexedStates` gathers the final
+states of REAL275 detections the same way.
 
 Convention: rotation errors in degrees, translation errors in the caller's unit; AP definitions
 as :mod:`navpose_core.metrics.pose_summary` (VOC all-points on scores, or the fraction under the
@@ -199,11 +202,58 @@ class NavigationMetric(Metric):
         index = self._cat("index").astype(np.int64)
         n = len(index)
         goal, final = self._cat("goal"), self._cat("final")
-        records = TargetRecords(index, goal.reshape(n, -1) if n else np.zeros((0, 0)),
-                                final.reshape(n, -1) if n else np.zeros((0, 0)), self._cat("rot_err"),
-                                self._cat("trans_err"), self._cat("image_loss"), self._cat("image_loss_before"),
-                                self._cat("seconds"), self.image_loss_name)
-        return records.sorted()
+        rows = first_occurrences(index)  # sorted by index, each target once
+        goal = goal.reshape(n, -1) if n else np.zeros((0, 0))
+        final = final.reshape(n, -1) if n else np.zeros((0, 0))
+        columns = [self._cat(k) for k in ("rot_err", "trans_err", "image_loss", "image_loss_before", "seconds")]
+        return TargetRecords(index[rows], goal[rows], final[rows], *(c[rows] for c in columns),
+                             image_loss_name=self.image_loss_name)
+
+
+def first_occurrences(index: np.ndarray) -> np.ndarray:
+    """Rows of ``index`` that sort it by value, keeping each value's first row only (duplicates dropped).
+
+    Under DDP the rows come in rank order (rank 0's, then rank 1's, ...): a padded repeat is dropped, the
+    target's own row kept."""
+    index = np.asarray(index).reshape(-1)
+    if index.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    _, rows = np.unique(index, return_index=True)
+    return rows.astype(np.int64)
+
+
+class IndexedStates(Metric):
+    """Final state vectors keyed by an item index, gathered over DDP processes (REAL275 detections).
+
+    ``update(index (B,), states (B, F))``; ``compute()`` returns ``(index (N,) int64 ascending, states (N, F)
+    float64)`` of every item seen by every process, each index once (a repeated index keeps its first row).
+    """
+
+    is_differentiable = False
+    higher_is_better = None
+    full_state_update = False
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.add_state("index", default=[], dist_reduce_fx="cat")
+        self.add_state("states", default=[], dist_reduce_fx="cat")
+
+    def update(self, index: Tensor, states: Tensor) -> None:  # type: ignore[override]
+        idx = torch.as_tensor(index).detach().to(self.device, torch.float64).reshape(-1)
+        vec = torch.as_tensor(states).detach().to(self.device, torch.float64)
+        if vec.ndim != 2 or vec.shape[0] != idx.numel():
+            raise InvalidInputError(f"states must be (B, F) with one row per index ({idx.numel()}), got "
+                                    f"{tuple(vec.shape)}")
+        self.index.append(idx)
+        self.states.append(vec)
+
+    def compute(self) -> tuple[np.ndarray, np.ndarray]:  # type: ignore[override]
+        if isinstance(self.index, list) and not self.index:
+            return np.zeros(0, dtype=np.int64), np.zeros((0, 0))
+        index = dim_zero_cat(self.index).cpu().numpy().astype(np.int64)
+        states = dim_zero_cat(self.states).cpu().numpy().reshape(len(index), -1)
+        rows = first_occurrences(index)
+        return index[rows], states[rows]
 
 
 def summarize_records(records: TargetRecords, translation_unit: str,

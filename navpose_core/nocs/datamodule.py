@@ -9,6 +9,11 @@ At the end the predictions are exported as NOCS result files (detections of othe
 poses, as the paper's code writes them) into ``<report dir>/results/`` and scored there, so
 ``navpose score <report dir>/results`` reproduces the reported numbers.
 
+Under DDP (``--trainer.strategy ddp``, ``ddp_spawn``, ``ddp_fork``, torchrun, SLURM) every process reads the
+detections, navigates its own shard (rank r: detections r, r + W, ...), the final states are gathered through
+torchmetrics, and rank 0 alone writes one result file per image and the report: the same files and numbers as
+one process.
+
 Convention: batches are ``{"image": (B, 3, S, S) crops RGB in [-1, 1], "detection": (B,) indices}``.
 """
 
@@ -23,6 +28,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset
 
 from navpose_core.crop_camera import CATEGORY_MEAN_SCALES, REAL275_INTRINSICS, crop_state_to_camera_pose, pose_matrix
+from navpose_core.data.sharding import evaluation_sampler
 from navpose_core.errors import ConfigError
 from navpose_core.nocs.real275 import Detection, Real275Dataset
 from navpose_core.report import PolicyEvaluation
@@ -69,9 +75,6 @@ class Real275DataModule(L.LightningDataModule):
         generator = getattr(model, "generator", None)
         if generator is None:
             raise ConfigError("Real275DataModule needs a navpose policy module with a generator")
-        if self.trainer is not None and self.trainer.world_size > 1:
-            raise ConfigError("REAL275 evaluation runs in one process (--trainer.devices 1): the result files are "
-                              "written per image")
         categories = self.categories or [generator.category]
         self.dataset = Real275Dataset(Path(self.root), categories=categories, size=generator.image_size,
                                       skip=self.skip, on_error=self.on_error)
@@ -80,7 +83,10 @@ class Real275DataModule(L.LightningDataModule):
             raise ConfigError(f"no detections of {categories} under {self.root}")
 
     def test_dataloader(self) -> DataLoader:
-        return DataLoader(_Detections(self.detections), batch_size=self.batch_size)
+        """In detection order; under DDP each rank its own shard (no padding repeats: ``data.sharding``)."""
+        data = _Detections(self.detections)
+        return DataLoader(data, batch_size=self.batch_size,
+                          sampler=evaluation_sampler(data, self.trainer, "REAL275 detections"))
 
     def score_predictions(self, indices: torch.Tensor, states: NavState, policy: str,
                           out_dir: Path) -> list[PolicyEvaluation]:

@@ -31,7 +31,7 @@ from navpose_core.env import NavSimulator, initial_state
 from navpose_core.errors import CheckpointError, ConfigError, InvalidInputError
 from navpose_core.geometry import state_rotation_error
 from navpose_core.losses import loss_by_name
-from navpose_core.metrics.pose_metrics import NavigationMetric, logged_values, summarize_records
+from navpose_core.metrics.pose_metrics import IndexedStates, NavigationMetric, logged_values, summarize_records
 from navpose_core.metrics.pose_summary import PoseSummary
 from navpose_core.metrics.records import TargetRecords
 from navpose_core.metrics.thresholds import NORMALISED
@@ -289,6 +289,7 @@ class NavPolicyModule(L.LightningModule):
     def _make_metrics(self) -> torch.nn.ModuleDict:
         return torch.nn.ModuleDict({
             "targets": NavigationMetric(),
+            "detections": IndexedStates(),
             "seconds": SumMetric(),
             "count": SumMetric(),
         })
@@ -305,8 +306,9 @@ class NavPolicyModule(L.LightningModule):
         return cached[0], cached[1].to(self.device)
 
     def _batch_index(self, batch: dict[str, Tensor], n: int) -> Tensor:
-        """The targets' indices: ``batch["index"]`` (simulator targets), else a per-process running count
-        (offset by rank under DDP, so indices stay unique; such targets match across policies only on one process)."""
+        """The targets' indices: ``batch["index"]`` (simulator targets, navpose dataset folders), else a
+        per-process running count (offset by rank under DDP, so indices stay unique; such targets match across
+        policies only on one process)."""
         if "index" in batch:
             return batch["index"].reshape(-1).to(torch.float64).cpu()
         seen = getattr(self, "_eval_counter", 0)
@@ -338,7 +340,7 @@ class NavPolicyModule(L.LightningModule):
         traj = self.navigate(target, keep_frames=keep)
         metrics["seconds"].update(torch.tensor(time.perf_counter() - start, dtype=torch.float64))
         metrics["count"].update(torch.tensor(float(target.shape[0]), dtype=torch.float64))
-        self._detections.append((batch["detection"].cpu(), traj.final.detach().to("cpu")))
+        metrics["detections"].update(batch["detection"], traj.final.as_vector())
         if keep:
             self._grid.append({"target": target[:keep].detach().cpu(), "frames": torch.stack(traj.frames, 1)})
 
@@ -406,11 +408,11 @@ class NavPolicyModule(L.LightningModule):
 
     def on_test_epoch_start(self) -> None:
         self._grid = []
-        self._detections: list[tuple[Tensor, NavState]] = []
         object.__setattr__(self, "_eval_counter", 0)
 
     def on_test_epoch_end(self) -> None:
-        if getattr(self, "_detections", None):
+        """Every process gathers the records of all targets (torchmetrics, a collective); rank 0 writes the report."""
+        if self.test_metrics["detections"].update_count:
             self._report_detections()
             return
         summary, records = self._compute(self.test_metrics)
@@ -422,15 +424,21 @@ class NavPolicyModule(L.LightningModule):
             self._write_report(values, records)
 
     def _report_detections(self) -> None:
+        """REAL275: the final states of every detection (gathered over processes, each once, in detection order);
+        rank 0 exports them as NOCS result files, scores them and writes the report."""
         from navpose_core.policies.reporting import PolicyReport, strips_of
         from navpose_core.report import format_table, write_report
 
+        index, vectors = self.test_metrics["detections"].compute()
         count = float(self.test_metrics["count"].compute())
         seconds = float(self.test_metrics["seconds"].compute()) / max(count, 1.0)
         for m in self.test_metrics.values():
             m.reset()
-        indices = torch.cat([i for i, _ in self._detections])
-        states = NavState.cat([s for _, s in self._detections])
+        self.last_test_summary = {"seconds_per_image": seconds, "detections": float(len(index))}
+        if not self.trainer.is_global_zero:
+            return
+        indices = torch.from_numpy(index)
+        states = NavState.from_vector(torch.from_numpy(vectors).to(torch.float32))
         out_dir = Path(self.report_dir or (self.trainer.log_dir or "."))
         scorer = getattr(self.trainer.datamodule, "score_predictions", None)
         if scorer is None:
@@ -443,8 +451,7 @@ class NavPolicyModule(L.LightningModule):
                              title=f"navpose test (REAL275): {self.display_name}")
         table = format_table(evaluations)
         self.last_report_paths = PolicyReport(paths, table, evaluations[0], strips)
-        self.last_test_summary = {"seconds_per_image": seconds, "detections": float(indices.numel())}
-        for ev in evaluations:
+        for ev in evaluations:  # rank 0 only: rank_zero_only says so to Lightning
             self.log(f"test/{ev.category}/detections", float(ev.n), rank_zero_only=True)
 
     def _write_report(self, values: dict[str, float], records: TargetRecords) -> None:
