@@ -470,36 +470,50 @@ class NavposeConsole(L.Callback):
     """What ``navpose fit|validate|test`` shows, in whichever process is rank 0 (every launcher: one process,
     ``ddp``, ``ddp_spawn``/``ddp_fork``, torchrun, SLURM).
 
-    Each process runs with navpose's filters of Lightning's notices (:func:`quiet_lightning`: the processes of
-    ``ddp_spawn`` start fresh and get them here); at the end of a test, rank 0 prints the report's table and files
-    (the process that wrote them: under ``ddp_spawn`` the launching process never sees the policy's results).
+    Each process runs with navpose's filters of Lightning's notices (:func:`quiet_lightning`): the processes that
+    ``ddp_spawn`` starts get them when they unpickle this callback, before Lightning's first notice. At the end
+    of a test, rank 0 prints the report's table and files after Lightning's table (under ``ddp_spawn`` the
+    launching process never sees the policy's results: the rank-0 process, which wrote them, prints them).
     """
 
     def __init__(self) -> None:
         self._quiet: contextlib.ExitStack | None = None
 
-    def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+    def __getstate__(self) -> dict[str, Any]:
+        return {}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self._quiet = None
+        self._be_quiet()  # a process of ddp_spawn: Lightning speaks before the first hook
+
+    def _be_quiet(self) -> None:
         if self._quiet is None:
             self._quiet = contextlib.ExitStack()
             self._quiet.enter_context(quiet_lightning())
 
+    def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        self._be_quiet()
+
     def teardown(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        if stage == "test" and trainer.is_global_zero:
+            print_report(getattr(pl_module, "last_report_paths", None))
         if self._quiet is not None:
             self._quiet.close()
             self._quiet = None
 
-    def on_test_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        paths = getattr(pl_module, "last_report_paths", None)
-        table = getattr(paths, "table", None) if paths is not None else None
-        if not table or not trainer.is_global_zero:
-            return
-        print()
-        print(table)
-        print("\n(AP values in percent; report.json holds the same APs in percent, *_pct keys, with 95 % intervals)")
-        print(f"\nreport: {paths.json}\n        {paths.markdown}")
-        for plot in getattr(paths, "plots", []):
-            print(f"        {plot}")
-        sys.stdout.flush()
+
+def print_report(paths: Any) -> None:
+    """The report's table and files (``paths``: a policy's ``last_report_paths``; nothing when None)."""
+    table = getattr(paths, "table", None) if paths is not None else None
+    if not table:
+        return
+    print()
+    print(table)
+    print("\n(AP values in percent; report.json holds the same APs in percent, *_pct keys, with 95 % intervals)")
+    print(f"\nreport: {paths.json}\n        {paths.markdown}")
+    for plot in getattr(paths, "plots", []):
+        print(f"        {plot}")
+    sys.stdout.flush()
 
 
 def _alias(policy_class: type) -> str:

@@ -122,7 +122,8 @@ class NavposeDataModule(L.LightningDataModule):
         self.setup()
         ds = self.datasets[split]
         gen = torch.Generator().manual_seed(self.seed) if shuffle else None
-        sampler = None if shuffle else evaluation_sampler(ds, getattr(self, "_trainer", None), f"{split} images")
+        sampler = None if shuffle else evaluation_sampler(ds, self.trainer, self.batch_size,
+                                                          f"{split} images")
         return DataLoader(ds, batch_size=self.batch_size, shuffle=shuffle, num_workers=self.num_workers, generator=gen,
                           sampler=sampler, drop_last=self.drop_last and shuffle,
                           persistent_workers=self.num_workers > 0)
@@ -137,7 +138,7 @@ class NavposeDataModule(L.LightningDataModule):
         return self._loader("test", shuffle=False)
 
     def on_after_batch_transfer(self, batch: dict[str, Any], dataloader_idx: int) -> dict[str, Any]:
-        trainer = getattr(self, "_trainer", None)
+        trainer = self.trainer  # a LightningDataModule's trainer (it has no ``_trainer``)
         if self.augment is not None and trainer is not None and trainer.training:
             batch = dict(batch, image=self.augment(batch["image"]))
         return batch

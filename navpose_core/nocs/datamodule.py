@@ -10,7 +10,7 @@ poses, as the paper's code writes them) into ``<report dir>/results/`` and score
 ``navpose score <report dir>/results`` reproduces the reported numbers.
 
 Under DDP (``--trainer.strategy ddp``, ``ddp_spawn``, ``ddp_fork``, torchrun, SLURM) every process reads the
-detections, navigates its own shard (rank r: detections r, r + W, ...), the final states are gathered through
+detections, navigates its own batches (rank r: batches r, r + W, ... of the one-process order), the final states are gathered through
 torchmetrics, and rank 0 alone writes one result file per image and the report: the same files and numbers as
 one process.
 
@@ -83,10 +83,10 @@ class Real275DataModule(L.LightningDataModule):
             raise ConfigError(f"no detections of {categories} under {self.root}")
 
     def test_dataloader(self) -> DataLoader:
-        """In detection order; under DDP each rank its own shard (no padding repeats: ``data.sharding``)."""
+        """In detection order; under DDP each rank its own batches (no padding repeats: ``data.sharding``)."""
         data = _Detections(self.detections)
         return DataLoader(data, batch_size=self.batch_size,
-                          sampler=evaluation_sampler(data, self.trainer, "REAL275 detections"))
+                          sampler=evaluation_sampler(data, self.trainer, self.batch_size, "REAL275 detections"))
 
     def score_predictions(self, indices: torch.Tensor, states: NavState, policy: str,
                           out_dir: Path) -> list[PolicyEvaluation]:
