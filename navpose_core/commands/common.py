@@ -57,6 +57,7 @@ QUIET_MESSAGES = (
     # DDP: navpose logs test/* and val/* computed from the records of every rank (gathered by torchmetrics), the
     # same value on each rank, so there is nothing left to synchronise
     r".*It is recommended to use `self\.log\('(test|val)/.*sync_dist=True\)` when logging on epoch level",
+    r".*torch\.distributed\.nn\.functional\.all_gather is deprecated",  # inside Lightning's all_gather (DDP)
 )
 """Warnings navpose's users cannot act on (they come from how navpose drives Lightning)."""
 

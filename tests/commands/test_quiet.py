@@ -68,3 +68,20 @@ def test_a_spawned_process_is_quiet_from_the_moment_it_unpickles_the_console_cal
     with lightning_records() as after:
         _trainer(tmp_path)
     assert _noise(after), "teardown leaves the process as it found it"
+
+
+def test_ddp_notices_about_navposes_own_gathered_logs_are_filtered():
+    """navpose logs test/* and val/* from records gathered on every rank; a plugin's own logs keep the warning."""
+    import warnings
+
+    ours = "It is recommended to use `self.log('test/AP_rot10_pct', ..., sync_dist=True)` when logging on epoch level"
+    theirs = "It is recommended to use `self.log('train/loss', ..., sync_dist=True)` when logging on epoch level"
+    with warnings.catch_warnings(record=True) as plain:
+        warnings.simplefilter("always")
+        warnings.warn(ours + " in distributed setting")
+    assert len(plain) == 1
+    with quiet_lightning(), warnings.catch_warnings(record=True) as seen:
+        warnings.warn(ours + " in distributed setting")
+        warnings.warn(theirs + " in distributed setting")
+        warnings.warn("torch.distributed.nn.functional.all_gather is deprecated, use ...")
+    assert [str(w.message) for w in seen] == [theirs + " in distributed setting"]
