@@ -26,8 +26,9 @@ _spec = importlib.util.spec_from_file_location("_real275_fixture", Path(__file__
 _fixture = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(_fixture)
 
-TINY = ["--generator", "navpose_core.testing.TinyGenerator", "--policy.steps", "2", "--trainer.logger", "false", "--trainer.enable_progress_bar", "false",
-        "--trainer.enable_model_summary", "false", "--trainer.accelerator", "cpu"]
+TINY = ["--generator", "navpose_core.testing.TinyGenerator", "--policy.steps", "2", "--trainer.logger", "false",
+        "--trainer.enable_progress_bar", "false", "--trainer.enable_model_summary", "false",
+        "--trainer.accelerator", "cpu"]
 
 
 def _processes(devices: int, strategy: str) -> list[str]:
@@ -134,8 +135,9 @@ def test_dataset_folder_under_ddp_gives_the_same_records_as_one_process(tmp_path
     reports = {}
     for devices in (1, 2):
         report = tmp_path / f"report{devices}"
-        code = main(["test", *TINY, "--policy", "gd", "--policy.loss", "l1", "--generator.image_size", "16", f"--data.root={root}", "--data.batch_size", "2",
-                     f"--policy.report_dir={report}", *_processes(devices, "ddp_spawn")])
+        code = main(["test", *TINY, "--policy", "gd", "--policy.loss", "l1", "--generator.image_size", "16",
+                     f"--data.root={root}", "--data.batch_size", "2", f"--policy.report_dir={report}",
+                     *_processes(devices, "ddp_spawn")])
         assert code == 0
         reports[devices] = json.loads((report / "report.json").read_text())
     one, two = reports[1], reports[2]

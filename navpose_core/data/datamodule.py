@@ -118,7 +118,7 @@ class NavposeDataModule(L.LightningDataModule):
                 self.datasets[split] = NavposeDataset(self.root, split, self.image_size)
 
     def _loader(self, split: str, shuffle: bool) -> DataLoader:
-        """Training: shuffled; val/test: in order, one shard per process under DDP (:mod:`navpose_core.data.sharding`)."""
+        """Training: shuffled; val/test: in order, each DDP process its batches (:mod:`navpose_core.data.sharding`)."""
         self.setup()
         ds = self.datasets[split]
         gen = torch.Generator().manual_seed(self.seed) if shuffle else None

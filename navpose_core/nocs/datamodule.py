@@ -10,9 +10,9 @@ poses, as the paper's code writes them) into ``<report dir>/results/`` and score
 ``navpose score <report dir>/results`` reproduces the reported numbers.
 
 Under DDP (``--trainer.strategy ddp``, ``ddp_spawn``, ``ddp_fork``, torchrun, SLURM) every process reads the
-detections, navigates its own batches (rank r: batches r, r + W, ... of the one-process order), the final states are gathered through
-torchmetrics, and rank 0 alone writes one result file per image and the report: the same files and numbers as
-one process.
+detections and navigates its own batches (rank r: batches r, r + W, ... of the one-process order), the final
+states are gathered through torchmetrics, and rank 0 alone writes one result file per image and the report: the
+same files and numbers as one process.
 
 Convention: batches are ``{"image": (B, 3, S, S) crops RGB in [-1, 1], "detection": (B,) indices}``.
 """
