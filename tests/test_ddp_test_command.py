@@ -129,12 +129,13 @@ def test_real275_under_ddp_writes_the_same_export_and_report_as_one_process(tmp_
 
 
 @pytest.mark.slow
-def test_dataset_folder_under_ddp_gives_the_same_records_as_one_process(tmp_path):
+def test_dataset_folder_under_ddp_gives_the_same_records_as_one_process(tmp_path, capfd):
     root = synthesize(SynthConfig(category="mug", out=tmp_path / "mug", instances=3, views=3, size=16, seed=0,
                                   split=(0.0, 0.0, 1.0), purpose="navigation", supersample=1), progress=False)
     reports = {}
     for devices in (1, 2):
         report = tmp_path / f"report{devices}"
+        capfd.readouterr()
         code = main(["test", *TINY, "--policy", "gd", "--policy.loss", "l1", "--generator.image_size", "16",
                      f"--data.root={root}", "--data.batch_size", "2", f"--policy.report_dir={report}",
                      *_processes(devices, "ddp_spawn")])
@@ -144,6 +145,11 @@ def test_dataset_folder_under_ddp_gives_the_same_records_as_one_process(tmp_path
     assert _without_timing(one) == _without_timing(two)
     text = json.dumps(two)
     assert '"index": 8' in text and '"index": 9' not in text  # 9 targets (3 x 3, odd: uneven shards), each once
+    # the spawned rank-0 process printed the table once, and the spawned processes were as quiet as one process
+    printed = capfd.readouterr()
+    assert printed.out.count(f"report: {tmp_path / 'report2' / 'report.json'}") == 1
+    said = printed.out + printed.err
+    assert not [n for n in ("GPU available", "litlogger", "litmodels", "sync_dist=True") if n in said], said[-2000:]
 
 
 class _RecordBatches(L.Callback):
