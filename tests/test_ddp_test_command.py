@@ -73,6 +73,7 @@ def test_evaluation_shards_deal_out_whole_batches_once_without_padding():
     assert sorted(batches) == [[0, 1], [2, 3], [4, 5], [6]]  # the loader rebuilds the one-process batches
     with pytest.raises(ConfigError, match="5 targets in 2 batches of 4 for 3 processes"):
         evaluation_sampler(_Sized(5), _Rank(0, 3), 4)
+    assert evaluation_sampler(_Sized(0), _Rank(0, 3), 4) is None  # an empty split (no val images): all ranks skip
 
 
 def test_metrics_keep_each_target_once_in_index_order():

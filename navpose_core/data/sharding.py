@@ -45,16 +45,17 @@ class EvaluationShards(DistributedSampler):
 
 def evaluation_sampler(dataset: Dataset[Any], trainer: Any, batch_size: int,
                        what: str = "targets") -> Sampler[int] | None:
-    """The sampler of ``dataset``'s evaluation loader on ``trainer``'s rank (None on one process).
+    """The sampler of ``dataset``'s evaluation loader on ``trainer``'s rank (None on one process, or when the
+    dataset is empty: every rank then skips the loop alike).
 
-    Raises ConfigError when there are fewer batches than processes: a rank without data would leave the others
-    waiting at the end-of-epoch gather.
+    Raises ConfigError when there are fewer batches than processes: a rank without data would skip the loop
+    (Lightning skips an empty one) and leave the others waiting at the end-of-epoch gather.
     """
     world = int(getattr(trainer, "world_size", 1)) if trainer is not None else 1
-    if world <= 1:
-        return None
     assert isinstance(dataset, Sized)
     n = len(dataset)
+    if world <= 1 or n == 0:
+        return None
     batches = -(-n // batch_size)
     if batches < world:
         raise ConfigError(f"{n} {what} in {batches} batches of {batch_size} for {world} processes: each process "
