@@ -465,7 +465,6 @@ class NavposeCLI(LightningCLI):
                   f"--ckpt_path {best}")
 
 
-
 class NavposeConsole(L.Callback):
     """What ``navpose fit|validate|test`` shows, in whichever process is rank 0 (every launcher: one process,
     ``ddp``, ``ddp_spawn``/``ddp_fork``, torchrun, SLURM).
