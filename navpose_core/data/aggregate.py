@@ -3,7 +3,7 @@
 The aggregate is DAgger's data set (imitation's ``DAggerTrainer`` keeps it as round shards, Lightning's DQN
 example as a replay buffer): it grows by one round of samples at the end of every epoch and is served whole,
 freshly shuffled, in the next epoch. Samples are stored as (goal, state) vectors only; the images are a
-deterministic function of them, rendered once into a cache that is never checkpointed (a resumed run rebuilds
+deterministic function of them, rendered once (each distinct state vector once) into a cache that is never checkpointed (a resumed run rebuilds
 the same cache), so the aggregate stays small and exact in every checkpoint.
 
 Convention: ``goals`` and ``states`` are (N, 6 + D) float32 state vectors on the CPU
@@ -108,11 +108,7 @@ class ImitationAggregate:
         if done > n or (done and self._cache_key != (self.goals[:done].sum().item(), self.states[:done].sum().item())):
             done, self._cache_targets, self._cache_renderings = 0, None, None  # the aggregate was trimmed/replaced
         if done < n:
-            targets, renderings = [], []
-            for start in range(done, n, RENDER_CHUNK):
-                targets.append(self.render(self.goals[start:start + RENDER_CHUNK]))
-                renderings.append(self.render(self.states[start:start + RENDER_CHUNK]))
-            new_t, new_r = torch.cat(targets), torch.cat(renderings)
+            new_t, new_r = self._render_unique(self.goals[done:], self.states[done:])
             if self._cache_targets is None or self._cache_renderings is None:
                 self._cache_targets, self._cache_renderings = new_t, new_r
             else:
@@ -121,6 +117,14 @@ class ImitationAggregate:
             self._cache_key = (self.goals.sum().item(), self.states.sum().item())
         assert self._cache_targets is not None and self._cache_renderings is not None
         return self._cache_targets, self._cache_renderings
+
+    def _render_unique(self, goals: Tensor, states: Tensor) -> tuple[Tensor, Tensor]:
+        """Images of goals and states, each distinct state vector rendered once (the episode start, which
+        ``start_fraction`` of the off-policy states share, is rendered a single time)."""
+        unique, inverse = torch.unique(torch.cat([goals, states]), dim=0, return_inverse=True)
+        images = torch.cat([self.render(unique[start:start + RENDER_CHUNK])
+                            for start in range(0, unique.shape[0], RENDER_CHUNK)])[inverse]
+        return images[: goals.shape[0]], images[goals.shape[0]:]
 
     def dataloader(self, epoch: int) -> DataLoader:
         """Epoch ``epoch``'s loader over the whole aggregate: batches (goals, states[, targets, renderings])."""

@@ -40,12 +40,13 @@ from torch import Tensor
 from torch.utils.data import DataLoader
 
 from navpose_core.data.aggregate import ImitationAggregate, LoaderConfig
+from navpose_core.data.render_workers import RenderWorkers, render_vectors
 from navpose_core.descent import GDConfig
 from navpose_core.errors import CheckpointError, ConfigError
 from navpose_core.expert import LossWeights, expert_action, imitation_loss
 from navpose_core.networks import ActionMapping, PolicyNetwork
 from navpose_core.policies.base import NavPolicyModule
-from navpose_core.policies.rollouts import BetaSchedule, RolloutCollector, off_policy_samples
+from navpose_core.policies.rollouts import BetaSchedule, Learner, RolloutCollector, off_policy_samples
 from navpose_core.policies.target_features import TargetFeatureCache
 from navpose_core.protocols import Generator, Observation
 from navpose_core.state import NavState
@@ -110,6 +111,10 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
         initial_samples: size of round 0, the off-policy set both trainers start from (default:
             ``samples_per_round``).
         allow_untrained: run without trained weights (see :class:`NavPolicyModule`).
+        render_workers: extra processes that render training images while training on a CPU (the round-0
+            aggregate, every rollout step), each batch split over this process and the workers
+            (:class:`navpose_core.data.render_workers.RenderWorkers`; 1 uses both cores of a 2-core machine,
+            ``benchmarks/results/dagger_throughput.md``). 0 renders in this process; ignored on a GPU.
     """
 
     policy_name = "imitation"
@@ -124,7 +129,7 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
                  grid_samples: int = 4, seed: int = 0, cache_renderings: bool = True,
                  passes_per_round: int = 1, clip_expert: bool = True, start_fraction: float = 0.5,
                  initial_samples: int | None = None, step_decay: float = 0.6, select_best: bool = False,
-                 allow_untrained: bool = False, refine: GDConfig | None = None) -> None:
+                 allow_untrained: bool = False, refine: GDConfig | None = None, render_workers: int = 0) -> None:
         super().__init__(generator, steps=steps, refine_steps=refine_steps, refine_loss=refine_loss,
                          use_encoder=use_encoder, full_azimuth=full_azimuth, report_dir=report_dir,
                          grid_samples=grid_samples, step_decay=step_decay, select_best=select_best,
@@ -133,7 +138,9 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
             if value <= 0:
                 raise ConfigError(f"{name} must be > 0, got {value}")
         self.beta_schedule = BetaSchedule(beta, beta_decay)
-        self.save_hyperparameters(ignore=["generator"])
+        # render_workers is a setting of the machine, not of the policy: not a hyper-parameter (a checkpoint
+        # trained with workers loads and trains on anywhere, and the experiments' cache keys stay the same)
+        self.save_hyperparameters(ignore=["generator", "render_workers"])
         self.lr = lr
         self.samples_per_round = int(samples_per_round)
         self.rollout_steps = int(rollout_steps) if rollout_steps else max(2, self.steps)
@@ -158,6 +165,10 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
         if initial_samples is not None and initial_samples <= 0:
             raise ConfigError(f"initial_samples must be > 0 (or unset: samples_per_round), got {initial_samples}")
         self.initial_samples = int(initial_samples) if initial_samples else self.samples_per_round
+        if render_workers < 0:
+            raise ConfigError(f"render_workers must be >= 0, got {render_workers}")
+        self.render_workers = int(render_workers)
+        self._render_pool: RenderWorkers | None = None
         self.aggregate = ImitationAggregate(
             generator.latent_dim, self._render_for_aggregate,
             LoaderConfig(batch_size=int(batch_size), passes=int(passes_per_round), seed=self.seed),
@@ -190,24 +201,54 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
         rank = self.global_rank if self._trainer is not None else 0
         return torch.Generator().manual_seed(self.seed * 1_000_003 + salt * 7919 + rank)
 
-    def _render_for_aggregate(self, vectors: Tensor) -> Tensor:
-        with torch.no_grad():
-            return self.generator.render(NavState.from_vector(vectors.to(self.device))).to("cpu", torch.float16)
+    def _render_vectors(self, vectors: Tensor) -> Tensor:
+        """Training images of (N, 6 + D) state vectors: in this process, or split over the render workers."""
+        if self.render_workers and self.device.type == "cpu":
+            if self._render_pool is None:
+                self._render_pool = RenderWorkers(self._generator, self.render_workers)
+            return self._render_pool.render(vectors)
+        return render_vectors(self.generator, vectors.to(self.device))
 
-    def _learner(self, observation: Observation, k: int) -> NavState:
-        """The learner's rollout action at step k: the network's deterministic action, damped as at inference."""
-        return self.damped(self.network.act(observation.target, observation.rendering, deterministic=True), k)
+    def _render_for_aggregate(self, vectors: Tensor) -> Tensor:
+        return self._render_vectors(vectors).to("cpu", torch.float16)
+
+    def close_render_workers(self) -> None:
+        """Stop the render worker processes (they start again when needed)."""
+        if self._render_pool is not None:
+            self._render_pool.close()
+            self._render_pool = None
+
+    def on_fit_end(self) -> None:
+        self.close_render_workers()
+
+    def teardown(self, stage: str) -> None:
+        self.close_render_workers()
+
+    def _learner(self) -> Learner:
+        """The learner's rollout action at step k: the network's deterministic action, damped as at inference;
+        the target's encoder features are computed once per episode (the collector passes the same target)."""
+        cache: dict[str, Any] = {}
+
+        def act(observation: Observation, k: int) -> NavState:
+            if cache.get("target") is not observation.target:
+                cache["target"], cache["features"] = observation.target, self.network.encode_target(observation.target)
+            action = self.network.act(observation.target, observation.rendering, deterministic=True,
+                                      target_features=cache["features"])
+            return self.damped(action, k)
+
+        return act
 
     def _new_samples(self, n: int, salt: int, on_policy: bool) -> tuple[Tensor, ...]:
         rng = self._rng(salt)
         if not on_policy:
             return off_policy_samples(self.prior, self._generator.latent_dim, n, rng, self.start_fraction,
                                       self.use_encoder)
-        collector = RolloutCollector(self.generator, self.prior, self.rollout_steps, self.use_encoder, self.label_clip)
+        collector = RolloutCollector(self.generator, self.prior, self.rollout_steps, self.use_encoder, self.label_clip,
+                                     render=self._render_vectors)
         was_training = self.network.training
         self.network.eval()
         try:
-            new = collector.collect(n, self._learner, self.beta_schedule(self.aggregate.round), rng, self.device)
+            new = collector.collect(n, self._learner(), self.beta_schedule(self.aggregate.round), rng, self.device)
         finally:
             self.network.train(was_training)
         return new.goals, new.states, new.targets, new.renderings

@@ -2,7 +2,7 @@
 
 Shaped as imitation's ``algorithms/dagger.py`` splits DAgger: a :class:`BetaSchedule` (its
 ``ExponentialBetaSchedule``), a :class:`RolloutCollector` (its ``InteractiveTrajectoryCollector``) that
-drives :class:`~navpose_core.env.NavSimulator` with the learner's actions, the expert's taking over per
+drives the simulator's transition with the learner's actions, the expert's taking over per
 episode and step with probability beta; the aggregate they feed is :mod:`navpose_core.data.aggregate`.
 
 Convention: samples are (goal, state) state vectors (N, 6 + D) on the CPU; every sampled state is labelled
@@ -19,12 +19,14 @@ from typing import Callable
 import torch
 from torch import Tensor
 
-from navpose_core.env import NavSimulator
+from navpose_core.data.render_workers import render_vectors
+from navpose_core.env import initial_state
 from navpose_core.errors import ConfigError
 from navpose_core.expert import expert_action
 from navpose_core.networks import ActionMapping
 from navpose_core.protocols import Generator, Observation
 from navpose_core.state import NavState, StatePrior
+from navpose_core.validation import check_image_batch
 
 Learner = Callable[[Observation, int], NavState]
 """The learner's action for an observation at step k (already damped for step k)."""
@@ -70,14 +72,22 @@ class RolloutSamples:
 
 
 class RolloutCollector:
-    """Episodes of ``steps`` steps in a :class:`NavSimulator` from the start state towards goals from the prior.
+    """Episodes of ``steps`` steps from the start state towards goals from the prior, the learner driving.
 
     At every step the state is recorded, then the expert's action (clipped by ``clip_to`` when given) replaces
-    the learner's with probability beta, per episode and step.
+    the learner's with probability beta, per episode and step. The transition is the simulator's
+    (:class:`~navpose_core.env.NavSimulator`: ``state = clamp(state + action)``), applied here directly so that
+    nothing unused is computed: no reward, no rendering of the state after the last step, the episode start
+    (the same state for every episode without the encoder) rendered once, and the target's encoder features
+    passed to the learner once per episode (``learner(observation, k)`` receives the same target tensor every
+    step; :class:`~navpose_core.policies.target_features.TargetFeatureCache` keys on it).
+
+    ``render`` renders (N, 6 + D) state vectors into (N, 3, S, S) images (default: the generator in this
+    process; :class:`navpose_core.data.render_workers.RenderWorkers` splits each batch over CPU cores).
     """
 
     def __init__(self, generator: Generator, prior: StatePrior, steps: int, use_encoder: bool = False,
-                 clip_to: ActionMapping | None = None) -> None:
+                 clip_to: ActionMapping | None = None, render: Callable[[Tensor], Tensor] | None = None) -> None:
         if steps <= 0:
             raise ConfigError(f"rollout_steps must be > 0, got {steps}")
         self.generator = generator
@@ -85,6 +95,19 @@ class RolloutCollector:
         self.steps = int(steps)
         self.use_encoder = bool(use_encoder)
         self.clip_to = clip_to
+        self.render = render or (lambda vectors: render_vectors(generator, vectors))
+
+    def _render(self, state: NavState, device: torch.device | str) -> Tensor:
+        return self.render(state.as_vector()).to(device)
+
+    def _start(self, target: Tensor, episodes: int, device: torch.device | str) -> tuple[NavState, Tensor]:
+        """The episodes' start state and its rendering (rendered once when every episode starts alike)."""
+        state = initial_state(self.generator, target, self.prior, self.use_encoder)
+        state.check_finite("initial state")
+        if self.use_encoder:  # z0 differs per target
+            return state, self._render(state, device)
+        one = self._render(state.index(slice(0, 1)), device)
+        return state, one.expand(episodes, -1, -1, -1).contiguous()
 
     @torch.no_grad()
     def collect(self, n: int, learner: Learner, beta: float, rng: torch.Generator,
@@ -92,17 +115,22 @@ class RolloutCollector:
         """n samples from ``ceil(n / steps)`` parallel episodes (the last episode's tail is dropped)."""
         episodes = max(1, -(-n // self.steps))
         goal = self.prior.sample(episodes, self.generator.latent_dim, generator=rng).to(device)
-        sim = NavSimulator(self.generator, self.prior, use_encoder=self.use_encoder)
-        obs = sim.reset(goal=goal)
+        goal.check_finite("goal state")
+        target = self._render(goal, device)
+        check_image_batch(target, self.generator.image_size, "target")
+        state, rendering = self._start(target, episodes, device)
         goals, states, renderings = [], [], []
         for k in range(self.steps):
             goals.append(goal.as_vector().cpu())
-            states.append(obs.state.as_vector().cpu())
-            renderings.append(obs.rendering.to("cpu", torch.float16))
-            action = learner(obs, k)
-            expert = expert_action(self.prior, goal, obs.state, self.clip_to)
+            states.append(state.as_vector().cpu())
+            renderings.append(rendering.to("cpu", torch.float16))
+            action = learner(Observation(target, rendering, state, k), k)
+            expert = expert_action(self.prior, goal, state, self.clip_to)
             use_expert = (torch.rand(episodes, 1, generator=rng) < beta).to(device)
             mixed = NavState.from_vector(torch.where(use_expert, expert.as_vector(), action.as_vector()))
-            obs, _ = sim.step(mixed)
-        targets = obs.target.to("cpu", torch.float16).repeat(self.steps, 1, 1, 1)
+            if k + 1 < self.steps:  # the state after the last step is never recorded: not rendered
+                mixed.check_finite("action")
+                state = self.prior.clamp(state + mixed.to(state.rotation.device, state.rotation.dtype))
+                rendering = self._render(state, device)
+        targets = target.to("cpu", torch.float16).repeat(self.steps, 1, 1, 1)
         return RolloutSamples(torch.cat(goals)[:n], torch.cat(states)[:n], targets[:n], torch.cat(renderings)[:n])

@@ -1,0 +1,214 @@
+"""Benchmark: DAgger's training pipeline (render, label, optimise) before and after, in one run.
+
+Trains the quick-preset DAgger of the experiments (shipped voxel mug, 4096 initial samples + 4 rounds x 1024,
+3 passes per round, batch 64, T = 10, seed 0, one torch thread: ``experiments/common.py`` ``TRAIN_QUICK``) once
+per variant, one variant at a time, each in its own process:
+
+* ``before``: the pipeline of ``--base`` (default be7439b, session 4's end), its ``navpose_core`` extracted with
+  ``git archive`` and put first on the path (the voxel plugin is the installed one for every variant);
+* ``after``: this checkout, rendering in one process;
+* ``after+worker``: this checkout with ``render_workers=1`` (every training render split over two processes).
+
+Per variant: wall and CPU seconds of ``trainer.fit`` (CPU of the training process plus its render worker),
+labelled samples in the final aggregate, images the generator rendered in the training process, and the trained
+network. Then every network navigates the same ``--targets`` simulator targets (seed 1234, not training data):
+mean AP_rot (Table 1's 10/30/60) with its interval, and the paired difference to ``before`` on those matched
+targets; the weights' largest difference to ``before`` says whether the speed-up is pure (same result).
+
+    OMP_NUM_THREADS=1 python benchmarks/dagger_throughput.py --targets 100
+
+Writes ``benchmarks/results/dagger_throughput.{json,md}``. The machine is shared: CPU time per sample is the
+figure to compare; the load average is recorded before and after each variant.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+QUICK = {"steps": 10, "samples_per_round": 1024, "initial_samples": 4096, "passes_per_round": 3,
+         "full_azimuth": False, "seed": 0}
+ROUNDS = 4
+VARIANTS = {"before": {}, "after": {}, "after+worker": {"render_workers": 1}}
+
+
+def child(variant: str, out: Path, checkpoint: str) -> None:
+    """Train one variant (in its own process) and write its timings and weights under ``out``."""
+    import hashlib
+
+    import lightning as L
+    import torch
+
+    torch.set_num_threads(1)
+    import navpose_core
+    from navpose_core.data.simulator import SimulatorTargets
+    from navpose_core.policies.imitation import DAggerPolicy
+    from navpose_voxel.generator import VoxelGenerator
+
+    generator = VoxelGenerator(checkpoint)
+    counts = {"images": 0, "render_calls": 0, "render_cpu_s": 0.0}
+    render = generator.render
+
+    def counted(state):  # type: ignore[no-untyped-def]
+        c0 = time.process_time()
+        image = render(state)
+        counts["images"] += int(image.shape[0])
+        counts["render_calls"] += 1
+        counts["render_cpu_s"] += time.process_time() - c0
+        return image
+
+    generator.render = counted  # type: ignore[method-assign]
+    torch.manual_seed(int(hashlib.sha1(b"dagger:0").hexdigest()[:8], 16))  # experiments/common.py init_seed
+    policy = DAggerPolicy(generator, **QUICK, **VARIANTS[variant])
+    steps = {"n": 0, "cpu_s": 0.0}
+    train_step = policy.training_step
+
+    def timed_step(batch, batch_idx):  # type: ignore[no-untyped-def]
+        c0 = time.process_time()
+        loss = train_step(batch, batch_idx)
+        steps["n"] += 1
+        steps["cpu_s"] += time.process_time() - c0
+        return loss
+
+    policy.training_step = timed_step  # type: ignore[method-assign]
+    trainer = L.Trainer(max_epochs=ROUNDS, reload_dataloaders_every_n_epochs=1, inference_mode=False,
+                        default_root_dir=str(out / "lightning"), enable_progress_bar=False,
+                        enable_model_summary=False, devices=1, accelerator="cpu", logger=False,
+                        enable_checkpointing=False, limit_val_batches=0)
+    load = os.getloadavg()[0]
+    w0, c0 = time.perf_counter(), time.process_time()
+    trainer.fit(policy, datamodule=SimulatorTargets(num_targets=8, num_val_targets=0))
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    if hasattr(policy, "close_render_workers"):
+        policy.close_render_workers()
+    worker_cpu = sum(getattr(resource.getrusage(resource.RUSAGE_CHILDREN), f) for f in ("ru_utime", "ru_stime"))
+    torch.save(policy.network.state_dict(), out / "weights.pt")
+    record = {"variant": variant, "navpose_core": str(Path(navpose_core.__file__).parent), "wall_s": wall,
+              "cpu_s": cpu, "worker_cpu_s": worker_cpu, "samples": len(policy.aggregate),
+              "load_before": load, "load_after": os.getloadavg()[0], "optimiser_steps": steps["n"],
+              "optimiser_cpu_s": steps["cpu_s"], **counts}
+    (out / "record.json").write_text(json.dumps(record, indent=2))
+
+
+def extract_base(commit: str, into: Path) -> Path:
+    """``navpose_core`` of ``commit`` under ``into`` (to be put first on PYTHONPATH)."""
+    archive = subprocess.run(["git", "archive", commit, "navpose_core"], cwd=ROOT, check=True, capture_output=True)
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive.stdout, check=True)
+    return into
+
+
+def evaluate(weights: dict[str, Path], checkpoint: str, n: int) -> dict[str, dict]:
+    """Mean AP_rot of each trained network on the same n simulator targets, and paired differences to before."""
+    import torch
+
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import common  # experiments/common.py
+
+    from navpose_core.policies.imitation import DAggerPolicy
+    from navpose_voxel.generator import VoxelGenerator
+
+    generator = VoxelGenerator(checkpoint)
+    goals = generator.prior().sample(n, generator.latent_dim, generator=torch.Generator().manual_seed(1234))
+    images = common.render(generator, goals)
+    results, out = {}, {}
+    for name, path in weights.items():
+        policy = DAggerPolicy(generator, **QUICK)
+        policy.network.load_state_dict(torch.load(path, weights_only=True))
+        results[name] = common.navigate_batches(policy.eval(), images, goals.pose)
+    base_sd = torch.load(weights["before"], weights_only=True)
+    for name, result in results.items():
+        s = common.summary(result)
+        sd = torch.load(weights[name], weights_only=True)
+        diff = common.paired(result, results["before"], "table1_mean_AP_rot")
+        out[name] = {"table1_mean_AP_rot": s["table1_mean_AP_rot"], "ci95": s["table1_mean_AP_rot_ci95"],
+                     "targets": n, "vs_before": common.diff_text(diff),
+                     "weights_max_abs_diff_vs_before": max(float((sd[k].float() - base_sd[k].float()).abs().max())
+                                                           for k in sd if sd[k].is_floating_point())}
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--checkpoint", default="mug")
+    p.add_argument("--base", default="be7439b", help="the commit whose pipeline is 'before'")
+    p.add_argument("--targets", type=int, default=100, help="simulator targets of the quality check")
+    p.add_argument("--variants", default=",".join(VARIANTS))
+    p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+    p.add_argument("--child", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--child-out", type=Path, default=None, help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.child:
+        child(args.child, args.child_out, args.checkpoint)
+        return 0
+    sys.path.insert(0, str(ROOT / "experiments"))
+    import common
+
+    commit = common.git_commit()
+    records, weights = {}, {}
+    with tempfile.TemporaryDirectory(prefix="dagger_throughput_") as tmp:
+        (Path(tmp) / "base").mkdir()
+        base = extract_base(args.base, Path(tmp) / "base")
+        for variant in args.variants.split(","):
+            out = Path(tmp) / variant.replace("+", "_")
+            out.mkdir()
+            env = {**os.environ, "OMP_NUM_THREADS": "1"}
+            if variant == "before":
+                env["PYTHONPATH"] = os.pathsep.join([str(base)] + [q for q in [env.get("PYTHONPATH")] if q])
+            print(f"[throughput] training {variant} ...", flush=True)
+            subprocess.run([sys.executable, __file__, "--checkpoint", args.checkpoint, "--child", variant,
+                            "--child-out", str(out)], env=env, check=True)
+            records[variant] = json.loads((out / "record.json").read_text())
+            r = records[variant]
+            print(f"[throughput] {variant}: {r['samples']} samples, wall {r['wall_s']:.1f} s, "
+                  f"CPU {r['cpu_s'] + r['worker_cpu_s']:.1f} s, load {r['load_before']:.1f}", flush=True)
+            weights[variant] = out / "weights.pt"
+        quality = evaluate(weights, args.checkpoint, args.targets) if "before" in weights else {}
+    rows = []
+    base_r = records.get("before")
+    for name, r in records.items():
+        cpu = r["cpu_s"] + r["worker_cpu_s"]
+        row = {**r, "total_cpu_s": cpu, "samples_per_s_wall": r["samples"] / r["wall_s"],
+               "cpu_ms_per_sample": 1000 * cpu / r["samples"], **quality.get(name, {})}
+        if base_r:
+            row["speedup_wall"] = base_r["wall_s"] / r["wall_s"] * r["samples"] / base_r["samples"]
+            row["speedup_cpu"] = (base_r["cpu_s"] + base_r["worker_cpu_s"]) / cpu * r["samples"] / base_r["samples"]
+        rows.append(row)
+    cmd = "OMP_NUM_THREADS=1 python benchmarks/dagger_throughput.py " + " ".join(argv if argv is not None else sys.argv[1:])
+    result = {"command": cmd.strip(), "commit": commit, "base": args.base, "recipe": {**QUICK, "rounds": ROUNDS},
+              "checkpoint": args.checkpoint, "rows": rows, "cpu_count": os.cpu_count()}
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "dagger_throughput.json").write_text(json.dumps(result, indent=2) + "\n")
+    md = [f"# DAgger training throughput (render, label, optimise): before and after", "",
+          f"Command: `{result['command']}` on commit `{commit}`; `before` is the pipeline of `{args.base}`.", "",
+          f"Quick-preset DAgger on the shipped voxel {args.checkpoint} (4096 initial samples + {ROUNDS} rounds x 1024, "
+          "3 passes, batch 64, T = 10, seed 0, one torch thread), each variant trained once in its own process, "
+          "one after the other. Machine: shared 2-core CPU, other helpers' jobs and two figure runs (nice -5) "
+          "running; the load average (1 min) is given per variant. CPU seconds include the render worker.", "",
+          "| variant | samples | wall s | CPU s | CPU ms / sample | samples / s (wall) | speed-up wall | speed-up CPU "
+          "| images rendered (training process) | optimiser steps | optimiser CPU s | load before / after "
+          "| mean AP_rot % [95 %] | vs before (paired) | max weight diff vs before |",
+          "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|---|---:|"]
+    for row in rows:
+        ap = (f"{row['table1_mean_AP_rot']:.1f} [{row['ci95'][0]:.1f}, {row['ci95'][1]:.1f}]"
+              if "table1_mean_AP_rot" in row else "–")
+        md.append(f"| {row['variant']} | {row['samples']} | {row['wall_s']:.1f} | {row['total_cpu_s']:.1f} | "
+                  f"{row['cpu_ms_per_sample']:.2f} | {row['samples_per_s_wall']:.1f} | "
+                  f"x{row.get('speedup_wall', 1):.2f} | x{row.get('speedup_cpu', 1):.2f} | {row['images']} | "
+                  f"{row['optimiser_steps']} | {row['optimiser_cpu_s']:.1f} | "
+                  f"{row['load_before']:.1f} / {row['load_after']:.1f} | {ap} | {row.get('vs_before', '–')} | "
+                  f"{row.get('weights_max_abs_diff_vs_before', float('nan')):.2g} |")
+    (args.out / "dagger_throughput.md").write_text("\n".join(md) + "\n")
+    print("\n".join(md))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
