@@ -10,6 +10,11 @@ generator). The parameters drawn for the last call are in ``module._params`` (ko
   ± strength in the [-1, 1] range), clamped.
 * :class:`RandomOcclusion`: random erasing of one rectangle of area fraction U(0.02, 0.02 + 0.4 strength),
   aspect ratio in [0.5, 2], filled with white or uniform noise.
+* :class:`RandomColour`: colour and lighting: per image a gain exp(U(-0.4, 0.4) strength) (light intensity),
+  gamma exp(U(-0.4, 0.4) strength), contrast exp(U(-0.4, 0.4) strength), saturation exp(U(-0.6, 0.6) strength)
+  and a hue shift U(-0.05, 0.05) strength turns, with kornia's ``enhance`` functions in [0, 1] units; pixels that
+  were white (the background, all channels >= 0.99 in [0, 1]) stay white. Poses are unchanged: a pure
+  appearance change, so the expert's label stays exact.
 * :class:`RandomShift`: moves the image content by (dx, dy) ~ U(-0.2 strength, 0.2 strength) in
   normalised coordinates (white fill), with :func:`navpose_core.warp.similarity_warp`; on a
   navpose image of state (ip, tx, ty, s) this is the state with (tx, ty) += R2(ip) (-dx, -dy).
@@ -17,6 +22,7 @@ generator). The parameters drawn for the last call are in ``module._params`` (ko
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import torch
@@ -112,6 +118,40 @@ class RandomOcclusion(_SeededAugmentation):
         return torch.where(inside.unsqueeze(1), fill, input)
 
 
+class RandomColour(_SeededAugmentation):
+    """Colour and lighting change that keeps the white background; see the module docstring."""
+
+    def generate_parameters(self, batch_shape: tuple[int, ...]) -> dict[str, Tensor]:
+        b = batch_shape[0]
+        k = self.strength
+        gate = self._gate(b)
+
+        def factor(spread: float) -> Tensor:
+            value = torch.exp((self._rand(b) * 2 - 1) * spread * k)
+            return torch.where(gate, value, torch.ones_like(value))
+
+        params = {"gain": factor(0.4), "gamma": factor(0.4), "contrast": factor(0.4), "saturation": factor(0.6)}
+        hue = (self._rand(b) * 2 - 1) * 0.05 * k * 2 * math.pi
+        params["hue"] = torch.where(gate, hue, torch.zeros_like(hue))
+        return params
+
+    def apply_transform(self, input: Tensor, params: dict[str, Tensor], flags: dict[str, Any],  # noqa: A002
+                        transform: Tensor | None = None) -> Tensor:
+        from kornia.enhance import adjust_contrast, adjust_gamma, adjust_hue, adjust_saturation
+
+        if self.strength == 0.0:
+            return input
+        x = ((input + 1) / 2).clamp(0.0, 1.0)
+        background = (x >= 0.99).all(dim=1, keepdim=True)
+        p = {key: value.to(x) for key, value in params.items()}
+        y = (x * p["gain"].view(-1, 1, 1, 1)).clamp(0.0, 1.0)
+        y = adjust_gamma(y, p["gamma"])
+        y = adjust_contrast(y, p["contrast"])
+        y = adjust_saturation(y, p["saturation"])
+        y = adjust_hue(y, p["hue"])
+        return torch.where(background, input, y.clamp(0.0, 1.0) * 2 - 1)
+
+
 class RandomShift(_SeededAugmentation):
     """Image shift with white fill; see the module docstring."""
 
@@ -126,6 +166,12 @@ class RandomShift(_SeededAugmentation):
         b = input.shape[0]
         translation = torch.cat([-shift, torch.ones(b, 1, dtype=input.dtype, device=input.device)], dim=1)
         return similarity_warp(input, torch.zeros(b, dtype=input.dtype, device=input.device), translation, fill=1.0)
+
+
+def make_colour_augmentation(strength: float, seed: int | None = None) -> AugmentationSequential:
+    """:class:`RandomColour` alone (the pose-preserving colour and lighting augmentation), seeded."""
+    gen = torch.Generator().manual_seed(seed) if seed is not None else None
+    return AugmentationSequential(RandomColour(strength, generator=gen))
 
 
 def make_augmentation(brightness: float = 0.0, occlusion: float = 0.0, shift: float = 0.0, occlusion_fill: str = "white",

@@ -16,7 +16,6 @@ gradients off. CPU only: a generator on a GPU renders in the calling process (pa
 from __future__ import annotations
 
 import multiprocessing.connection
-import traceback
 from typing import Any
 
 import torch
@@ -52,8 +51,8 @@ def _serve(generator: Generator, conn: multiprocessing.connection.Connection) ->
             break
         try:
             conn.send(("ok", render_vectors(generator, vectors).float().contiguous()))
-        except Exception as exc:  # noqa: BLE001 - the parent re-raises it with the worker's traceback
-            conn.send(("error", f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"))
+        except Exception as exc:  # noqa: BLE001 - the parent re-raises it, one line
+            conn.send(("error", f"{type(exc).__name__}: {exc}"))
     conn.close()
 
 

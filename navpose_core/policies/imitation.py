@@ -43,7 +43,8 @@ from navpose_core.data.aggregate import ImitationAggregate, LoaderConfig
 from navpose_core.data.render_workers import RenderWorkers, render_vectors
 from navpose_core.descent import GDConfig
 from navpose_core.errors import CheckpointError, ConfigError
-from navpose_core.expert import LossWeights, expert_action, imitation_loss
+from navpose_core.data.rendered_targets import RenderedTargets
+from navpose_core.expert import LossWeights, expert_action, imitation_loss, imitation_loss_per_sample
 from navpose_core.networks import ActionMapping, PolicyNetwork
 from navpose_core.policies.base import NavPolicyModule
 from navpose_core.policies.rollouts import BetaSchedule, Learner, RolloutCollector, off_policy_samples
@@ -115,6 +116,14 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
             aggregate, every rollout step), each batch split over this process and the workers
             (:class:`navpose_core.data.render_workers.RenderWorkers`; 1 uses both cores of a 2-core machine,
             ``benchmarks/results/dagger_throughput.md``). 0 renders in this process; ignored on a GPU.
+        rendered_targets: a navpose dataset folder of posed renders of *training* instances (its ``train``
+            split; ``navpose data synth --purpose navigation --split 1,0,0``): a fraction ``rendered_fraction``
+            of every round's targets (round 0's off-policy samples, DAgger's rollout episodes) is drawn from it
+            instead of the generator. The expert's pose label is exact for them; their z is unknown, so the eq. (5)
+            z term is left out for those samples (:mod:`navpose_core.data.rendered_targets`). None: the paper's
+            recipe, the generator's images only.
+        colour_augment: strength in [0, 1] of the colour and lighting augmentation of every training target
+            (:class:`navpose_core.data.augment.RandomColour`; the pose, hence the label, is unchanged). 0: none.
     """
 
     policy_name = "imitation"
@@ -129,7 +138,9 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
                  grid_samples: int = 4, seed: int = 0, cache_renderings: bool = True,
                  passes_per_round: int = 1, clip_expert: bool = True, start_fraction: float = 0.5,
                  initial_samples: int | None = None, step_decay: float = 0.6, select_best: bool = False,
-                 allow_untrained: bool = False, refine: GDConfig | None = None, render_workers: int = 0) -> None:
+                 allow_untrained: bool = False, refine: GDConfig | None = None, render_workers: int = 0,
+                 rendered_targets: str | None = None, rendered_fraction: float = 0.5,
+                 colour_augment: float = 0.0) -> None:
         super().__init__(generator, steps=steps, refine_steps=refine_steps, refine_loss=refine_loss,
                          use_encoder=use_encoder, full_azimuth=full_azimuth, report_dir=report_dir,
                          grid_samples=grid_samples, step_decay=step_decay, select_best=select_best,
@@ -141,6 +152,20 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
         # render_workers is a setting of the machine, not of the policy: not a hyper-parameter (a checkpoint
         # trained with workers loads and trains on anywhere, and the experiments' cache keys stay the same)
         self.save_hyperparameters(ignore=["generator", "render_workers"])
+        # the options of the mixed training are hyper-parameters only when used: a policy trained with the paper's
+        # recipe keeps the hyper-parameters (and the experiments' cache keys) it had before they existed
+        for key, default in (("rendered_targets", None), ("rendered_fraction", 0.5), ("colour_augment", 0.0)):
+            if self.hparams.get(key) == default:
+                del self.hparams[key]
+        if not 0.0 <= rendered_fraction <= 1.0:
+            raise ConfigError(f"rendered_fraction must lie in [0, 1], got {rendered_fraction}")
+        if not 0.0 <= colour_augment <= 1.0:
+            raise ConfigError(f"colour_augment must lie in [0, 1] (0 = none), got {colour_augment}")
+        self.rendered_targets_path = rendered_targets
+        self.rendered_fraction = float(rendered_fraction) if rendered_targets else 0.0
+        self.colour_augment = float(colour_augment)
+        self.rendered: RenderedTargets | None = None
+        self._colour: Any = None
         self.lr = lr
         self.samples_per_round = int(samples_per_round)
         self.rollout_steps = int(rollout_steps) if rollout_steps else max(2, self.steps)
@@ -238,20 +263,38 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
 
         return act
 
-    def _new_samples(self, n: int, salt: int, on_policy: bool) -> tuple[Tensor, ...]:
+    def _load_rendered(self) -> None:
+        if self.rendered_targets_path and self.rendered is None:
+            from navpose_core.data.rendered_targets import load_rendered_targets
+
+            self.rendered = load_rendered_targets(self.rendered_targets_path, self._generator.image_size,
+                                                  str(getattr(self._generator, "category", "") or "") or None)
+            self.aggregate.bank = self.rendered.images
+
+    def _new_samples(self, n: int, salt: int, on_policy: bool) -> tuple[Tensor | None, ...]:
         rng = self._rng(salt)
+        self._load_rendered()
         if not on_policy:
-            return off_policy_samples(self.prior, self._generator.latent_dim, n, rng, self.start_fraction,
-                                      self.use_encoder)
+            goals, states = off_policy_samples(self.prior, self._generator.latent_dim, n, rng, self.start_fraction,
+                                               self.use_encoder)
+            if self.rendered is None or not self.rendered_fraction:
+                return goals, states
+            m = int(round(self.rendered_fraction * n))
+            index = self.rendered.draw(m, rng)
+            goals[:m, :6] = self.rendered.poses[index]
+            sources = torch.full((n,), -1, dtype=torch.long)
+            sources[:m] = index
+            return goals, states, None, None, sources
         collector = RolloutCollector(self.generator, self.prior, self.rollout_steps, self.use_encoder, self.label_clip,
                                      render=self._render_vectors)
         was_training = self.network.training
         self.network.eval()
         try:
-            new = collector.collect(n, self._learner(), self.beta_schedule(self.aggregate.round), rng, self.device)
+            new = collector.collect(n, self._learner(), self.beta_schedule(self.aggregate.round), rng, self.device,
+                                    self.rendered, self.rendered_fraction)
         finally:
             self.network.train(was_training)
-        return new.goals, new.states, new.targets, new.renderings
+        return new.goals, new.states, new.targets, new.renderings, new.sources
 
     def setup(self, stage: str) -> None:
         if stage == "fit" and len(self.aggregate) == 0:
@@ -283,20 +326,37 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
                                                 seed=self.seed + 7 * self.global_rank).to(images.device)
         return self._augmenter(images)
 
+    def _colour_augment(self, images: Tensor) -> Tensor:
+        if not self.colour_augment:
+            return images
+        if self._colour is None:
+            from navpose_core.data.augment import make_colour_augmentation
+
+            self._colour = make_colour_augmentation(self.colour_augment,
+                                                    seed=self.seed + 11 + 7 * self.global_rank).to(images.device)
+        return self._colour(images)
+
     def training_step(self, batch: tuple[Tensor, ...], batch_idx: int) -> Tensor:
         goals, states = batch[0], batch[1]
         goal, state = NavState.from_vector(goals), NavState.from_vector(states)
         gen = self.generator
         with torch.no_grad():
-            if len(batch) == 4:  # cached renderings
+            if len(batch) >= 4:  # cached renderings
                 target, rendering = batch[2].float(), batch[3].float()
             else:
                 target, rendering = gen.render(goal), gen.render(state)
-            target = self._augment(target)
+            target = self._colour_augment(self._augment(target))
         raw = self.network.raw_action(target, rendering, deterministic=True)
         action = self.network.to_action(raw)
         expert = expert_action(self.prior, goal, state, self.label_clip)
-        loss = imitation_loss(action, expert, LossWeights(), self.prior.symmetric, self.include_latent_loss)
+        if len(batch) == 5:  # rendered targets (source >= 0) have no z label: their z term is left out
+            known_z = batch[4] < 0
+            with_z = imitation_loss_per_sample(action, expert, LossWeights(), self.prior.symmetric,
+                                               self.include_latent_loss)
+            pose_only = imitation_loss_per_sample(action, expert, LossWeights(), self.prior.symmetric, False)
+            loss = torch.where(known_z.to(with_z.device), with_z, pose_only).mean()
+        else:
+            loss = imitation_loss(action, expert, LossWeights(), self.prior.symmetric, self.include_latent_loss)
         self.log("train/loss", loss, prog_bar=True, batch_size=goals.shape[0])
         return loss
 
@@ -310,7 +370,7 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
         data = self.aggregate.state_dict()
         world = self.trainer.world_size if self._trainer is not None else 1
         if world > 1:  # every rank runs this hook; all ranks hold the same number of samples
-            for key in ("goals", "states"):
+            for key in [k for k in ("goals", "states", "sources") if k in data]:
                 data[key] = self.all_gather(data[key].to(self.device)).cpu()  # type: ignore[union-attr]
         checkpoint["imitation"] = {**data, "world_size": world, "on_policy": self.on_policy}
 
@@ -321,21 +381,30 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
             raise CheckpointError("this checkpoint has no imitation data (round counter and aggregate); "
                                   "it was not written by navpose's bc/dagger trainer")
         dim = 6 + self._generator.latent_dim
-        goals, states = data["goals"], data["states"]
+        goals, states, sources = data["goals"], data["states"], data.get("sources")
         saved_world = int(data.get("world_size", 1))
         if saved_world > 1:
             world = self.trainer.world_size if self._trainer is not None else 1
             if world == saved_world:
                 rank = self.global_rank
                 goals, states = goals[rank], states[rank]
+                sources = sources[rank] if sources is not None else None
             else:  # resumed with another process count: keep every sample, spread evenly
                 goals, states = goals.reshape(-1, goals.shape[-1]), states.reshape(-1, states.shape[-1])
+                sources = sources.reshape(-1) if sources is not None else None
                 if world > 1:
                     goals, states = goals[self.global_rank::world], states[self.global_rank::world]
+                    sources = sources[self.global_rank::world] if sources is not None else None
+        if sources is not None:
+            if not self.rendered_targets_path:
+                raise CheckpointError("this checkpoint's aggregate holds rendered targets: give the policy the "
+                                      "rendered_targets dataset it was trained with to resume it")
+            self._load_rendered()
         if goals.shape[-1] != dim:
             raise CheckpointError(f"checkpoint aggregate has states of size {goals.shape[-1]}, the generator "
                                   f"needs {dim} (6 + latent {self._generator.latent_dim})")
-        self.aggregate.load_state_dict({"round": data["round"], "goals": goals, "states": states})
+        state = {"round": data["round"], "goals": goals, "states": states}
+        self.aggregate.load_state_dict(state if sources is None else {**state, "sources": sources})
 
 
 class BCPolicy(ImitationPolicy):

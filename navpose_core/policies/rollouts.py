@@ -20,6 +20,7 @@ import torch
 from torch import Tensor
 
 from navpose_core.data.render_workers import render_vectors
+from navpose_core.data.rendered_targets import RenderedTargets
 from navpose_core.env import initial_state
 from navpose_core.errors import ConfigError
 from navpose_core.expert import expert_action
@@ -69,6 +70,8 @@ class RolloutSamples:
     states: Tensor
     targets: Tensor
     renderings: Tensor
+    sources: Tensor | None = None
+    """(N,) bank index of each sample's rendered target, -1 for the generator's; None without a bank."""
 
 
 class RolloutCollector:
@@ -111,12 +114,31 @@ class RolloutCollector:
 
     @torch.no_grad()
     def collect(self, n: int, learner: Learner, beta: float, rng: torch.Generator,
-                device: torch.device | str = "cpu") -> RolloutSamples:
-        """n samples from ``ceil(n / steps)`` parallel episodes (the last episode's tail is dropped)."""
+                device: torch.device | str = "cpu", rendered: RenderedTargets | None = None,
+                rendered_fraction: float = 0.0) -> RolloutSamples:
+        """n samples from ``ceil(n / steps)`` parallel episodes (the last episode's tail is dropped).
+
+        With ``rendered``, the first ``round(rendered_fraction * episodes)`` episodes go towards rendered targets
+        drawn from it (goal pose = the render's exact pose; the expert's z action is the learner's, the goal's z
+        being unknown); the rest towards the generator's images of prior goals.
+        """
         episodes = max(1, -(-n // self.steps))
         goal = self.prior.sample(episodes, self.generator.latent_dim, generator=rng).to(device)
         goal.check_finite("goal state")
-        target = self._render(goal, device)
+        m = int(round(rendered_fraction * episodes)) if rendered is not None else 0
+        sources = torch.full((episodes,), -1, dtype=torch.long)
+        if m:
+            assert rendered is not None
+            index = rendered.draw(m, rng)
+            sources[:m] = index
+            vector = goal.as_vector().clone()
+            vector[:m, :6] = rendered.poses[index].to(vector)
+            goal = NavState.from_vector(vector)
+            target = torch.cat([rendered.images[index].to(device, torch.float32),
+                                self._render(goal.index(slice(m, episodes)), device)]) if m < episodes else \
+                rendered.images[index].to(device, torch.float32)
+        else:
+            target = self._render(goal, device)
         check_image_batch(target, self.generator.image_size, "target")
         state, rendering = self._start(target, episodes, device)
         goals, states, renderings = [], [], []
@@ -126,6 +148,10 @@ class RolloutCollector:
             renderings.append(rendering.to("cpu", torch.float16))
             action = learner(Observation(target, rendering, state, k), k)
             expert = expert_action(self.prior, goal, state, self.clip_to)
+            if m:  # a rendered target's z is unknown: the expert moves the pose only
+                vector = expert.as_vector().clone()
+                vector[:m, 6:] = action.as_vector()[:m, 6:].to(vector)
+                expert = NavState.from_vector(vector)
             use_expert = (torch.rand(episodes, 1, generator=rng) < beta).to(device)
             mixed = NavState.from_vector(torch.where(use_expert, expert.as_vector(), action.as_vector()))
             if k + 1 < self.steps:  # the state after the last step is never recorded: not rendered
@@ -133,4 +159,5 @@ class RolloutCollector:
                 state = self.prior.clamp(state + mixed.to(state.rotation.device, state.rotation.dtype))
                 rendering = self._render(state, device)
         targets = target.to("cpu", torch.float16).repeat(self.steps, 1, 1, 1)
-        return RolloutSamples(torch.cat(goals)[:n], torch.cat(states)[:n], targets[:n], torch.cat(renderings)[:n])
+        return RolloutSamples(torch.cat(goals)[:n], torch.cat(states)[:n], targets[:n], torch.cat(renderings)[:n],
+                              sources.repeat(self.steps)[:n] if rendered is not None else None)

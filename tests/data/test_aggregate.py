@@ -69,3 +69,14 @@ def test_state_dict_round_trip_and_bad_config() -> None:
     assert other.round == 4 and torch.equal(other.goals, agg.goals) and torch.equal(other.states, agg.states)
     with pytest.raises(ConfigError, match="passes_per_round must be > 0"):
         LoaderConfig(passes=0)
+
+
+def test_each_distinct_state_is_rendered_once() -> None:
+    render = CountingRender()
+    agg = ImitationAggregate(2, render, LoaderConfig(batch_size=4))
+    goals, states = _samples(6, 0.0)
+    states[1:] = states[0]  # five episode starts: one state
+    agg.append(goals, states)
+    targets, renderings = agg.rendered()
+    assert render.rendered == 6 + 1
+    assert torch.equal(targets, CountingRender()(goals)) and torch.equal(renderings, CountingRender()(states))

@@ -62,3 +62,56 @@ def test_collector_with_beta_zero_follows_the_learner(tiny) -> None:
     assert seen == [0, 1] and torch.equal(out.states[:2], out.states[2:])
     with pytest.raises(ConfigError, match="rollout_steps must be > 0"):
         RolloutCollector(tiny, prior, steps=0)
+
+
+def _reference_collect(generator, prior, steps, n, learner, beta, rng, clip=None):
+    """The collector as it was before the throughput work: episodes through NavSimulator (reward, final render)."""
+    from navpose_core.env import NavSimulator
+
+    episodes = max(1, -(-n // steps))
+    goal = prior.sample(episodes, generator.latent_dim, generator=rng)
+    sim = NavSimulator(generator, prior)
+    obs = sim.reset(goal=goal)
+    goals, states, renderings = [], [], []
+    for k in range(steps):
+        goals.append(goal.as_vector())
+        states.append(obs.state.as_vector())
+        renderings.append(obs.rendering.to(torch.float16))
+        action = learner(obs, k)
+        expert = expert_action(prior, goal, obs.state, clip)
+        use_expert = torch.rand(episodes, 1, generator=rng) < beta
+        obs, _ = sim.step(NavState.from_vector(torch.where(use_expert, expert.as_vector(), action.as_vector())))
+    targets = obs.target.to(torch.float16).repeat(steps, 1, 1, 1)
+    return torch.cat(goals)[:n], torch.cat(states)[:n], targets[:n], torch.cat(renderings)[:n]
+
+
+def test_collector_gives_exactly_what_the_simulator_episodes_gave(tiny) -> None:
+    """The direct transition (no reward, no final render, one start rendering) is a pure speed-up."""
+    prior = tiny.prior()
+    clip = ActionMapping(angle_scale=0.3, latent_scale=0.3)
+    weight = torch.randn(3 * 32 * 32 * 2, 6 + tiny.latent_dim, generator=torch.Generator().manual_seed(5)) * 1e-3
+    targets_seen = []
+
+    def learner(observation, k):  # deterministic in the images, so both paths must see the same ones
+        targets_seen.append(observation.target)
+        x = torch.cat([observation.target.flatten(1), observation.rendering.flatten(1)], dim=1)
+        return NavState.from_vector(torch.tanh(x @ weight) * 0.5 ** k)
+
+    new = RolloutCollector(tiny, prior, steps=4, clip_to=clip).collect(
+        22, learner, beta=0.5, rng=torch.Generator().manual_seed(7))
+    assert all(t is targets_seen[0] for t in targets_seen)  # one target tensor per episode: features cacheable
+    old = _reference_collect(tiny, prior, 4, 22, learner, 0.5, torch.Generator().manual_seed(7), clip)
+    for got, want in zip((new.goals, new.states, new.targets, new.renderings), old):
+        assert torch.equal(got, want)
+
+
+def test_collector_refuses_a_non_finite_rendering(tiny) -> None:
+    prior = tiny.prior()
+
+    def broken(vectors):
+        return torch.full((vectors.shape[0], 3, tiny.image_size, tiny.image_size), float("nan"))
+
+    with pytest.raises(Exception, match="NaN"):
+        RolloutCollector(tiny, prior, steps=2, render=broken).collect(
+            4, lambda o, k: NavState.from_vector(torch.zeros_like(o.state.as_vector())), 0.0,
+            torch.Generator().manual_seed(0))
