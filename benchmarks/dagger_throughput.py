@@ -135,6 +135,35 @@ def evaluate(weights: dict[str, Path], checkpoint: str, n: int) -> dict[str, dic
     return out
 
 
+def write_markdown(result: dict, path: Path) -> None:
+    """``dagger_throughput.md`` from the JSON record (``--markdown-only`` rewrites it without training)."""
+    rows = result["rows"]
+    md = ["# DAgger training throughput (render, label, optimise): before and after", "",
+          f"Command: `{result['command']}` on commit `{result['commit']}`; `before` is the pipeline of "
+          f"`{result['base']}`.", "",
+          f"Quick-preset DAgger on the shipped voxel {result['checkpoint']} (4096 initial samples + {ROUNDS} rounds "
+          "x 1024, 3 passes, batch 64, T = 10, seed 0, one torch thread), each variant trained once in its own "
+          "process, one after the other. Machine: shared 2-core CPU, other helpers' jobs and two figure runs "
+          "(nice -5) running; the load average (1 min) is given per variant. CPU seconds include the render "
+          "worker. 'samples' = labelled samples in the final aggregate (the same for every variant: same recipe).",
+          "", "| variant | samples | wall s | CPU s | CPU ms / sample | samples / s (wall) | speed-up wall "
+          "| speed-up CPU | images rendered in the training process | render CPU s (training process / worker) "
+          "| load before / after | mean AP_rot % [95 %] | vs before (paired) | max weight diff vs before |",
+          "|---|---:|---:|---:|---:|---:|---:|---:|---:|---|---|---|---|---:|"]
+    for row in rows:
+        ap = (f"{row['table1_mean_AP_rot']:.1f} [{row['ci95'][0]:.1f}, {row['ci95'][1]:.1f}]"
+              if "table1_mean_AP_rot" in row else "–")
+        worker = f"{row['worker_cpu_s']:.1f}" if row["worker_cpu_s"] else "–"
+        md.append(f"| {row['variant']} | {row['samples']} | {row['wall_s']:.1f} | {row['total_cpu_s']:.1f} | "
+                  f"{row['cpu_ms_per_sample']:.2f} | {row['samples_per_s_wall']:.1f} | "
+                  f"x{row.get('speedup_wall', 1):.2f} | x{row.get('speedup_cpu', 1):.2f} | {row['images']} | "
+                  f"{row['render_cpu_s']:.1f} / {worker} | {row['load_before']:.1f} / {row['load_after']:.1f} | "
+                  f"{ap} | {row.get('vs_before', '–')} | {row.get('weights_max_abs_diff_vs_before', float('nan')):.2g} |")
+    md += ["", *result.get("notes", [])]
+    path.write_text("\n".join(md) + "\n")
+    print("\n".join(md))
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", default="mug")
@@ -142,11 +171,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--targets", type=int, default=100, help="simulator targets of the quality check")
     p.add_argument("--variants", default=",".join(VARIANTS))
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
+    p.add_argument("--markdown-only", action="store_true", help="rewrite the .md from the .json (no training)")
     p.add_argument("--child", default=None, help=argparse.SUPPRESS)
     p.add_argument("--child-out", type=Path, default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.child:
         child(args.child, args.child_out, args.checkpoint)
+        return 0
+    if args.markdown_only:
+        write_markdown(json.loads((args.out / "dagger_throughput.json").read_text()), args.out / "dagger_throughput.md")
         return 0
     sys.path.insert(0, str(ROOT / "experiments"))
     import common
@@ -186,27 +219,7 @@ def main(argv: list[str] | None = None) -> int:
               "checkpoint": args.checkpoint, "rows": rows, "cpu_count": os.cpu_count()}
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / "dagger_throughput.json").write_text(json.dumps(result, indent=2) + "\n")
-    md = [f"# DAgger training throughput (render, label, optimise): before and after", "",
-          f"Command: `{result['command']}` on commit `{commit}`; `before` is the pipeline of `{args.base}`.", "",
-          f"Quick-preset DAgger on the shipped voxel {args.checkpoint} (4096 initial samples + {ROUNDS} rounds x 1024, "
-          "3 passes, batch 64, T = 10, seed 0, one torch thread), each variant trained once in its own process, "
-          "one after the other. Machine: shared 2-core CPU, other helpers' jobs and two figure runs (nice -5) "
-          "running; the load average (1 min) is given per variant. CPU seconds include the render worker.", "",
-          "| variant | samples | wall s | CPU s | CPU ms / sample | samples / s (wall) | speed-up wall | speed-up CPU "
-          "| images rendered (training process) | optimiser steps | optimiser CPU s | load before / after "
-          "| mean AP_rot % [95 %] | vs before (paired) | max weight diff vs before |",
-          "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---|---|---|---:|"]
-    for row in rows:
-        ap = (f"{row['table1_mean_AP_rot']:.1f} [{row['ci95'][0]:.1f}, {row['ci95'][1]:.1f}]"
-              if "table1_mean_AP_rot" in row else "–")
-        md.append(f"| {row['variant']} | {row['samples']} | {row['wall_s']:.1f} | {row['total_cpu_s']:.1f} | "
-                  f"{row['cpu_ms_per_sample']:.2f} | {row['samples_per_s_wall']:.1f} | "
-                  f"x{row.get('speedup_wall', 1):.2f} | x{row.get('speedup_cpu', 1):.2f} | {row['images']} | "
-                  f"{row['optimiser_steps']} | {row['optimiser_cpu_s']:.1f} | "
-                  f"{row['load_before']:.1f} / {row['load_after']:.1f} | {ap} | {row.get('vs_before', '–')} | "
-                  f"{row.get('weights_max_abs_diff_vs_before', float('nan')):.2g} |")
-    (args.out / "dagger_throughput.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
+    write_markdown(result, args.out / "dagger_throughput.md")
     return 0
 
 
