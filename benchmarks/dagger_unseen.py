@@ -53,6 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--heldout-instances", type=int, default=25)
     p.add_argument("--heldout-views", type=int, default=8)
     p.add_argument("--sim-targets", type=int, default=100)
+    p.add_argument("--seed", type=int, default=0, help="training seed (samples and initial weights)")
     p.add_argument("--cache", type=Path, default=ROOT / "runs" / "dagger_unseen")
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     args = p.parse_args(argv)
@@ -88,12 +89,12 @@ def main(argv: list[str] | None = None) -> int:
     for name in args.variants.split(","):
         spec = dict(VARIANTS[name])
         use_renders = spec.pop("rendered", False)
-        kwargs = {**common.imitation_kwargs(ns, "dagger", 0), **spec}
+        kwargs = {**common.imitation_kwargs(ns, "dagger", args.seed), **spec}
         if use_renders:
             kwargs["rendered_targets"] = str(train_dir)
-        torch.manual_seed(common.init_seed("dagger", 0))  # the same initial weights for every variant
+        torch.manual_seed(common.init_seed("dagger", args.seed))  # the same initial weights for every variant
         policy = common.build_policy(generator, "dagger", kwargs)
-        weights = args.cache / f"{name.replace('+', '_')}.pt"
+        weights = args.cache / f"{name.replace('+', '_')}{'' if args.seed == 0 else f'_seed{args.seed}'}.pt"
         meta_path = weights.with_suffix(".json")
         if weights.exists() and meta_path.exists():
             policy.network.load_state_dict(torch.load(weights, weights_only=True))
@@ -134,14 +135,16 @@ def main(argv: list[str] | None = None) -> int:
     record = {"command": cmd.strip(), "commit": common.git_commit(), "train_renders": train_info, "heldout": h_info,
               "sim_targets": args.sim_targets, "results": out, "machine": common.machine()}
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / "dagger_unseen.json").write_text(json.dumps(record, indent=2, default=str) + "\n")
+    stem = "dagger_unseen" if args.seed == 0 else f"dagger_unseen_seed{args.seed}"
+    (args.out / f"{stem}.json").write_text(json.dumps(record, indent=2, default=str).replace(str(ROOT) + "/", "") + "\n")
     md = ["# DAgger on unseen objects: generator images only (the paper) vs a mix with rendered training instances",
           "", f"Command: `{record['command']}` on commit `{record['commit']}`.", "",
           f"Training renders: `{train_info['command']}` ({args.train_instances * args.train_views} images of "
           f"{args.train_instances} training instances). Held-out test set: {h_info['n']} renders of "
           f"{args.heldout_instances} held-out mug instances (`{h_info['command']}`, as experiments/table1.py builds "
           f"them). Simulator test set: {args.sim_targets} goals from the generator's prior (seed 0). Every policy: "
-          "DAgger, quick preset (4096 + 4 x 1024 samples, 3 passes, T = 10, azimuth +-90 deg), training seed 0, "
+          "DAgger, quick preset (4096 + 4 x 1024 samples, 3 passes, T = 10, azimuth +-90 deg), training seed "
+          f"{args.seed}, "
           "same initial weights, one thread, one training at a time on the shared 2-core machine (load average "
           "per training below). Mean AP_rot = Table 1's mean over 10/30/60 deg, in %, [95 % interval, bootstrap "
           "over targets]; differences to `paper` on the same targets with their paired-bootstrap 95 % interval.", ""]
@@ -161,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
         t = o["training"]
         md.append(f"| {name} | {t['train_seconds']:.0f} | {t['samples']} | {t.get('rendered_target_samples', 0)} | "
                   f"{t['load_before']:.1f} / {t['load_after']:.1f} |")
-    (args.out / "dagger_unseen.md").write_text("\n".join(md) + "\n")
+    (args.out / f"{stem}.md").write_text("\n".join(md).replace(str(ROOT) + "/", "") + "\n")
     print("\n".join(md))
     return 0
 
