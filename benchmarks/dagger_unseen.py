@@ -164,6 +164,18 @@ def main(argv: list[str] | None = None) -> int:
         t = o["training"]
         md.append(f"| {name} | {t['train_seconds']:.0f} | {t['samples']} | {t.get('rendered_target_samples', 0)} | "
                   f"{t['load_before']:.1f} / {t['load_after']:.1f} |")
+    md += ["", "Notes:", "",
+           "- A rendered target's label is exact in pose (the residual to the render's recorded pose, clipped as every "
+           "label); its z is unknown, so the eq. (5) z term is left out for it, and in DAgger's rollouts towards it "
+           "the expert moves the pose only (its z action is the learner's). Half of round 0's off-policy samples and "
+           "half of every round's rollout episodes had rendered targets (`with rendered targets` above).",
+           "- The training renders are of seed-0 instances (the voxel generator's own training shapes), the test "
+           "renders of seed-1000 instances: no test instance, view or image enters training. Same renderer, lighting "
+           "variation and pose range for both (`--purpose navigation`).",
+           "- One training seed per variant and the quick preset: the intervals are over test targets, not over "
+           "training seeds (a second seed, where run, is in `dagger_unseen_seed1.md`).",
+           "- Cached trained networks are reused when the command is repeated (their training commit is in the JSON, "
+           "`results.<variant>.training.commit`)."]
     (args.out / f"{stem}.md").write_text("\n".join(md).replace(str(ROOT) + "/", "") + "\n")
     print("\n".join(md))
     return 0

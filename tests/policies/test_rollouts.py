@@ -115,3 +115,28 @@ def test_collector_refuses_a_non_finite_rendering(tiny) -> None:
         RolloutCollector(tiny, prior, steps=2, render=broken).collect(
             4, lambda o, k: NavState.from_vector(torch.zeros_like(o.state.as_vector())), 0.0,
             torch.Generator().manual_seed(0))
+
+
+def test_rollouts_towards_rendered_targets_label_the_pose_only(tiny) -> None:
+    from navpose_core.data.rendered_targets import RenderedTargets
+
+    prior = tiny.prior()
+    poses = prior.sample(5, tiny.latent_dim, generator=torch.Generator().manual_seed(3))
+    images = tiny.render(poses).to(torch.float16)
+    bank = RenderedTargets(images, poses.pose.float())
+
+    def still(observation, k):
+        return NavState.from_vector(torch.zeros_like(observation.state.as_vector()))
+
+    out = RolloutCollector(tiny, prior, steps=3).collect(
+        12, still, beta=1.0, rng=torch.Generator().manual_seed(4), rendered=bank, rendered_fraction=0.5)
+    episodes = 4
+    sources = out.sources[:episodes]
+    assert sources.tolist()[2:] == [-1, -1] and bool((sources[:2] >= 0).all())
+    assert torch.equal(out.sources, sources.repeat(3))
+    torch.testing.assert_close(out.goals[:2, :6], bank.poses[sources[:2]])
+    assert torch.equal(out.targets[:2], bank.images[sources[:2]])
+    # the expert (beta = 1) moved every pose; z only where the goal's z is known (generator targets)
+    later = out.states[2 * episodes:3 * episodes]
+    assert not torch.equal(later[:2, :6], out.states[:2, :6])
+    assert torch.equal(later[:2, 6:], out.states[:2, 6:]) and not torch.equal(later[2:, 6:], out.states[2:4, 6:])
