@@ -173,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
            "renders of seed-1000 instances: no test instance, view or image enters training. Same renderer, lighting "
            "variation and pose range for both (`--purpose navigation`).",
            "- One training seed per variant and the quick preset: the intervals are over test targets, not over "
-           "training seeds (`--seed 1` writes `dagger_unseen_seed1.md`; not run in session 5 for compute).",
+           "training seeds; a second training seed for `paper` and `mix+colour` is in `dagger_unseen_seed1.md` (`--seed 1`).",
            "- Cached trained networks are reused when the command is repeated (their training commit is in the JSON, "
            "`results.<variant>.training.commit`)."]
     (args.out / f"{stem}.md").write_text("\n".join(md).replace(str(ROOT) + "/", "") + "\n")
