@@ -32,7 +32,7 @@ from scipy.stats import binomtest
 from navpose_core.data.simulator import SimulatorTargets
 from navpose_core.descent import GDConfig, gradient_descent
 from navpose_core.geometry import state_rotation_error
-from navpose_core.losses import L1Loss, loss_by_name
+from navpose_core.losses import L1Loss
 from navpose_core.policies.gd import GDPolicy
 from navpose_core.policies.imitation import DAggerPolicy
 from navpose_core.registry import load_plugin
@@ -100,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
     goal = prior.sample(args.targets, generator.latent_dim, generator=torch.Generator().manual_seed(10_000 + args.seed))
     with torch.no_grad():
         target = generator.render(goal)
-    ssim_l1, l1 = loss_by_name("ssim_l1"), L1Loss()
+    l1 = L1Loss()
     rows: dict[str, dict[str, object]] = {}
     for w in weights:
         t0 = time.perf_counter()

@@ -291,7 +291,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def markdown(r: dict) -> str:
-    lines = [f"# Voxel render speed (issue 21): before vs after, same run", "",
+    lines = ["# Voxel render speed (issue 21): before vs after, same run", "",
              f"Command: `{r['command']}`  ", f"Commit: `{r['commit']}`, torch {r['torch']}, {r['machine']}.  ",
              f"Checkpoint `{r['checkpoint']}`, {r['image_size']} px. Medians over interleaved repetitions; "
              "wall = wall-clock, cpu = process CPU time (sums threads).", "",
