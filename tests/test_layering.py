@@ -18,7 +18,8 @@ ROOT = Path(navpose_core.__file__).resolve().parent
 # lowest first; a module may import its own layer and the layers below it
 LAYERS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("leaves", ("errors", "state", "geometry", "warp", "validation", "io", "safe_pickle", "losses")),
-    ("model", ("protocols", "expert", "networks", "crop_camera", "data.synth_camera", "data.categories", "metrics")),
+    ("model", ("protocols", "expert", "networks", "crop_camera", "data.synth_camera", "data.categories", "data.pose_ranges",
+               "metrics")),
     ("simulation", ("env", "descent", "data", "report", "testing.fixtures", "testing.tiny_generator")),
     ("policies", ("policies", "nocs", "testing.conformance")),
     ("commands", ("commands", "evaluate", "registry", "testing", "__init__", "__main__")),

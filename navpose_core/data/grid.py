@@ -1,7 +1,9 @@
-"""A picture of the synthetic data: a grid of instances of every category at a few poses.
+"""A picture of the synthetic data: a grid of instances of every category at a few poses (or of the user's meshes).
 
 Convention: rows = categories (table order), columns = instances x poses; poses (azimuth,
 elevation) in degrees from :data:`GRID_POSES`; centred renders on white; PNG written atomically.
+The mesh grid: rows = the usable meshes (sorted, at most ``limit``), labelled by file, the same poses
+plus the front view (azimuth 0, elevation 0), as ``navpose data synth --meshes`` renders them.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from navpose_core.data.categories import CATEGORIES, category_spec
 from navpose_core.errors import DatasetError
 from navpose_core.io import atomic_write_bytes, encode_png
 from navpose_core.data.render import PyBulletRenderer
+from navpose_core.data.meshes import MeshSource
 from navpose_core.data.shapes import make_instance
 from navpose_core.data.synth import instance_seed
 
@@ -47,4 +50,33 @@ def grid_image(instances: int = 4, size: int = 64, seed: int = 0, categories: tu
 def save_grid(out: Path, instances: int = 4, size: int = 64, seed: int = 0) -> Path:
     out = Path(out)
     atomic_write_bytes(out, encode_png(grid_image(instances, size, seed)), DatasetError)
+    return out
+
+
+MESH_GRID_POSES: tuple[tuple[float, float], ...] = ((0.0, 0.0),) + GRID_POSES
+
+
+def mesh_grid_image(source: MeshSource, size: int = 64, limit: int = 24) -> np.ndarray:
+    """uint8 RGB grid of the user's meshes as rendered (one row per mesh, labelled by its file)."""
+    label_w = 4 * size
+    rows = []
+    with PyBulletRenderer(Intrinsics.chen(size), 1.25, supersample=2) as renderer:
+        for i, info in enumerate(source.files[:limit]):
+            renderer.load(source.instance("grid", i))
+            tiles = []
+            for az, el in MESH_GRID_POSES:
+                rgb, _ = renderer.render_centred(math.radians(az), math.radians(el))
+                tiles.append(np.pad(rgb, ((1, 1), (1, 1), (0, 0)), constant_values=235))
+            row = np.concatenate(tiles, axis=1)
+            label = np.full((row.shape[0], label_w, 3), 255, np.uint8)
+            text = info.file if len(info.file) <= 28 else "..." + info.file[-25:]
+            cv2.putText(label, text, (4, row.shape[0] // 2 + 4), cv2.FONT_HERSHEY_SIMPLEX, size / 200, (0, 0, 0), 1,
+                        cv2.LINE_AA)
+            rows.append(np.concatenate([label, row], axis=1))
+    return np.concatenate(rows, axis=0)
+
+
+def save_mesh_grid(out: Path, source: MeshSource, size: int = 64, limit: int = 24) -> Path:
+    out = Path(out)
+    atomic_write_bytes(out, encode_png(mesh_grid_image(source, size, limit)), DatasetError)
     return out

@@ -18,7 +18,9 @@ HxWx3 in RGB order, alpha float32 HxW in [0, 1].
 
 from __future__ import annotations
 
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -88,11 +90,16 @@ class PyBulletRenderer:
         self._client = pb.connect(pb.DIRECT)
         self._bodies: list[int] = []
         self._proj = projection_matrix(intrinsics, supersample)
+        self._texture_dir: tempfile.TemporaryDirectory[str] | None = None
+        self._textures = 0
 
     def close(self) -> None:
         if self._client >= 0:
             pb.disconnect(self._client)
             self._client = -1
+        if self._texture_dir is not None:
+            self._texture_dir.cleanup()
+            self._texture_dir = None
 
     def __enter__(self) -> "PyBulletRenderer":
         return self
@@ -101,21 +108,48 @@ class PyBulletRenderer:
         self.close()
 
     def load(self, instance: Instance) -> None:
-        """Replace the scene by ``instance`` (one body per coloured part)."""
+        """Replace the scene by ``instance`` (one body per part; a textured part gets its texture)."""
         pb.resetSimulation(physicsClientId=self._client)
         self._bodies = []
         for part in instance.parts:
-            verts, faces = part.vertices, part.faces
+            verts, faces, uv = part.vertices, part.faces, part.uv
+            textured = part.texture is not None and uv is not None
             if not part.smooth:  # flat shading: one vertex per face corner
-                verts = verts[faces.reshape(-1)]
+                corners = faces.reshape(-1)
+                verts = verts[corners]
+                uv = uv[corners] if textured else None
                 faces = np.arange(len(verts)).reshape(-1, 3)
+            if part.double_sided:  # a reversed copy with its own (opposite) normals
+                n = len(verts)
+                verts = np.concatenate([verts, verts])
+                faces = np.concatenate([faces, faces[:, ::-1] + n])
+                uv = np.concatenate([uv, uv]) if textured else None
             normals = _vertex_normals(verts, faces)
+            extra = {"uvs": np.asarray(uv, dtype=np.float64).tolist()} if textured else {}
             vis = pb.createVisualShape(pb.GEOM_MESH, vertices=verts.tolist(), indices=faces.reshape(-1).tolist(),
                                        normals=normals.tolist(), rgbaColor=list(part.colour),
-                                       specularColor=[0.4, 0.4, 0.4], physicsClientId=self._client)
+                                       specularColor=[0.4, 0.4, 0.4], physicsClientId=self._client, **extra)
             if vis < 0:
                 raise InvalidInputError(f"pybullet refused the mesh of part {part.name!r} ({len(verts)} vertices)")
-            self._bodies.append(pb.createMultiBody(baseMass=0, baseVisualShapeIndex=vis, physicsClientId=self._client))
+            body = pb.createMultiBody(baseMass=0, baseVisualShapeIndex=vis, physicsClientId=self._client)
+            if textured:
+                pb.changeVisualShape(body, -1, textureUniqueId=self._texture(part.texture), rgbaColor=[1, 1, 1, 1],
+                                     physicsClientId=self._client)
+            self._bodies.append(body)
+
+    def _texture(self, image: np.ndarray) -> int:
+        """Load an RGB uint8 texture into pybullet (which reads textures from files: a private temporary folder)."""
+        if self._texture_dir is None:
+            self._texture_dir = tempfile.TemporaryDirectory(prefix="navpose_tex_")
+        self._textures += 1
+        path = Path(self._texture_dir.name) / f"{self._textures}.png"
+        if not cv2.imwrite(str(path), np.ascontiguousarray(image[..., :3][..., ::-1])):
+            raise InvalidInputError(f"cannot write a texture to {path}; check the temporary folder's free space")
+        tex = pb.loadTexture(str(path), physicsClientId=self._client)
+        path.unlink(missing_ok=True)
+        if tex < 0:
+            raise InvalidInputError(f"pybullet could not load a {image.shape[1]}x{image.shape[0]} texture")
+        return tex
 
     def render_centred(self, azimuth: float, elevation: float, lighting: Lighting | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The centred view at (azimuth, elevation) radians: RGB uint8 (S, S, 3) on white, alpha (S, S)."""

@@ -29,13 +29,19 @@ Colour = tuple[float, float, float, float]
 
 @dataclass
 class Part:
-    """One coloured mesh of an instance. Convention: vertices (N, 3) in the object frame, faces (M, 3)."""
+    """One coloured mesh of an instance. Convention: vertices (N, 3) in the object frame, faces (M, 3);
+    ``uv`` (N, 2) texture coordinates of the vertices (OBJ convention: v = 0 at the image's bottom row) and
+    ``texture`` uint8 RGB (H, W, 3), both or neither (then ``colour`` fills the part); ``double_sided`` draws
+    every face from both sides (meshes from files with inconsistent winding)."""
 
     name: str
     vertices: np.ndarray
     faces: np.ndarray
     colour: Colour
     smooth: bool = False
+    double_sided: bool = False
+    uv: np.ndarray | None = None
+    texture: np.ndarray | None = None
 
 
 @dataclass

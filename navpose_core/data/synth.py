@@ -1,4 +1,9 @@
-"""Synthesis of a posed category dataset: procedural instances x sampled views -> the navpose format.
+"""Synthesis of a posed category dataset: procedural instances (or the user's meshes) x sampled views -> the navpose format.
+
+With ``SynthConfig.meshes`` (``navpose data synth --meshes DIR``) instance i is the i-th usable mesh of the folder
+(:mod:`navpose_core.data.meshes`), the category's facts are the user's pose ranges and symmetry
+(:mod:`navpose_core.data.pose_ranges`), and ``meta.json`` also records the meshes (with their sha256), the
+skipped files with their reasons, the frame and the ranges; everything else below holds as for a procedural one.
 
 Convention: instance i of category c under seed k is drawn from
 ``SeedSequence([k, crc32(c), i])`` (its first child seeds the shape, its second the views and
@@ -31,9 +36,10 @@ import torch
 from tqdm.auto import tqdm
 
 from navpose_core.data.synth_camera import Intrinsics, synth_state_to_camera_pose
-from navpose_core.data.categories import category_spec, check_purpose
+from navpose_core.data.categories import CategorySpec, category_spec, check_purpose
 from navpose_core.data.chen_hdf5 import navpose_to_chen
 from navpose_core.data.format import SPLITS, DatasetWriter, Record, check_split, read_dataset, split_ids
+from navpose_core.data.meshes import MeshSource, check_category_name
 from navpose_core.data.render import Lighting, PyBulletRenderer, warp_view
 from navpose_core.data.shapes import make_instance
 from navpose_core.errors import DatasetError, InvalidInputError
@@ -41,12 +47,15 @@ from navpose_core.errors import DatasetError, InvalidInputError
 BACKGROUNDS: tuple[str, ...] = ("white", "transparent")
 OUTPUT_FORMATS: tuple[str, ...] = ("navpose", "chen-hdf5")
 GENERATOR_NAME = "navpose_core.data.synth v1 (procedural trimesh instances, pybullet TinyRenderer)"
+MESH_GENERATOR_NAME = "navpose_core.data.synth v1 (user meshes loaded by trimesh, pybullet TinyRenderer)"
 
 
 @dataclass(frozen=True)
 class SynthConfig:
     """What to synthesize. Convention: ``split`` = (train, val, test) fractions of the instances;
-    ``lighting`` in [0, 1] scales the random light variation; ``supersample`` >= 1 anti-aliasing factor."""
+    ``lighting`` in [0, 1] scales the random light variation; ``supersample`` >= 1 anti-aliasing factor;
+    ``meshes`` set: the category is the user's (:mod:`navpose_core.data.meshes`), instance i is its i-th usable
+    file and ``instances`` must equal their number."""
 
     category: str
     out: Path
@@ -62,9 +71,16 @@ class SynthConfig:
     output_format: str = "navpose"
     channel_order: str = "bgr"
     extra: dict[str, Any] = field(default_factory=dict)
+    meshes: MeshSource | None = None
 
     def __post_init__(self) -> None:
-        category_spec(self.category)
+        if self.meshes is None:
+            category_spec(self.category)
+        else:
+            check_category_name(self.category)
+            if self.instances != len(self.meshes.files):
+                raise InvalidInputError(f"{self.instances} instances asked for but {len(self.meshes.files)} usable "
+                                        "meshes found; a mesh dataset has one instance per usable mesh")
         check_purpose(self.purpose)
         if self.instances < 1 or self.views < 1:
             raise InvalidInputError(f"--instances ({self.instances}) and --views ({self.views}) must be >= 1")
@@ -82,6 +98,13 @@ class SynthConfig:
             raise InvalidInputError(f"supersample {self.supersample} must lie in [1, 8]")
         check_split(self.split)
 
+    @property
+    def spec(self) -> CategorySpec:
+        """The category's facts: the procedural table's entry, or the user's ranges and symmetry for meshes."""
+        if self.meshes is None:
+            return category_spec(self.category)
+        return self.meshes.ranges.spec(self.category, self.meshes.symmetric)
+
 
 def instance_seed(seed: int, category: str, instance: int) -> np.random.SeedSequence:
     return np.random.SeedSequence([int(seed), zlib.crc32(category.encode()), int(instance)])
@@ -89,7 +112,7 @@ def instance_seed(seed: int, category: str, instance: int) -> np.random.SeedSequ
 
 def sample_views(config: SynthConfig, rng: np.random.Generator) -> np.ndarray:
     """(views, 6) states uniform in the category's range for the purpose (radians, normalised units)."""
-    rng_ = category_spec(config.category).pose_range(config.purpose)
+    rng_ = config.spec.pose_range(config.purpose)
     low, high = np.array(rng_.low()), np.array(rng_.high())
     poses = low + (high - low) * rng.uniform(size=(config.views, 6))
     if config.purpose == "generator":
@@ -99,7 +122,7 @@ def sample_views(config: SynthConfig, rng: np.random.Generator) -> np.ndarray:
 
 
 def build_meta(config: SynthConfig) -> dict[str, Any]:
-    spec = category_spec(config.category)
+    spec = config.spec
     pr = spec.pose_range(config.purpose)
     intr = Intrinsics.chen(config.size)
     return {
@@ -113,14 +136,18 @@ def build_meta(config: SynthConfig) -> dict[str, Any]:
         "lighting": config.lighting, "supersample": config.supersample,
         "output_format": config.output_format,
         "channel_order": config.channel_order if config.output_format == "chen-hdf5" else None,
-        "generator": GENERATOR_NAME, **config.extra,
+        "generator": GENERATOR_NAME if config.meshes is None else MESH_GENERATOR_NAME,
+        **(config.meshes.meta() if config.meshes is not None else {}), **config.extra,
     }
 
 
 def render_instance(config: SynthConfig, renderer: PyBulletRenderer, writer: DatasetWriter, instance: int) -> list[Record]:
     """Render and write all views of one instance; returns its records."""
     shape_ss, view_ss = instance_seed(config.seed, config.category, instance).spawn(2)
-    renderer.load(make_instance(config.category, shape_ss))
+    if config.meshes is None:
+        renderer.load(make_instance(config.category, shape_ss))
+    else:
+        renderer.load(config.meshes.instance(config.category, instance))
     rng = np.random.default_rng(view_ss)
     poses = sample_views(config, rng)
     rot, t = synth_state_to_camera_pose(torch.from_numpy(poses), renderer.intrinsics, renderer.distance)
@@ -157,8 +184,7 @@ def synthesize(config: SynthConfig, progress: bool = True, workers: int = 1) -> 
                desc=f"synth {config.category}", disable=not progress)
     try:
         if workers == 1 or len(todo) <= 1:
-            spec = category_spec(config.category)
-            with PyBulletRenderer(Intrinsics.chen(config.size), spec.distance, config.supersample) as renderer:
+            with PyBulletRenderer(Intrinsics.chen(config.size), config.spec.distance, config.supersample) as renderer:
                 for i in todo:
                     writer.finish_instance(i, render_instance(config, renderer, writer, i))
                     bar.update(config.views)
@@ -191,8 +217,7 @@ def _ignore_interrupts() -> None:
 def _render_task(config: SynthConfig, instance: int) -> int:
     """One worker task: render, write and finish ``instance`` in a private renderer; returns its id."""
     writer = DatasetWriter(Path(config.out), build_meta(config))
-    spec = category_spec(config.category)
-    with PyBulletRenderer(Intrinsics.chen(config.size), spec.distance, config.supersample) as renderer:
+    with PyBulletRenderer(Intrinsics.chen(config.size), config.spec.distance, config.supersample) as renderer:
         writer.finish_instance(instance, render_instance(config, renderer, writer, instance))
     return instance
 
@@ -235,4 +260,6 @@ def dataset_summary(root: Path) -> dict[str, Any]:
             "image_size": meta.get("image_size"), "background": meta.get("background"),
             "instances": meta.get("instances"), "views": meta.get("views"), "images": len(records),
             "splits": per_split, "intrinsics": meta.get("intrinsics"), "distance": meta.get("distance"),
-            "pose_range": meta.get("pose_range"), "seed": meta.get("seed"), "generator": meta.get("generator")}
+            "pose_range": meta.get("pose_range"), "seed": meta.get("seed"), "generator": meta.get("generator"),
+            "source": meta.get("source", "procedural"), "symmetric": meta.get("symmetric"),
+            "skipped": len(meta.get("skipped", []))}

@@ -3,7 +3,13 @@
 Convention: a navpose voxel checkpoint is ``torch.save`` of a dict::
 
     {"format": "navpose-voxel", "version": 1, "category": str, "channel_order": "rgb" | "bgr",
-     "config": VoxelConfig.to_dict(), "netG": state_dict, "netE": state_dict, "provenance": dict}
+     "config": VoxelConfig.to_dict(), "netG": state_dict, "netE": state_dict, "provenance": dict,
+     "category_facts": {"pose_ranges": {...}, "symmetric": bool}}   # optional: a user's (mesh) category
+
+``category_facts`` (written when the training data's meta.json holds ``pose_ranges``, i.e. a category made with
+``navpose data synth --meshes``) are the pose ranges (degrees, :mod:`navpose_core.data.pose_ranges`) and the
+symmetry the generator's prior is built from; without them the prior is the category table's
+(:mod:`navpose_voxel.priors`).
 
 The original layout (Chen et al. ``BaseModel.save_networks``) is ``{"netG": ..., "netE": ...}`` with
 float16-stored weights and torch ``_metadata``; its config is read from the tensor shapes. Every
@@ -48,6 +54,7 @@ class VoxelCheckpoint:
     category: str | None = None
     channel_order: str | None = None
     provenance: dict[str, Any] = field(default_factory=dict)
+    category_facts: dict[str, Any] | None = None
 
 
 def shipped_names() -> list[str]:
@@ -143,7 +150,8 @@ def read_checkpoint(checkpoint: str | os.PathLike[str]) -> VoxelCheckpoint:
             return VoxelCheckpoint(config=config, generator_state=_float_state(data["netG"], "netG", path),
                                    encoder_state=_float_state(data["netE"], "netE", path), layout="navpose",
                                    category=str(data["category"]), channel_order=data.get("channel_order"),
-                                   provenance=dict(data.get("provenance", {})))
+                                   provenance=dict(data.get("provenance", {})),
+                                   category_facts=data.get("category_facts"))
         except KeyError as exc:
             raise CheckpointError(f"{str(path)!r}: navpose-voxel checkpoint lacks key {exc}") from exc
     if "netG" in data and "netE" in data:
@@ -184,7 +192,7 @@ def load_into(module: nn.Module, state: dict[str, Tensor], what: str, source: st
 def save_checkpoint(path: str | os.PathLike[str], generator_state: dict[str, Tensor],
                     encoder_state: dict[str, Tensor], config: VoxelConfig, category: str,
                     channel_order: str = "rgb", provenance: dict[str, Any] | None = None,
-                    half: bool = False) -> Path:
+                    half: bool = False, category_facts: dict[str, Any] | None = None) -> Path:
     """Write a navpose-voxel checkpoint atomically; ``half`` stores floats as float16 (half the size)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -199,5 +207,7 @@ def save_checkpoint(path: str | os.PathLike[str], generator_state: dict[str, Ten
     data = {"format": FORMAT, "version": VERSION, "category": category, "channel_order": channel_order,
             "config": config.to_dict(), "netG": prep(generator_state), "netE": prep(encoder_state),
             "provenance": provenance or {}}
+    if category_facts is not None:
+        data["category_facts"] = category_facts
     atomic_torch_save(data, path)
     return path

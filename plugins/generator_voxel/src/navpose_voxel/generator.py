@@ -20,6 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from navpose_core.data.pose_ranges import prior_from_meta
 from navpose_core.errors import ImageError, InvalidInputError
 from navpose_core.protocols import Generator, LatentEncoder
 from navpose_core.state import NavState, StatePrior
@@ -94,6 +95,7 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
         self.channel_order: ChannelOrder = channel_order
         self.checkpoint_layout = ckpt.layout
         self.provenance = ckpt.provenance
+        self.category_facts = ckpt.category_facts
         self.net_g = VoxelGeneratorNet(ckpt.config)
         self.net_e = VoxelEncoder(ckpt.config)
         load_into(self.net_g, ckpt.generator_state, "generator (netG)", source)
@@ -154,7 +156,8 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
 
     # ---------------------------------------------------------------------------------------------
     def prior(self) -> StatePrior:
-        return category_prior(self.category)
+        """The checkpoint's own category facts (a category made from meshes) or the category table's prior."""
+        return prior_from_meta(self.category_facts or {}) or category_prior(self.category)
 
     def render_centred(self, state: NavState) -> Tensor:
         """The generator's image before the 2D warp (RGB, [-1, 1])."""

@@ -1,8 +1,11 @@
 """Training the voxel generator and its encoder (Chen et al.'s recipe) with Lightning.
 
-Command: ``navpose-voxel-train fit --data.root DATA --model.category mug [--trainer.max_steps N]
+Command: ``navpose-voxel-train fit --data.root DATA [--model.category mug] [--trainer.max_steps N]
 [--model.export_path mug.pt] [--ckpt_path last.ckpt]`` (LightningCLI: ``--print_config``, YAML
-configs, loggers, progress bars). The final weights are exported to the navpose checkpoint format
+configs, loggers, progress bars). The category defaults to the one the dataset's ``meta.json`` names (a
+different ``--model.category`` is refused); a dataset made from the user's meshes (``navpose data synth
+--meshes``) also passes its pose ranges and symmetry into the export (``category_facts``), so the generator's
+prior is that category's. The final weights are exported to the navpose checkpoint format
 (``export_path``) at the end of ``fit``; ``navpose-voxel-train export LIGHTNING_CKPT OUT.pt`` exports
 any Lightning checkpoint.
 
@@ -46,7 +49,7 @@ class VoxelTrainer(L.LightningModule):
 
     Args:
         config: the architecture (default: the CPU size).
-        category: the category the data shows (stored in the export).
+        category: the category the data shows (stored in the export); None: the dataset's (meta.json).
         lr: Adam learning rate (the original used 3e-3 at batch 256).
         lambda_recon: weight of the L1 reconstruction of view B (10 as the original).
         lambda_kl: weight of the KL term (0.01; the original computed it but did not add it).
@@ -57,7 +60,7 @@ class VoxelTrainer(L.LightningModule):
         export_half: store the export's weights as float16 (as the original checkpoints).
     """
 
-    def __init__(self, config: VoxelConfig = VoxelConfig(), category: str = "mug", lr: float = 1e-3,
+    def __init__(self, config: VoxelConfig = VoxelConfig(), category: str | None = None, lr: float = 1e-3,
                  lambda_recon: float = 10.0, lambda_kl: float = 0.01, lr_decay_start: float = 0.5,
                  channel_order: Literal["rgb", "bgr"] = "rgb", export_path: str | None = None,
                  export_half: bool = True) -> None:
@@ -76,6 +79,7 @@ class VoxelTrainer(L.LightningModule):
         self.net_g = VoxelGeneratorNet(config)
         self.net_e = VoxelEncoder(config)
         self._fit_started = 0.0
+        self.category_facts: dict[str, Any] | None = None
 
     # ---------------------------------------------------------------------------------------------
     def losses(self, batch: dict[str, Tensor]) -> dict[str, Tensor]:
@@ -117,6 +121,29 @@ class VoxelTrainer(L.LightningModule):
 
     def on_fit_start(self) -> None:
         self._fit_started = time.time()
+        self._take_data_category()
+
+    def _take_data_category(self) -> None:
+        """The category (and a mesh category's pose ranges and symmetry) from the training data's meta.json."""
+        datamodule = getattr(self.trainer, "datamodule", None)
+        meta = getattr(getattr(datamodule, "train_set", None), "meta", None)
+        named = meta.get("category") if isinstance(meta, dict) else None
+        if self.category is None:
+            if named is None:
+                raise ConfigError("the training data names no category (a Chen hdf5 file): give --model.category NAME")
+            self.category = str(named)
+        elif named is not None and str(named) != self.category:
+            raise ConfigError(f"--model.category {self.category} but the dataset {datamodule.root} holds category "
+                              f"{named!r}; drop --model.category or train on that category's data")
+        self.hparams["category"] = self.category
+        if isinstance(meta, dict) and meta.get("pose_ranges") is not None:
+            self.category_facts = {"pose_ranges": meta["pose_ranges"], "symmetric": bool(meta.get("symmetric"))}
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        checkpoint["navpose_category_facts"] = self.category_facts
+
+    def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        self.category_facts = checkpoint.get("navpose_category_facts")
 
     def on_train_end(self) -> None:
         if self.export_path and self.trainer.is_global_zero:
@@ -129,8 +156,9 @@ class VoxelTrainer(L.LightningModule):
                       "global_step": int(self.global_step) if self._trainer is not None else 0,
                       "train_seconds": round(time.time() - self._fit_started, 1) if self._fit_started else None}
         provenance.update(extra or {})
-        return save_checkpoint(path, self.net_g.state_dict(), self.net_e.state_dict(), self.config, self.category,
-                               channel_order=self.channel_order, provenance=provenance, half=self.export_half)
+        return save_checkpoint(path, self.net_g.state_dict(), self.net_e.state_dict(), self.config,
+                               self.category or "unknown", channel_order=self.channel_order, provenance=provenance,
+                               half=self.export_half, category_facts=self.category_facts)
 
 
 class VoxelData(L.LightningDataModule):
@@ -228,6 +256,7 @@ def export_lightning(ckpt_path: str, out: str, half: bool = True) -> Path:
     model = VoxelTrainer(VoxelConfig.from_dict(hp["config"]), hp.get("category", "unknown"),
                          channel_order=hp.get("channel_order", "rgb"), export_half=half)
     model.load_state_dict(data["state_dict"], strict=True)
+    model.category_facts = data.get("navpose_category_facts")
     return model.export(out, {"global_step": int(data.get("global_step", 0)), "source": str(ckpt_path)})
 
 
