@@ -138,7 +138,8 @@ def build_parser() -> OneLineParser:
     for name, unit in (("azimuth", "degrees"), ("elevation", "degrees"), ("inplane", "degrees"),
                        ("shift", "normalised image units, tx and ty"), ("scale", "unitless, s > 1 shrinks")):
         s.add_argument(f"--{name}", type=_numbers(2, f"--{name}", "-30,30"), default=None,
-                       help=f"with --meshes: the {name} range MIN,MAX ({unit}); wins over --pose-ranges")
+                       help=f"with --meshes: the {name} range MIN,MAX ({unit}); wins over --pose-ranges; "
+                            f"a negative MIN needs '=': --{name}=-30,30")
 
     i = sub.add_parser("info", help="summarise a dataset folder")
     i.add_argument("root", type=Path)
