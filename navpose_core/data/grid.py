@@ -58,7 +58,7 @@ MESH_GRID_POSES: tuple[tuple[float, float], ...] = ((0.0, 0.0),) + GRID_POSES
 
 def mesh_grid_image(source: MeshSource, size: int = 64, limit: int = 24) -> np.ndarray:
     """uint8 RGB grid of the user's meshes as rendered (one row per mesh, labelled by its file)."""
-    label_w = 4 * size
+    label_w = 3 * size
     rows = []
     with PyBulletRenderer(Intrinsics.chen(size), 1.25, supersample=2) as renderer:
         for i, info in enumerate(source.files[:limit]):
@@ -69,11 +69,22 @@ def mesh_grid_image(source: MeshSource, size: int = 64, limit: int = 24) -> np.n
                 tiles.append(np.pad(rgb, ((1, 1), (1, 1), (0, 0)), constant_values=235))
             row = np.concatenate(tiles, axis=1)
             label = np.full((row.shape[0], label_w, 3), 255, np.uint8)
-            text = info.file if len(info.file) <= 28 else "..." + info.file[-25:]
+            text = _label(info.file)
             cv2.putText(label, text, (4, row.shape[0] // 2 + 4), cv2.FONT_HERSHEY_SIMPLEX, size / 200, (0, 0, 0), 1,
                         cv2.LINE_AA)
             rows.append(np.concatenate([label, row], axis=1))
     return np.concatenate(rows, axis=0)
+
+
+def _label(file: str) -> str:
+    """A short row label: the file name, or the object's folder for ShapeNet / NOCS files (``<id>/models/...``)."""
+    parts = Path(file).parts
+    if Path(file).stem in ("model_normalized", "model") and len(parts) > 1:
+        folders = [p for p in parts[:-1] if p != "models"]
+        text = folders[-1] if folders else parts[-1]
+    else:
+        text = parts[-1]
+    return text if len(text) <= 20 else text[:8] + ".." + text[-10:]
 
 
 def save_mesh_grid(out: Path, source: MeshSource, size: int = 64, limit: int = 24) -> Path:

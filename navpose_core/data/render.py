@@ -1,4 +1,4 @@
-"""Headless CPU rendering of procedural instances with pybullet's TinyRenderer.
+"""Headless CPU rendering of procedural instances (and the user's meshes) with pybullet's TinyRenderer.
 
 Why this renderer: pybullet ``ER_TINY_RENDERER`` in ``p.DIRECT`` mode needs no GL context or
 display, is a pip wheel already required by navpose, renders a mesh with RGB and a segmentation
@@ -13,7 +13,10 @@ Convention: the pybullet world frame IS the OpenCV camera frame (x right, y down
 view matrix flips it to OpenGL's eye frame (diag(1, -1, -1)); the projection is built from
 :class:`~navpose_core.data.synth_camera.Intrinsics` (principal point at the image centre). The object
 sits at (0, 0, distance) with rotation ``state_rotation_matrix(az, el, 0)``. Output RGB is uint8
-HxWx3 in RGB order, alpha float32 HxW in [0, 1].
+HxWx3 in RGB order, alpha float32 HxW in [0, 1]. A part with a texture is drawn with it (pybullet
+samples ``uv`` in OBJ's convention, v = 0 at the image's bottom row; the texture goes through a private
+temporary PNG, since pybullet loads textures from files); a double-sided part gets a reversed copy of
+its faces (TinyRenderer culls back faces).
 """
 
 from __future__ import annotations

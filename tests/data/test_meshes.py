@@ -257,5 +257,5 @@ def test_cli_grid_of_the_meshes(tmp_path: Path, tiny_meshes: Path, capsys) -> No
 
     assert main(["grid", "--meshes", str(tiny_meshes), "--up", "+z", "--size", "32", "--out", str(tmp_path / "g.png")]) == 0
     image = read_image(tmp_path / "g.png", "rgb")
-    assert image.shape == (5 * 34, 4 * 32 + 4 * 34, 3)
-    assert (image[:, 4 * 32:] < 200).any()  # the renders are not blank
+    assert image.shape == (5 * 34, 3 * 32 + 4 * 34, 3)
+    assert (image[:, 3 * 32:] < 200).any()  # the renders are not blank

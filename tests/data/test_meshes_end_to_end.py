@@ -70,3 +70,12 @@ def test_meshes_to_generator_to_policy_to_report(tmp_path: Path, tiny_meshes: Pa
     result = report["results"]["dagger"]["thing"]
     assert result["n"] == 4 * len(nav_meta["splits"]["test"]) and result["symmetric"] is False
     assert set(result["ap_rot_pct"]) and all(0.0 <= v <= 100.0 for v in result["ap_rot_pct"].values())
+
+
+def test_default_ranges_give_the_voxel_generators_table_prior() -> None:
+    from navpose_core.data.pose_ranges import PoseRanges
+    from navpose_voxel.priors import category_prior
+
+    assert PoseRanges().prior(symmetric=False) == category_prior("mug")
+    assert PoseRanges().prior(symmetric=True) == category_prior("bottle")
+    assert PoseRanges(azimuth=(-180, 180)).prior(symmetric=False) == category_prior("car")
