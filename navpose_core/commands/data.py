@@ -102,6 +102,11 @@ def _mesh_source(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     source = scan_meshes(args.meshes, _frame(args), _colour(args), args.symmetric, ranges, limit=args.instances)
     for file, reason in source.skipped:
         print(f"skipped {file}: {reason}", file=sys.stderr)
+    kinds: dict[str, int] = {}
+    for info in source.files:
+        kinds[info.appearance] = kinds.get(info.appearance, 0) + 1
+    print(f"meshes: {len(source.files)} usable ({', '.join(f'{n} {k}' for k, n in sorted(kinds.items()))}), "
+          f"{len(source.skipped)} skipped", file=sys.stderr)
     return source
 
 

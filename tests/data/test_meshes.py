@@ -127,6 +127,16 @@ def test_textures_vertex_colours_and_the_default_colour_are_rendered(tiny_meshes
     assert plain[32, 32, 0] > 120 and plain[32, 32, 1] < 60 and plain[32, 32, 2] < 60, plain[32, 32]
 
 
+def test_an_obj_with_mtl_and_image_keeps_its_texture(tmp_path: Path, tiny_meshes: Path) -> None:
+    mesh = trimesh.load(tiny_meshes / "textured.glb", force="mesh")
+    mesh.export(tmp_path / "tex.obj")  # trimesh writes tex.obj, material.mtl and the texture image beside it
+    parts, appearance, _, _ = load_parts(tmp_path / "tex.obj", MeshFrame(), DEFAULT_COLOUR)
+    assert appearance == "texture" and parts[0].texture is not None and parts[0].uv is not None
+    for image in tmp_path.glob("*.png"):
+        image.unlink()
+    assert load_parts(tmp_path / "tex.obj", MeshFrame(), DEFAULT_COLOUR)[1] == "material colour"
+
+
 def test_face_colour_atlas_gives_each_face_its_texel() -> None:
     colours = np.random.default_rng(0).random((7, 3))
     uv, texture = face_colour_atlas(colours)
@@ -178,6 +188,7 @@ def test_cli_synth_meshes_writes_the_format_with_ranges_and_skips(tmp_path: Path
     assert f"wrote 15 images of 5 thing instances to {out} (5 mesh files skipped)" in captured.out
     assert sorted(line.split(":")[0] for line in captured.err.splitlines() if line.startswith("skipped ")) == \
         [f"skipped {f}" for f in sorted(BAD)]
+    assert "meshes: 5 usable (2 default colour, 1 texture, 2 vertex colours), 5 skipped" in captured.err
     meta, records = read_dataset(out)
     assert meta["category"] == "thing" and meta["symmetric"] is True and meta["source"] == "meshes"
     assert meta["pose_ranges"]["elevation"] == [10.0, 40.0] and meta["pose_ranges"]["scale"] == [1.0, 1.1]
