@@ -62,8 +62,22 @@ def shipped_names() -> list[str]:
     return sorted(p.stem for p in SHIPPED_DIR.glob("*.pt"))
 
 
+GENERATOR_PATH_VARIABLE = "NAVPOSE_GENERATOR_PATH"
+"""Folders (``os.pathsep``-separated) where a bare name ``NAME`` also finds ``NAME.pt``, after the shipped names:
+the generators you trained yourself (``docs/own_category.md``)."""
+
+
+def _user_dirs() -> list[Path]:
+    return [Path(d).expanduser() for d in os.environ.get(GENERATOR_PATH_VARIABLE, "").split(os.pathsep) if d]
+
+
+def user_names() -> list[str]:
+    """Names found as ``NAME.pt`` in the folders of ``$NAVPOSE_GENERATOR_PATH``."""
+    return sorted({p.stem for d in _user_dirs() if d.is_dir() for p in d.glob("*.pt")})
+
+
 def resolve_checkpoint(checkpoint: str | os.PathLike[str]) -> Path:
-    """A shipped name or a path -> an existing file path (errors list the shipped names)."""
+    """A shipped name, a name on ``$NAVPOSE_GENERATOR_PATH`` or a path -> an existing file path (errors list the names)."""
     text = str(checkpoint)
     path = Path(text).expanduser()
     looks_like_path = os.sep in text or path.suffix != "" or path.exists()
@@ -71,9 +85,15 @@ def resolve_checkpoint(checkpoint: str | os.PathLike[str]) -> Path:
         shipped = SHIPPED_DIR / f"{text}.pt"
         if shipped.is_file():
             return shipped
+        for folder in _user_dirs():
+            if (folder / f"{text}.pt").is_file():
+                return folder / f"{text}.pt"
+        own = user_names()
         raise CheckpointError(
-            f"unknown shipped voxel checkpoint {text!r}; shipped names are {shipped_names()}; "
-            "or give the path of a navpose or original model_latest.pth checkpoint"
+            f"unknown voxel checkpoint name {text!r}; shipped names are {shipped_names()}"
+            + (f", names on ${GENERATOR_PATH_VARIABLE} are {own}" if own else
+               f" (put your own NAME.pt in a folder listed in ${GENERATOR_PATH_VARIABLE} to use it by name)")
+            + "; or give the path of a navpose or original model_latest.pth checkpoint"
         )
     if not path.is_file():
         raise CheckpointError(
