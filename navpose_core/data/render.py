@@ -32,13 +32,15 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from navpose_core.data.synth_camera import Intrinsics
-from navpose_core.data.shapes import Instance
+from navpose_core.data.shapes import Instance, Part
 from navpose_core.errors import InvalidInputError
 from navpose_core.geometry import state_rotation_matrix
 from navpose_core.io import tensor_to_image, uint8_to_signed
 from navpose_core.warp import similarity_warp
 
 NEAR, FAR = 0.05, 20.0
+MAX_VERTICES = 131072
+"""pybullet's limit on the vertices of one visual shape (``B3_MAX_NUM_VERTICES``): larger parts are split."""
 
 
 @dataclass(frozen=True)
@@ -111,7 +113,8 @@ class PyBulletRenderer:
         self.close()
 
     def load(self, instance: Instance) -> None:
-        """Replace the scene by ``instance`` (one body per part; a textured part gets its texture)."""
+        """Replace the scene by ``instance`` (one body per part, or per chunk of a part over pybullet's vertex
+        limit; a textured part gets its texture)."""
         pb.resetSimulation(physicsClientId=self._client)
         self._bodies = []
         for part in instance.parts:
@@ -122,23 +125,38 @@ class PyBulletRenderer:
                 verts = verts[corners]
                 uv = uv[corners] if textured else None
                 faces = np.arange(len(verts)).reshape(-1, 3)
-            if part.double_sided:  # a reversed copy with its own (opposite) normals
-                n = len(verts)
-                verts = np.concatenate([verts, verts])
-                faces = np.concatenate([faces, faces[:, ::-1] + n])
-                uv = np.concatenate([uv, uv]) if textured else None
-            normals = _vertex_normals(verts, faces)
-            extra = {"uvs": np.asarray(uv, dtype=np.float64).tolist()} if textured else {}
+            texture = self._texture(part.texture) if textured else None
+            per_body = MAX_VERTICES // (6 if part.double_sided else 3)  # faces whose vertices surely fit one body
+            if len(faces) <= per_body and len(verts) * (2 if part.double_sided else 1) <= MAX_VERTICES:
+                self._add_body(part, verts, faces, uv, texture)
+                continue
+            for start in range(0, len(faces), per_body):
+                chunk = faces[start:start + per_body]
+                used, local = np.unique(chunk, return_inverse=True)
+                self._add_body(part, verts[used], local.reshape(-1, 3), uv[used] if uv is not None else None, texture)
+
+    def _add_body(self, part: Part, verts: np.ndarray, faces: np.ndarray, uv: np.ndarray | None,
+                  texture: int | None) -> None:
+        if part.double_sided:  # a reversed copy with its own (opposite) normals
+            n = len(verts)
+            verts = np.concatenate([verts, verts])
+            faces = np.concatenate([faces, faces[:, ::-1] + n])
+            uv = np.concatenate([uv, uv]) if uv is not None else None
+        normals = _vertex_normals(verts, faces)
+        extra = {"uvs": np.asarray(uv, dtype=np.float64).tolist()} if texture is not None else {}
+        try:
             vis = pb.createVisualShape(pb.GEOM_MESH, vertices=verts.tolist(), indices=faces.reshape(-1).tolist(),
                                        normals=normals.tolist(), rgbaColor=list(part.colour),
                                        specularColor=[0.4, 0.4, 0.4], physicsClientId=self._client, **extra)
-            if vis < 0:
-                raise InvalidInputError(f"pybullet refused the mesh of part {part.name!r} ({len(verts)} vertices)")
-            body = pb.createMultiBody(baseMass=0, baseVisualShapeIndex=vis, physicsClientId=self._client)
-            if textured:
-                pb.changeVisualShape(body, -1, textureUniqueId=self._texture(part.texture), rgbaColor=[1, 1, 1, 1],
-                                     physicsClientId=self._client)
-            self._bodies.append(body)
+        except (pb.error, SystemError) as exc:
+            raise InvalidInputError(f"pybullet refused the mesh of part {part.name!r} ({len(verts)} vertices, "
+                                    f"{len(faces)} faces): {str(exc).strip() or type(exc).__name__}") from None
+        if vis < 0:
+            raise InvalidInputError(f"pybullet refused the mesh of part {part.name!r} ({len(verts)} vertices)")
+        body = pb.createMultiBody(baseMass=0, baseVisualShapeIndex=vis, physicsClientId=self._client)
+        if texture is not None:
+            pb.changeVisualShape(body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=self._client)
+        self._bodies.append(body)
 
     def _texture(self, image: np.ndarray) -> int:
         """Load an RGB uint8 texture into pybullet (which reads textures from files: a private temporary folder)."""

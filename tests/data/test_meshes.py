@@ -137,6 +137,20 @@ def test_an_obj_with_mtl_and_image_keeps_its_texture(tmp_path: Path, tiny_meshes
     assert load_parts(tmp_path / "tex.obj", MeshFrame(), DEFAULT_COLOUR)[1] == "material colour"
 
 
+def test_a_part_over_pybullets_vertex_limit_is_split_into_bodies(tiny_meshes: Path, monkeypatch) -> None:
+    from navpose_core.data import render as render_mod
+
+    source = scan_meshes(tiny_meshes, Z_UP)
+    index = [f.file for f in source.files].index("mug1/models/model_normalized.obj")  # 208 faces, vertex colours
+    whole = _view(source, index, 40.0, 30.0)
+    monkeypatch.setattr(render_mod, "MAX_VERTICES", 300)  # 50 double-sided flat faces per body
+    with PyBulletRenderer(Intrinsics.chen(64), 1.25, supersample=1) as renderer:
+        renderer.load(source.instance("x", index))
+        assert len(renderer._bodies) == 5
+        split, _ = renderer.render_centred(math.radians(40.0), math.radians(30.0))
+    np.testing.assert_array_equal(split.astype(int), whole)
+
+
 def test_face_colour_atlas_gives_each_face_its_texel() -> None:
     colours = np.random.default_rng(0).random((7, 3))
     uv, texture = face_colour_atlas(colours)
