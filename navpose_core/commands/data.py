@@ -90,10 +90,11 @@ MESH_ONLY = ("up", "front", "align", "colour", "symmetric", "pose_ranges", "azim
 
 def _mesh_source(args: argparse.Namespace):  # type: ignore[no-untyped-def]
     """The scanned meshes of ``synth --meshes`` (each skipped file printed as one line)."""
-    from navpose_core.data.meshes import scan_meshes
+    from navpose_core.data.meshes import check_category_name, scan_meshes
     from navpose_core.data.pose_ranges import PoseRanges, read_pose_ranges
     from navpose_core.errors import InvalidInputError
 
+    check_category_name(args.category)  # before a long scan
     if args.instances is not None and args.instances < 1:
         raise InvalidInputError(f"--instances {args.instances} must be >= 1 (with --meshes: the first N usable meshes)")
     ranges = read_pose_ranges(args.pose_ranges) if args.pose_ranges else PoseRanges()
@@ -161,7 +162,8 @@ def build_parser() -> OneLineParser:
 
     g = sub.add_parser("grid", help="a picture: instances of every category at a few poses")
     g.add_argument("--out", type=Path, default=Path("docs/images/synth_grid.png"))
-    g.add_argument("--instances", type=int, default=4)
+    g.add_argument("--instances", type=int, default=None,
+                   help="instances per category (default 4); with --meshes: at most this many meshes (default 24)")
     g.add_argument("--size", type=int, default=64)
     g.add_argument("--seed", type=int, default=0)
     _add_frame_options(g)
@@ -220,9 +222,11 @@ def _run(args: argparse.Namespace) -> int:
             source = scan_meshes(args.meshes, _frame(args), _colour(args))
             for file, reason in source.skipped:
                 print(f"skipped {file}: {reason}", file=sys.stderr)
-            print(f"wrote {save_mesh_grid(args.out, source, size=args.size)}")
+            limit = 24 if args.instances is None else args.instances
+            print(f"wrote {save_mesh_grid(args.out, source, size=args.size, limit=limit)}")
             return 0
-        print(f"wrote {save_grid(args.out, instances=args.instances, size=args.size, seed=args.seed)}")
+        instances = 4 if args.instances is None else args.instances
+        print(f"wrote {save_grid(args.out, instances=instances, size=args.size, seed=args.seed)}")
         return 0
     raise AssertionError(args.command)
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from navpose_core.data.synth_camera import Intrinsics
 from navpose_core.data.categories import CATEGORIES, category_spec
-from navpose_core.errors import DatasetError
+from navpose_core.errors import DatasetError, InvalidInputError
 from navpose_core.io import atomic_write_bytes, encode_png
 from navpose_core.data.render import PyBulletRenderer
 from navpose_core.data.meshes import MeshSource
@@ -58,6 +58,8 @@ MESH_GRID_POSES: tuple[tuple[float, float], ...] = ((0.0, 0.0),) + GRID_POSES
 
 def mesh_grid_image(source: MeshSource, size: int = 64, limit: int = 24) -> np.ndarray:
     """uint8 RGB grid of the user's meshes as rendered (one row per mesh, labelled by its file)."""
+    if limit < 1:
+        raise InvalidInputError(f"--instances {limit}: the grid needs at least one mesh")
     label_w = 3 * size
     rows = []
     with PyBulletRenderer(Intrinsics.chen(size), 1.25, supersample=2) as renderer:

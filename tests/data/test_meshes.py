@@ -284,3 +284,5 @@ def test_cli_grid_of_the_meshes(tmp_path: Path, tiny_meshes: Path, capsys) -> No
     image = read_image(tmp_path / "g.png", "rgb")
     assert image.shape == (5 * 34, 3 * 32 + 4 * 34, 3)
     assert (image[:, 3 * 32:] < 200).any()  # the renders are not blank
+    assert main(["grid", "--meshes", str(tiny_meshes), "--size", "32", "--instances", "2", "--out", str(tmp_path / "h.png")]) == 0
+    assert read_image(tmp_path / "h.png", "rgb").shape[0] == 2 * 34
