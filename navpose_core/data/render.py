@@ -1,4 +1,4 @@
-"""Headless CPU rendering of procedural instances with pybullet's TinyRenderer.
+"""Headless CPU rendering of procedural instances (and the user's meshes) with pybullet's TinyRenderer.
 
 Why this renderer: pybullet ``ER_TINY_RENDERER`` in ``p.DIRECT`` mode needs no GL context or
 display, is a pip wheel already required by navpose, renders a mesh with RGB and a segmentation
@@ -13,12 +13,17 @@ Convention: the pybullet world frame IS the OpenCV camera frame (x right, y down
 view matrix flips it to OpenGL's eye frame (diag(1, -1, -1)); the projection is built from
 :class:`~navpose_core.data.synth_camera.Intrinsics` (principal point at the image centre). The object
 sits at (0, 0, distance) with rotation ``state_rotation_matrix(az, el, 0)``. Output RGB is uint8
-HxWx3 in RGB order, alpha float32 HxW in [0, 1].
+HxWx3 in RGB order, alpha float32 HxW in [0, 1]. A part with a texture is drawn with it (pybullet
+samples ``uv`` in OBJ's convention, v = 0 at the image's bottom row; the texture goes through a private
+temporary PNG, since pybullet loads textures from files); a double-sided part gets a reversed copy of
+its faces (TinyRenderer culls back faces).
 """
 
 from __future__ import annotations
 
+import tempfile
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -27,13 +32,15 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from navpose_core.data.synth_camera import Intrinsics
-from navpose_core.data.shapes import Instance
+from navpose_core.data.shapes import Instance, Part
 from navpose_core.errors import InvalidInputError
 from navpose_core.geometry import state_rotation_matrix
 from navpose_core.io import tensor_to_image, uint8_to_signed
 from navpose_core.warp import similarity_warp
 
 NEAR, FAR = 0.05, 20.0
+MAX_VERTICES = 131072
+"""pybullet's limit on the vertices of one visual shape (``B3_MAX_NUM_VERTICES``): larger parts are split."""
 
 
 @dataclass(frozen=True)
@@ -88,11 +95,16 @@ class PyBulletRenderer:
         self._client = pb.connect(pb.DIRECT)
         self._bodies: list[int] = []
         self._proj = projection_matrix(intrinsics, supersample)
+        self._texture_dir: tempfile.TemporaryDirectory[str] | None = None
+        self._textures = 0
 
     def close(self) -> None:
         if self._client >= 0:
             pb.disconnect(self._client)
             self._client = -1
+        if self._texture_dir is not None:
+            self._texture_dir.cleanup()
+            self._texture_dir = None
 
     def __enter__(self) -> "PyBulletRenderer":
         return self
@@ -101,21 +113,64 @@ class PyBulletRenderer:
         self.close()
 
     def load(self, instance: Instance) -> None:
-        """Replace the scene by ``instance`` (one body per coloured part)."""
+        """Replace the scene by ``instance`` (one body per part, or per chunk of a part over pybullet's vertex
+        limit; a textured part gets its texture)."""
         pb.resetSimulation(physicsClientId=self._client)
         self._bodies = []
         for part in instance.parts:
-            verts, faces = part.vertices, part.faces
+            verts, faces, uv = part.vertices, part.faces, part.uv
+            textured = part.texture is not None and uv is not None
             if not part.smooth:  # flat shading: one vertex per face corner
-                verts = verts[faces.reshape(-1)]
+                corners = faces.reshape(-1)
+                verts = verts[corners]
+                uv = uv[corners] if textured else None
                 faces = np.arange(len(verts)).reshape(-1, 3)
-            normals = _vertex_normals(verts, faces)
+            texture = self._texture(part.texture) if textured else None
+            per_body = MAX_VERTICES // (6 if part.double_sided else 3)  # faces whose vertices surely fit one body
+            if len(faces) <= per_body and len(verts) * (2 if part.double_sided else 1) <= MAX_VERTICES:
+                self._add_body(part, verts, faces, uv, texture)
+                continue
+            for start in range(0, len(faces), per_body):
+                chunk = faces[start:start + per_body]
+                used, local = np.unique(chunk, return_inverse=True)
+                self._add_body(part, verts[used], local.reshape(-1, 3), uv[used] if uv is not None else None, texture)
+
+    def _add_body(self, part: Part, verts: np.ndarray, faces: np.ndarray, uv: np.ndarray | None,
+                  texture: int | None) -> None:
+        if part.double_sided:  # a reversed copy with its own (opposite) normals
+            n = len(verts)
+            verts = np.concatenate([verts, verts])
+            faces = np.concatenate([faces, faces[:, ::-1] + n])
+            uv = np.concatenate([uv, uv]) if uv is not None else None
+        normals = _vertex_normals(verts, faces)
+        extra = {"uvs": np.asarray(uv, dtype=np.float64).tolist()} if texture is not None else {}
+        try:
             vis = pb.createVisualShape(pb.GEOM_MESH, vertices=verts.tolist(), indices=faces.reshape(-1).tolist(),
                                        normals=normals.tolist(), rgbaColor=list(part.colour),
-                                       specularColor=[0.4, 0.4, 0.4], physicsClientId=self._client)
-            if vis < 0:
-                raise InvalidInputError(f"pybullet refused the mesh of part {part.name!r} ({len(verts)} vertices)")
-            self._bodies.append(pb.createMultiBody(baseMass=0, baseVisualShapeIndex=vis, physicsClientId=self._client))
+                                       specularColor=[0.4, 0.4, 0.4], physicsClientId=self._client, **extra)
+        except (pb.error, SystemError) as exc:
+            raise InvalidInputError(f"pybullet refused the mesh of part {part.name!r} ({len(verts)} vertices, "
+                                    f"{len(faces)} faces): {str(exc).strip() or type(exc).__name__}") from None
+        if vis < 0:
+            raise InvalidInputError(f"pybullet refused the mesh of part {part.name!r} ({len(verts)} vertices)")
+        body = pb.createMultiBody(baseMass=0, baseVisualShapeIndex=vis, physicsClientId=self._client)
+        if texture is not None:
+            pb.changeVisualShape(body, -1, textureUniqueId=texture, rgbaColor=[1, 1, 1, 1], physicsClientId=self._client)
+        self._bodies.append(body)
+
+    def _texture(self, image: np.ndarray) -> int:
+        """Load an RGB uint8 texture into pybullet (which reads textures from files: a private temporary folder)."""
+        if self._texture_dir is None:
+            self._texture_dir = tempfile.TemporaryDirectory(prefix="navpose_tex_")
+        self._textures += 1
+        path = Path(self._texture_dir.name) / f"{self._textures}.png"
+        if not cv2.imwrite(str(path), np.ascontiguousarray(image[..., :3][..., ::-1])):
+            raise InvalidInputError(f"cannot write a texture to {path}; check the temporary folder's free space")
+        tex = pb.loadTexture(str(path), physicsClientId=self._client)
+        path.unlink(missing_ok=True)
+        if tex < 0:
+            raise InvalidInputError(f"pybullet could not load a {image.shape[1]}x{image.shape[0]} texture")
+        return tex
 
     def render_centred(self, azimuth: float, elevation: float, lighting: Lighting | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The centred view at (azimuth, elevation) radians: RGB uint8 (S, S, 3) on white, alpha (S, S)."""

@@ -3,7 +3,13 @@
 Convention: a navpose voxel checkpoint is ``torch.save`` of a dict::
 
     {"format": "navpose-voxel", "version": 1, "category": str, "channel_order": "rgb" | "bgr",
-     "config": VoxelConfig.to_dict(), "netG": state_dict, "netE": state_dict, "provenance": dict}
+     "config": VoxelConfig.to_dict(), "netG": state_dict, "netE": state_dict, "provenance": dict,
+     "category_facts": {"pose_ranges": {...}, "symmetric": bool}}   # optional: a user's (mesh) category
+
+``category_facts`` (written when the training data's meta.json holds ``pose_ranges``, i.e. a category made with
+``navpose data synth --meshes``) are the pose ranges (degrees, :mod:`navpose_core.data.pose_ranges`) and the
+symmetry the generator's prior is built from; without them the prior is the category table's
+(:mod:`navpose_voxel.priors`).
 
 The original layout (Chen et al. ``BaseModel.save_networks``) is ``{"netG": ..., "netE": ...}`` with
 float16-stored weights and torch ``_metadata``; its config is read from the tensor shapes. Every
@@ -48,6 +54,7 @@ class VoxelCheckpoint:
     category: str | None = None
     channel_order: str | None = None
     provenance: dict[str, Any] = field(default_factory=dict)
+    category_facts: dict[str, Any] | None = None
 
 
 def shipped_names() -> list[str]:
@@ -55,8 +62,22 @@ def shipped_names() -> list[str]:
     return sorted(p.stem for p in SHIPPED_DIR.glob("*.pt"))
 
 
+GENERATOR_PATH_VARIABLE = "NAVPOSE_GENERATOR_PATH"
+"""Folders (``os.pathsep``-separated) where a bare name ``NAME`` also finds ``NAME.pt``, after the shipped names:
+the generators you trained yourself (``docs/own_category.md``)."""
+
+
+def _user_dirs() -> list[Path]:
+    return [Path(d).expanduser() for d in os.environ.get(GENERATOR_PATH_VARIABLE, "").split(os.pathsep) if d]
+
+
+def user_names() -> list[str]:
+    """Names found as ``NAME.pt`` in the folders of ``$NAVPOSE_GENERATOR_PATH``."""
+    return sorted({p.stem for d in _user_dirs() if d.is_dir() for p in d.glob("*.pt")})
+
+
 def resolve_checkpoint(checkpoint: str | os.PathLike[str]) -> Path:
-    """A shipped name or a path -> an existing file path (errors list the shipped names)."""
+    """A shipped name, a name on ``$NAVPOSE_GENERATOR_PATH`` or a path -> an existing file path (errors list the names)."""
     text = str(checkpoint)
     path = Path(text).expanduser()
     looks_like_path = os.sep in text or path.suffix != "" or path.exists()
@@ -64,9 +85,15 @@ def resolve_checkpoint(checkpoint: str | os.PathLike[str]) -> Path:
         shipped = SHIPPED_DIR / f"{text}.pt"
         if shipped.is_file():
             return shipped
+        for folder in _user_dirs():
+            if (folder / f"{text}.pt").is_file():
+                return folder / f"{text}.pt"
+        own = user_names()
         raise CheckpointError(
-            f"unknown shipped voxel checkpoint {text!r}; shipped names are {shipped_names()}; "
-            "or give the path of a navpose or original model_latest.pth checkpoint"
+            f"unknown voxel checkpoint name {text!r}; shipped names are {shipped_names()}"
+            + (f", names on ${GENERATOR_PATH_VARIABLE} are {own}" if own else
+               f" (put your own NAME.pt in a folder listed in ${GENERATOR_PATH_VARIABLE} to use it by name)")
+            + "; or give the path of a navpose or original model_latest.pth checkpoint"
         )
     if not path.is_file():
         raise CheckpointError(
@@ -143,7 +170,8 @@ def read_checkpoint(checkpoint: str | os.PathLike[str]) -> VoxelCheckpoint:
             return VoxelCheckpoint(config=config, generator_state=_float_state(data["netG"], "netG", path),
                                    encoder_state=_float_state(data["netE"], "netE", path), layout="navpose",
                                    category=str(data["category"]), channel_order=data.get("channel_order"),
-                                   provenance=dict(data.get("provenance", {})))
+                                   provenance=dict(data.get("provenance", {})),
+                                   category_facts=data.get("category_facts"))
         except KeyError as exc:
             raise CheckpointError(f"{str(path)!r}: navpose-voxel checkpoint lacks key {exc}") from exc
     if "netG" in data and "netE" in data:
@@ -184,7 +212,7 @@ def load_into(module: nn.Module, state: dict[str, Tensor], what: str, source: st
 def save_checkpoint(path: str | os.PathLike[str], generator_state: dict[str, Tensor],
                     encoder_state: dict[str, Tensor], config: VoxelConfig, category: str,
                     channel_order: str = "rgb", provenance: dict[str, Any] | None = None,
-                    half: bool = False) -> Path:
+                    half: bool = False, category_facts: dict[str, Any] | None = None) -> Path:
     """Write a navpose-voxel checkpoint atomically; ``half`` stores floats as float16 (half the size)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -199,5 +227,7 @@ def save_checkpoint(path: str | os.PathLike[str], generator_state: dict[str, Ten
     data = {"format": FORMAT, "version": VERSION, "category": category, "channel_order": channel_order,
             "config": config.to_dict(), "netG": prep(generator_state), "netE": prep(encoder_state),
             "provenance": provenance or {}}
+    if category_facts is not None:
+        data["category_facts"] = category_facts
     atomic_torch_save(data, path)
     return path
