@@ -3,7 +3,8 @@
 Every experiment script under ``experiments/`` builds on this module:
 
 * :func:`add_common_args` / :func:`resolve` — the shared options and the ``--quick`` preset;
-* :func:`load_generator` — the shipped voxel generator (``--generator voxel --checkpoint mug``) or, for the
+* :func:`load_generator` — the shipped voxel generator (``--generator voxel --checkpoint mug``), the shipped GRAF
+  car (``--generator graf``, checkpoint ``car``: the paper's Cars experiments) or, for the
   smoke test, the core's analytic ``TinyGenerator`` (``--generator tiny``);
 * :func:`trained_policy` — BC / DAgger variants trained once per setting and cached under ``--cache``
   (default ``runs/experiments/``, not committed) with their measured training time, so experiments share them;
@@ -78,9 +79,11 @@ TRAIN_FULL = {"rounds": 8, "samples_per_round": 2048, "initial_samples": 16384, 
 
 # ------------------------------------------------------------------------------------------------ options
 def add_common_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--generator", default="voxel", choices=("voxel", "tiny"),
-                   help="voxel (shipped checkpoint) or tiny (the core's analytic test generator; smoke tests)")
-    p.add_argument("--checkpoint", default="mug", help="voxel checkpoint (shipped name or path)")
+    p.add_argument("--generator", default="voxel", choices=("voxel", "graf", "tiny"),
+                   help="voxel (shipped checkpoint), graf (the shipped GRAF car radiance field) or tiny (the core's "
+                        "analytic test generator; smoke tests)")
+    p.add_argument("--checkpoint", default=None,
+                   help="generator checkpoint (shipped name or path; default: mug for voxel, car for graf)")
     p.add_argument("--quick", action="store_true", help="the small preset (what was run for the committed results)")
     p.add_argument("--rounds", type=int, default=None, help="BC/DAgger rounds (epochs)")
     p.add_argument("--samples-per-round", type=int, default=None, help="labelled samples per round")
@@ -119,18 +122,43 @@ def setup(args: argparse.Namespace) -> None:
 
 
 # --------------------------------------------------------------------------------------------- generator
+DEFAULT_CHECKPOINT = {"voxel": "mug", "graf": "car"}
+
+
 def load_generator(args: argparse.Namespace) -> Any:
+    """The experiment's generator; fills ``args.checkpoint`` with the generator's default when it was left out."""
     if args.generator == "tiny":
         from navpose_core.testing import TinyGenerator
 
         return TinyGenerator(image_size=16, latent_dim=2)
+    if getattr(args, "checkpoint", None) is None:
+        args.checkpoint = DEFAULT_CHECKPOINT[args.generator]
+    if args.generator == "graf":
+        from navpose_graf.generator import GrafGenerator
+
+        return GrafGenerator(args.checkpoint)
     from navpose_voxel.generator import VoxelGenerator
 
     return VoxelGenerator(args.checkpoint)
 
 
+def _field_digest(generator: Any) -> str:
+    """8 hex digits of the GRAF field's weights: the cache key changes when the field does (not its z encoder,
+    which no experiment policy reads)."""
+    h = hashlib.sha1()
+    for key, value in sorted(generator.nerf.state_dict().items()):
+        h.update(key.encode())
+        h.update(value.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()[:8]
+
+
 def generator_tag(args: argparse.Namespace, generator: Any) -> str:
-    name = "tiny" if args.generator == "tiny" else f"voxel-{Path(str(args.checkpoint)).stem}"
+    if args.generator == "tiny":
+        name = "tiny"
+    elif args.generator == "graf":
+        name = f"graf-{Path(str(args.checkpoint)).stem}-{_field_digest(generator)}"
+    else:
+        name = f"voxel-{Path(str(args.checkpoint)).stem}"
     return f"{name}-{generator.image_size}px-z{generator.latent_dim}"
 
 
@@ -564,11 +592,17 @@ def md_table(header: Sequence[str], rows: Sequence[Sequence[Any]], align_first_l
 def honest_notes(args: argparse.Namespace, generator: Any) -> list[str]:
     seeds = str(getattr(args, "train_seeds", None) or args.seed).split(",")
     seed_text = "one training seed" if len(seeds) == 1 else f"{len(seeds)} training seeds"
+    if getattr(args, "generator", "voxel") == "graf":
+        simulator = ("navpose's CPU-sized GRAF radiance field (posed auto-decoder training, "
+                     f"{generator.image_size} px, z = {generator.latent_dim}) trained on procedural synthetic car "
+                     "instances, not GRAF's 64 px GAN on the CARLA cars")
+    else:
+        simulator = ("navpose's CPU-sized voxel generator "
+                     f"({generator.image_size} px, z = {generator.latent_dim}) trained on procedural synthetic "
+                     f"{getattr(generator, 'category', 'mug')} instances, not Chen et "
+                     "al.'s 64 px GPU model on ShapeNet/NOCS renders")
     return [
-        "Differences from the paper (all experiments): the simulator is navpose's CPU-sized voxel generator "
-        f"({generator.image_size} px, z = {generator.latent_dim}) trained on procedural synthetic "
-        f"{getattr(generator, 'category', 'mug')} instances, not Chen et "
-        "al.'s 64 px GPU model on ShapeNet/NOCS renders; the policies are trained for minutes on a shared 2-core "
+        f"Differences from the paper (all experiments): the simulator is {simulator}; the policies are trained for minutes on a shared 2-core "
         f"CPU ({args.rounds} rounds x {args.samples_per_round} samples, {seed_text}) instead of hours on a "
         "GPU with 10 seeds; a few dozen targets per condition instead of thousands, so every AP carries its 95 % "
         "interval (Wilson; bootstrap over targets for means) and every finding the paired-bootstrap 95 % "

@@ -187,7 +187,7 @@ def main(argv: Sequence[str] | None = None) -> int:
            "loss sees one random square patch (GRAF's scale-annealed sampler) per step instead of iNeRF's "
            "interest-point rays.",
            "- The second test set stands in for REAL275 / Cars images: unseen procedural instances rendered by "
-           "pybullet, with ground truth from the renderer; the voxel generator only approximates them (z starts at 0, "
+           "pybullet, with ground truth from the renderer; the generator only approximates them (z starts at 0, "
            "the shape is never matched exactly), so absolute APs are lower than on simulator targets.",
            "- SAC / SAC+GD: " + (f"the SAC plugin (privileged state critic, hindsight relabelling, 2 of 16 episodes "
                                   f"driven by the expert) trained from scratch for {args.sac_env_steps} environment steps "

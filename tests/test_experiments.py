@@ -164,3 +164,20 @@ def test_findings_are_held_only_when_the_paired_interval_says_so() -> None:
     lo, hi = s["AP_rot10_ci95"]
     assert lo < s["AP_rot10"] < hi and s["table1_mean_AP_rot"] == pytest.approx(
         np.mean([s["AP_rot10"], s["AP_rot30"], s["AP_rot60"]]))
+
+
+def test_graf_generator_branch_loads_the_shipped_car() -> None:
+    """`--generator graf` without `--checkpoint` is the shipped GRAF car; its cache tag names the field's weights and
+    its results get the `_car` suffix; the voxel default stays the mug."""
+    from experiments import common
+
+    args = table1.build_parser().parse_args(["--generator", "graf", "--quick"])
+    generator = common.load_generator(args)
+    assert args.checkpoint == "car" and type(generator).__name__ == "GrafGenerator"
+    tag = common.generator_tag(args, generator)
+    assert tag.startswith("graf-car-") and tag.endswith(f"-{generator.image_size}px-z{generator.latent_dim}")
+    assert common.result_name(args, generator, "table1") == "table1_car"
+    voxel = table1.build_parser().parse_args([])
+    assert voxel.checkpoint is None and voxel.generator == "voxel"
+    common.load_generator(voxel)
+    assert voxel.checkpoint == "mug"

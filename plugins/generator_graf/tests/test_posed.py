@@ -3,6 +3,7 @@ prior folded into the network renders the same images, the camera check, and the
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import pytest
@@ -120,3 +121,35 @@ def test_bounding_sphere_sampling():
     assert torch.isfinite(out.rgb).all() and (out.acc[:2] > 0).all()
     out.rgb.sum().backward()
     assert z.grad is not None and torch.isfinite(z.grad).all() and (z.grad[2] == 0).all()
+
+
+def test_encoder_learns_the_real_views_codes(tmp_path, car_data, toy_config):
+    """Real-view encoder training: the training views labelled with the posed checkpoint's learned codes (code
+    regression plus the photometric term through the fixed field); the loss falls, the stored record says so, and a
+    checkpoint without learned codes is refused."""
+    from navpose_graf.encoder import ConvEncoder, EncoderConfig
+    from navpose_graf.train_encoder import fit_encoder, load_real_views, train_encoder
+
+    posed = tmp_path / "posed.pt"
+    train(str(car_data), str(posed), objective="posed", model=toy_config, posed=TINY_POSED, steps=6, progress=False)
+    stored = torch.load(posed, weights_only=True)
+    real = load_real_views(stored, str(car_data), 8, toy_config, heldout_views=1)
+    assert real.images.shape == (8, 3, 8, 8) and real.images.min() >= -1 and int(real.heldout.sum()) == 2
+    assert torch.equal(real.codes[0], stored["code_prior"]["codes_whitened"][0])
+    gen = GrafGenerator(str(posed), grad_checkpoint=False)
+    enc = ConvEncoder(EncoderConfig(image_size=8, latent_dim=gen.latent_dim, width=8))
+    torch.manual_seed(0)
+    res = fit_encoder(gen, enc, steps=40, batch_size=4, lr=3e-3, progress=False, real=real, real_fraction=1.0,
+                      photo_weight=1.0, photo_rays=8)
+    assert res.final_loss < 0.9 * res.first_loss and res.real_heldout_loss is not None
+    assert math.isnan(res.heldout_loss)  # real views only: no simulator pool rendered
+    out = train_encoder(str(posed), out=str(tmp_path / "enc.pt"), steps=2, batch_size=4, pool_size=4, width=4,
+                        data=str(car_data), real_fraction=0.5, heldout_views=1, photo_weight=1.0, photo_rays=8,
+                        progress=False)
+    info = torch.load(out, weights_only=True)["encoder_info"]
+    assert info["real_fraction"] == 0.5 and info["data"] == str(car_data) and math.isfinite(info["real_heldout_loss"])
+    no_codes = {k: v for k, v in stored.items() if k != "code_prior"}
+    with pytest.raises(CheckpointError, match="no learned codes"):
+        load_real_views(no_codes, str(car_data), 8, toy_config)
+    with pytest.raises(ConfigError, match="needs real views"):
+        fit_encoder(gen, enc, steps=1, real=None, real_fraction=0.5, progress=False)
