@@ -40,6 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--heldout-instances", type=int, default=None)
     p.add_argument("--heldout-views", type=int, default=None)
     p.add_argument("--gd-steps", type=int, default=50)
+    p.add_argument("--gd32-sets", default="both", choices=("both", "held-out"),
+                   help="test sets GD-32 runs on (held-out: the held-out renders only, when its cost rules out both)")
     return p
 
 
@@ -80,10 +82,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     matched: dict[str, dict[str, dict[str, Any]]] = {s: {} for s in sets}
     k_of: dict[str, int] = {}
     t0 = time.perf_counter()
+    gd32_on = {s: "gd32" in policies and (args.gd32_sets == "both" or s == "held-out renders") for s in sets}
     for set_name, (images, truth) in sets.items():
-        k = min(args.gd32_targets, images.shape[0]) if "gd32" in policies else images.shape[0]
+        k = min(args.gd32_targets, images.shape[0]) if gd32_on[set_name] else images.shape[0]
         k_of[set_name] = k
         for name, policy in policies.items():
+            if name == "gd32" and not gd32_on[set_name]:
+                continue
             n = k if name == "gd32" else images.shape[0]
             r = common.navigate_batches(policy, images[:n], truth[:n], None, args.batch)
             raw[set_name][name] = r
@@ -104,7 +109,9 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"Generator `{common.generator_tag(args, generator)}`; BC / DAgger trained {args.rounds} rounds x "
           f"{args.samples_per_round} samples (azimuth {'full circle' if args.full_azimuth else '+-90 deg'}). Test sets: {args.targets} simulator targets (seed "
           f"{args.seed}) and {int(h_images.shape[0])} renders of {args.heldout_instances} held-out {generator.category} instances "
-          f"(`{h_info['command']}`). GD-32 runs on the first {args.gd32_targets} targets of each set only, so it is "
+          f"(`{h_info['command']}`). GD-32 runs on the first {args.gd32_targets} targets of "
+          f"{'each set' if args.gd32_sets == 'both' else 'the held-out renders only (not on the simulator targets: its cost)'}"
+          ", so it is "
           "compared with the others on those matched targets only (second table of each set). APs in %, "
           "[95 % interval: Wilson for one threshold, bootstrap over targets for the means]; \"mean AP rot\" is the "
           "paper's Table 1 mean over 10/30/60°. Translation thresholds in normalised image units. "
@@ -123,6 +130,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     for set_name in sets:
         md += [f"## {set_name}", ""]
         full_cols = [n for n in names if n in table[set_name]]
+        set_cols = [n for n in names if n in matched[set_name]]
+        if not gd32_on[set_name]:
+            md += section(f"all {k_of[set_name]} targets, every policy but GD-32 (not run on this set)",
+                          matched[set_name], set_cols)
+            continue
         if len(full_cols) < len(names):
             md += section(f"all {sets[set_name][0].shape[0]} targets (GD-32 left out: it ran on the first "
                           f"{k_of[set_name]} only)", table[set_name], full_cols)
@@ -198,13 +210,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     fig, axes = plt.subplots(1, len(sets), figsize=(6 * len(sets), 3.8), sharey=True)
     width = 0.8 / 3
     for ax, set_name in zip(axes, sets):
+        cols = [n for n in names if n in matched[set_name]]
         for j, (key, lab) in enumerate(metrics[:3]):
-            vals = [matched[set_name][n] for n in names]
-        ax.bar([i + (j - 1) * width for i in range(len(names))], [v[key] for v in vals], width, label=lab,
-               yerr=[[v[key] - v[f"{key}_ci95"][0] for v in vals], [v[f"{key}_ci95"][1] - v[key] for v in vals]],
-               capsize=2)
-        ax.set_xticks(range(len(names)))
-        ax.set_xticklabels(names, rotation=15, fontsize=8)
+            vals = [matched[set_name][n] for n in cols]
+            ax.bar([i + (j - 1) * width for i in range(len(cols))], [v[key] for v in vals], width, label=lab,
+                   yerr=[[v[key] - v[f"{key}_ci95"][0] for v in vals], [v[f"{key}_ci95"][1] - v[key] for v in vals]],
+                   capsize=2)
+        ax.set_xticks(range(len(cols)))
+        ax.set_xticklabels(cols, rotation=15, fontsize=8)
         ax.set_title(set_name)
         ax.grid(axis="y", alpha=0.3)
     axes[0].set_ylabel("rotation AP (%)")
