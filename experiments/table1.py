@@ -40,6 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--heldout-instances", type=int, default=None)
     p.add_argument("--heldout-views", type=int, default=None)
     p.add_argument("--gd-steps", type=int, default=50)
+    p.add_argument("--skip", default="", help="comma list of columns to leave out (regression, inerf-gd, gd32, bc), "
+                   "when their training or evaluation cost does not fit; the results say which")
     p.add_argument("--gd32-sets", default="both", choices=("both", "held-out"),
                    help="test sets GD-32 runs on (held-out: the held-out renders only, when its cost rules out both)")
     return p
@@ -50,18 +52,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     common.setup(args)
     command = common.command_line("table1.py", argv)
     generator = common.load_generator(args)
-    bc, m_bc = common.trained_policy(args, generator, "bc")
-    dagger, m_da = common.trained_policy(args, generator, "dagger")
-    regression, m_rg = common.trained_policy(args, generator, "regression")
+    skip = {c.strip() for c in args.skip.split(",") if c.strip()}
+    unknown = skip - {"regression", "inerf-gd", "gd32", "bc"}
+    if unknown:
+        raise SystemExit(f"--skip: unknown column(s) {', '.join(sorted(unknown))}; choose from regression, inerf-gd, gd32, bc")
+    training: dict[str, Any] = {}
+    policies: dict[str, Any] = {}
+    if "bc" not in skip:
+        policies["bc"], training["bc"] = common.trained_policy(args, generator, "bc")
+    dagger, training["dagger"] = common.trained_policy(args, generator, "dagger")
+    if "regression" not in skip:
+        policies["regression"], training["regression"] = common.trained_policy(args, generator, "regression")
     patch = max(8, generator.image_size // 2)
-    policies: dict[str, Any] = {"regression": regression,
-                                f"inerf-gd (patch {patch})": common.gd_policy(generator, steps=args.gd_steps,
-                                                                            full_azimuth=args.full_azimuth,
-                                                                            patch_size=patch),
-                                "gd": common.gd_policy(generator, steps=args.gd_steps, full_azimuth=args.full_azimuth),
-                                "gd32": common.gd_policy(generator, starts=32, steps=args.gd_steps, full_azimuth=args.full_azimuth),
-                                "bc": bc, "dagger": dagger, "dagger+gd10": common.with_steps(dagger, refine_steps=10)}
-    training: dict[str, Any] = {"bc": m_bc, "dagger": m_da, "regression": m_rg}
+    if "inerf-gd" not in skip:
+        policies[f"inerf-gd (patch {patch})"] = common.gd_policy(generator, steps=args.gd_steps,
+                                                                 full_azimuth=args.full_azimuth, patch_size=patch)
+    policies["gd"] = common.gd_policy(generator, steps=args.gd_steps, full_azimuth=args.full_azimuth)
+    if "gd32" not in skip:
+        policies["gd32"] = common.gd_policy(generator, starts=32, steps=args.gd_steps, full_azimuth=args.full_azimuth)
+    policies.update({"dagger": dagger, "dagger+gd10": common.with_steps(dagger, refine_steps=10)})
     sac = common.trained_sac(args, generator)
     if sac is not None:
         policies["sac"], training["sac"] = sac
@@ -109,10 +118,12 @@ def main(argv: Sequence[str] | None = None) -> int:
           f"Generator `{common.generator_tag(args, generator)}`; BC / DAgger trained {args.rounds} rounds x "
           f"{args.samples_per_round} samples (azimuth {'full circle' if args.full_azimuth else '+-90 deg'}). Test sets: {args.targets} simulator targets (seed "
           f"{args.seed}) and {int(h_images.shape[0])} renders of {args.heldout_instances} held-out {generator.category} instances "
-          f"(`{h_info['command']}`). GD-32 runs on the first {args.gd32_targets} targets of "
-          f"{'each set' if args.gd32_sets == 'both' else 'the held-out renders only (not on the simulator targets: its cost)'}"
-          ", so it is "
-          "compared with the others on those matched targets only (second table of each set). APs in %, "
+          f"(`{h_info['command']}`). "
+          + (f"GD-32 runs on the first {args.gd32_targets} targets of "
+             f"{'each set' if args.gd32_sets == 'both' else 'the held-out renders only (not on the simulator targets: its cost)'}"
+             ", so it is compared with the others on those matched targets only (second table of each set). "
+             if "gd32" in policies else "GD-32 is not run (`--skip gd32`). ")
+          + "APs in %, "
           "[95 % interval: Wilson for one threshold, bootstrap over targets for the means]; \"mean AP rot\" is the "
           "paper's Table 1 mean over 10/30/60°. Translation thresholds in normalised image units. "
           f"Evaluation {eval_s:.0f} s.", ""]
@@ -160,7 +171,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                                                  "dagger+gd10", best, set_name, margin=2.0))
         findings.append(f"[{set_name}] " + claim("the hybrid sharpens DAgger at AP10 (paper Cars 47.6 -> 65.3)",
                                                  "dagger+gd10", "dagger", set_name, "AP_rot10"))
-        findings.append(f"[{set_name}] " + claim("DAgger beats BC (paper's IL_DA over IL_BC)", "dagger", "bc", set_name))
+        if "bc" in t:
+            findings.append(f"[{set_name}] " + claim("DAgger beats BC (paper's IL_DA over IL_BC)", "dagger", "bc", set_name))
         if "sac" in t:
             findings.append(f"[{set_name}] " + claim(
                 "IL_DA performs similar to (within 2 points) or better than RL at less training time (paper: IL_DA "
@@ -192,6 +204,9 @@ def main(argv: Sequence[str] | None = None) -> int:
            f"or fewer than {common.MIN_MATCHED_TARGETS} matched targets back it.", ""]
     md += [f"- {f}" for f in findings]
     md += ["", f"![table1](exp_{common.result_name(args, generator, 'table1')}.png)", "", "## Honest differences", ""]
+    if skip:
+        md += [f"- Columns left out (`--skip {args.skip}`): {', '.join(sorted(skip))}: their training or evaluation "
+               "cost did not fit this run's CPU budget; no finding involving them is stated."]
     md += [f"- {n}" for n in common.honest_notes(args, generator)]
     md += ["- Baselines: `regression` is navpose's policy network trained on (target, start rendering) pairs from the "
            "episode start only (`start_fraction` 1, T = 1), a direct regressor of the state from the target image; the "
