@@ -153,3 +153,30 @@ def test_encoder_learns_the_real_views_codes(tmp_path, car_data, toy_config):
         load_real_views(no_codes, str(car_data), 8, toy_config)
     with pytest.raises(ConfigError, match="needs real views"):
         fit_encoder(gen, enc, steps=1, real=None, real_fraction=0.5, progress=False)
+
+
+def test_a_mesh_category_s_pose_ranges_reach_the_trained_field_s_prior(tmp_path, car_data, toy_config):
+    """A dataset whose meta.json records pose ranges (``navpose data synth --meshes``) gives the trained GRAF field
+    that prior (as the voxel generator does); without them the config's GRAF prior stays."""
+    import json
+    import shutil
+
+    from navpose_core.data.pose_ranges import PoseRanges, prior_from_meta
+
+    data = tmp_path / "kettle"
+    shutil.copytree(car_data, data)
+    meta = json.loads((data / "meta.json").read_text())
+    ranges = PoseRanges(azimuth=(-60.0, 60.0), elevation=(10.0, 40.0), inplane=(-5.0, 5.0), shift=(-0.1, 0.1),
+                        scale=(0.9, 1.1))
+    meta.update(pose_ranges=ranges.to_dict(), symmetric=False)
+    (data / "meta.json").write_text(json.dumps(meta))
+    out = tmp_path / "kettle.pt"
+    train(str(data), str(out), objective="posed", model=toy_config, posed=TINY_POSED, steps=2, progress=False)
+    prior = GrafGenerator(checkpoint=str(out)).prior()
+    expected = prior_from_meta({"pose_ranges": ranges.to_dict(), "symmetric": False})
+    assert prior.limits == expected.limits and prior.initial == expected.initial
+    assert not prior.periodic_azimuth
+    assert GrafGenerator(checkpoint=str(out)).category == meta["category"]
+    plain = tmp_path / "car.pt"
+    train(str(car_data), str(plain), objective="posed", model=toy_config, posed=TINY_POSED, steps=2, progress=False)
+    assert GrafGenerator(checkpoint=str(plain)).prior().limits != expected.limits

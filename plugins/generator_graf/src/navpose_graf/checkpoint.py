@@ -37,6 +37,7 @@ class ParsedCheckpoint:
     layout: str  # "original" or "navpose"
     encoder_state: dict[str, Tensor] | None = None
     encoder_config: dict[str, Any] | None = None
+    category_facts: dict[str, Any] | None = None  # pose ranges + symmetry of a user's (mesh) category
 
 
 def read_checkpoint(path: str | os.PathLike[str]) -> dict[str, Any]:
@@ -98,5 +99,6 @@ def parse_checkpoint(data: dict[str, Any], requested: GrafConfig | None = None, 
                                   + ". Load it without a config (the stored one is used) or retrain.")
     enc_state = data.get("encoder") if isinstance(data.get("encoder"), dict) else None
     enc_cfg = data.get("encoder_config") if enc_state is not None else None
+    facts = data.get("category_facts") if isinstance(data.get("category_facts"), dict) else None
     return ParsedCheckpoint(config=stored, nerf_state=state, layout=layout, encoder_state=enc_state,
-                            encoder_config=enc_cfg)
+                            encoder_config=enc_cfg, category_facts=facts)

@@ -15,6 +15,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
+from navpose_core.data.pose_ranges import prior_from_meta
 from navpose_core.errors import CheckpointError, ConfigError, InvalidInputError
 from navpose_core.protocols import Generator
 from navpose_core.state import NavState, PoseRange, StatePrior
@@ -96,6 +97,7 @@ class GrafGenerator(nn.Module, Generator):
         super().__init__()
         encoder_state: dict[str, Tensor] | None = None
         encoder_cfg: dict[str, Any] | None = None
+        self.category_facts: dict[str, Any] | None = None
         if checkpoint is None:
             raise CheckpointError(
                 "GrafGenerator has no checkpoint: it is untrained. Train one with `navpose-graf-train` and pass "
@@ -111,6 +113,7 @@ class GrafGenerator(nn.Module, Generator):
             parsed = parse_checkpoint(read_checkpoint(checkpoint), requested, use_ema, source=f"checkpoint {checkpoint!r}")
             config, nerf_state = parsed.config, parsed.nerf_state
             encoder_state, encoder_cfg = parsed.encoder_state, parsed.encoder_config
+            self.category_facts = parsed.category_facts
         self.config = config.with_render(image_size=image_size, n_samples=n_samples, chunk=chunk)
         self.grad_checkpoint = bool(grad_checkpoint)
         if checkpoint == RANDOM:
@@ -143,15 +146,20 @@ class GrafGenerator(nn.Module, Generator):
 
     @property
     def category(self) -> str:  # type: ignore[override]
-        return self.config.category
+        return str((self.category_facts or {}).get("category") or self.config.category)
 
     def prior(self) -> StatePrior:
         """GRAF CARLA-like navigation space.
 
         Convention: azimuth over the config's u range (the full circle, periodic, for u in [0, 1]); elevation
         over the config's polar range (``pi/2 - arccos(1 - 2v)``, CARLA: 5..90 deg); in-plane within
-        +-``inplane_deg``; s in [0.9, 1.2]; tx, ty in [-0.2, 0.2]; z ~ N(0, 1) clamped to +-3.
+        +-``inplane_deg``; s in [0.9, 1.2]; tx, ty in [-0.2, 0.2]; z ~ N(0, 1) clamped to +-3. A field trained on a
+        user's category (``navpose data synth --meshes``) navigates the pose ranges its data's meta.json records
+        (``category_facts``, :func:`navpose_core.data.pose_ranges.prior_from_meta`) instead.
         """
+        facts_prior = prior_from_meta(self.category_facts or {})
+        if facts_prior is not None:
+            return facts_prior
         cfg = self.config
         el = cfg.elevation_range()
         u0, u1 = cfg.u_range

@@ -106,6 +106,7 @@ class PosedData:
     code: Tensor
     instances: list[int]
     val: Tensor
+    category_facts: dict[str, Any] | None = None  # the dataset's pose ranges + symmetry (a `--meshes` category)
 
 
 def load_posed_views(root: str | Path, image_size: int, split: str = "train", val_views: int = 0,
@@ -142,7 +143,16 @@ def load_posed_views(root: str | Path, image_size: int, split: str = "train", va
     val = torch.tensor([val_views > 0 and r.view in sorted(views_per[r.instance])[-val_views:] for r in recs])
     return PosedData(images=torch.stack(images), masks=torch.stack(masks),
                      azimuth=torch.tensor([r.state[0] for r in recs]), elevation=torch.tensor([r.state[1] for r in recs]),
-                     code=torch.tensor([index[r.instance] for r in recs]), instances=sorted(index), val=val)
+                     code=torch.tensor([index[r.instance] for r in recs]), instances=sorted(index), val=val,
+                     category_facts=category_facts(meta))
+
+
+def category_facts(meta: dict[str, Any]) -> dict[str, Any] | None:
+    """The category name, pose ranges and symmetry a dataset's meta.json records (``navpose data synth --meshes``), or None."""
+    if isinstance(meta, dict) and meta.get("pose_ranges") is not None:
+        return {"pose_ranges": meta["pose_ranges"], "symmetric": bool(meta.get("symmetric")),
+                "category": str(meta.get("category", ""))}
+    return None
 
 
 def check_camera(meta: dict[str, Any], config: GrafConfig, root: Path) -> None:
@@ -280,7 +290,7 @@ class PosedTrainer:
         return torch.cat(outs)
 
     # ------------------------------------------------------------------------------------------ checkpoints
-    def checkpoint_dict(self, info: dict[str, Any]) -> dict[str, Any]:
+    def checkpoint_dict(self, info: dict[str, Any], category_facts: dict[str, Any] | None = None) -> dict[str, Any]:
         codes = self.codes.detach().clone()
         white, prior = whiten(codes, self.config) if codes.shape[0] > 1 else (codes, {})
         raw = {k: v.detach().clone() for k, v in self.net.state_dict().items()}
@@ -291,7 +301,7 @@ class PosedTrainer:
                 "code_prior": {**prior, "codes_whitened": white},
                 "posed": {"net": raw, "codes": codes, "optimizer": self.opt.state_dict(), "step": self.step_index,
                           "steps": self.steps, "elapsed_s": self.elapsed_s, "posed_config": self.posed.to_dict()},
-                "provenance": info}
+                "provenance": info, **({"category_facts": category_facts} if category_facts else {})}
 
     def load_checkpoint_dict(self, data: dict[str, Any], source: str) -> None:
         st = data.get("posed")
@@ -348,7 +358,7 @@ def train_posed(data: str, out: str, config: GrafConfig, posed: PosedConfig | No
     def save() -> float:
         psnr = validate()
         info.update(val_masked_psnr_db=round(psnr, 2), wall_s=round(trainer.elapsed_s, 1))
-        atomic_save(trainer.checkpoint_dict(info), out_path)
+        atomic_save(trainer.checkpoint_dict(info, views.category_facts), out_path)
         return psnr
 
     if trainer.step_index >= steps:
