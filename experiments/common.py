@@ -171,6 +171,21 @@ def init_seed(variant: str, seed: int) -> int:
     return int(hashlib.sha1(f"{variant}:{seed}".encode()).hexdigest()[:8], 16)
 
 
+def generator_digest(generator: Any) -> str:
+    """sha256 of the generator's weights (its state dict, in key order): what a cached policy was trained on.
+
+    The cache key names the generator by its checkpoint's *name* (``voxel-mug-32px-z16``); a retrained checkpoint
+    keeps the name, so each cache entry also records this digest and a mismatch is refused (:func:`_load_or_train`).
+    """
+    h = hashlib.sha256()
+    state = generator.state_dict() if hasattr(generator, "state_dict") else {}
+    for name, value in state.items():
+        h.update(name.encode())
+        if isinstance(value, Tensor):
+            h.update(value.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
 def _cache_stem(args: argparse.Namespace, variant: str, tag: str, key: dict[str, Any]) -> Path:
     digest = hashlib.sha1(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
     root = Path(args.cache) / "policies"
@@ -181,18 +196,30 @@ def _cache_stem(args: argparse.Namespace, variant: str, tag: str, key: dict[str,
 def _load_or_train(args: argparse.Namespace, policy: NavPolicyModule, stem: Path, key: dict[str, Any], label: str,
                    size: str, train: Any, log: bool = True) -> dict[str, Any]:
     """Load ``policy.network`` from ``stem.pt`` (+ ``stem.json``, its record) when cached, else ``train()`` it and
-    write both (the weights atomically). Returns the record with ``cached``; leaves the policy in eval mode."""
+    write both (the weights atomically). Returns the record with ``cached``; leaves the policy in eval mode.
+
+    The record holds ``generator_sha256`` (:func:`generator_digest`); a cached entry trained on other generator
+    weights (a retrained checkpoint under the same name) is refused. Entries written before the digest was
+    recorded have none and are loaded as they are (they were trained after the last generator retraining)."""
     network = policy.network  # type: ignore[attr-defined]
     weights, meta_path = stem.with_suffix(".pt"), stem.with_suffix(".json")
+    digest = generator_digest(policy.generator)
     if weights.exists() and meta_path.exists() and not args.retrain:
-        network.load_state_dict(torch.load(weights, weights_only=True))
         meta = {**json.loads(meta_path.read_text()), "cached": True}
+        recorded = meta.get("generator_sha256")
+        if recorded is not None and recorded != digest:
+            raise SystemExit(f"cached {label} {weights} was trained on other generator weights (sha256 "
+                             f"{recorded[:12]}..., this generator {digest[:12]}...): the checkpoint was retrained "
+                             "under the same name; pass --retrain or delete that entry")
+        network.load_state_dict(torch.load(weights, weights_only=True))
         if log:
-            print(f"[exp] {label} from cache {weights} (trained in {meta['train_seconds']:.0f} s)")
+            note = "" if recorded else "; no generator digest recorded (entry predates it)"
+            print(f"[exp] {label} from cache {weights} (trained in {meta['train_seconds']:.0f} s{note})")
     else:
         if log:
             print(f"[exp] training {label}: {size}")
-        meta = {**train(), "threads": args.threads, "key": key, "trained_at": time.strftime("%Y-%m-%d %H:%M:%S")}
+        meta = {**train(), "threads": args.threads, "key": key, "generator_sha256": digest,
+                "trained_at": time.strftime("%Y-%m-%d %H:%M:%S")}
         atomic_torch_save(network.state_dict(), weights)
         atomic_write_json(meta_path, meta, sort_keys=False)
         meta["cached"] = False

@@ -164,3 +164,29 @@ def test_findings_are_held_only_when_the_paired_interval_says_so() -> None:
     lo, hi = s["AP_rot10_ci95"]
     assert lo < s["AP_rot10"] < hi and s["table1_mean_AP_rot"] == pytest.approx(
         np.mean([s["AP_rot10"], s["AP_rot30"], s["AP_rot60"]]))
+
+
+def test_cache_refuses_a_policy_trained_on_other_generator_weights(tmp_path: Path) -> None:
+    """The cache key names the generator by its checkpoint's name; a retrained checkpoint under the same name must
+    not silently reuse the old policies: each entry records the generator's weights digest and a mismatch is refused.
+    An entry without a digest (written before it was recorded) still loads."""
+    from experiments import common
+
+    args = table1.build_parser().parse_args(_common((tmp_path / "cache", tmp_path / "results")))
+    args = common.resolve(args, table1.QUICK, table1.FULL)
+    generator = common.load_generator(args)
+    first, meta = common.trained_policy(args, generator, "bc", log=False)
+    assert meta["generator_sha256"] == common.generator_digest(generator) and not meta["cached"]
+    _, again = common.trained_policy(args, generator, "bc", log=False)
+    assert again["cached"]
+    (entry,) = (tmp_path / "cache" / "policies").glob("bc_*.json")
+    record = json.loads(entry.read_text())
+    other = common.load_generator(args)
+    with torch.no_grad():
+        next(iter(other.state_dict().values())).add_(1.0)  # "retrained" under the same name
+    assert common.generator_digest(other) != common.generator_digest(generator)
+    with pytest.raises(SystemExit, match="other generator weights.*--retrain"):
+        common.trained_policy(args, other, "bc", log=False)
+    entry.write_text(json.dumps({k: v for k, v in record.items() if k != "generator_sha256"}))
+    _, legacy = common.trained_policy(args, other, "bc", log=False)  # no digest recorded: loaded as before
+    assert legacy["cached"]
