@@ -76,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="runs/policy_benchmark")
     p.add_argument("--results", default="benchmarks/results")
     args = p.parse_args(argv)
+    commit = git_commit()  # the code this run imported, not what is committed by the time it ends
     torch.set_num_threads(args.threads)
     L.seed_everything(args.seed, verbose=False)
     kwargs = {"checkpoint": args.checkpoint} if args.checkpoint else {}
@@ -123,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         "command": "python benchmarks/" + Path(__file__).name + " " + " ".join(sys.argv[1:] if argv is None else argv),
         "machine": {"cpu_threads": args.threads, "platform": platform.platform(), "torch": torch.__version__},
         "generator": {"name": args.generator, "checkpoint": args.checkpoint, "category": generator.category},
-        "commit": git_commit(),
+        "commit": commit,
         "settings": vars(args), "training_seconds": train_s, "ap_unit": "percent",
         "matched_targets": comparison.matched_targets, "policies_on_matched_targets": matched,
         "policies_on_all_targets": full, "paired_difference_vs_gd32_pct_points": versus_gd32,

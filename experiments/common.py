@@ -25,6 +25,7 @@ generator's own prior (the mug: azimuth +-90 deg; ``--no-full-azimuth``, the def
 from __future__ import annotations
 
 import argparse
+import functools
 import hashlib
 import json
 import math
@@ -114,6 +115,7 @@ def command_line(script: str, argv: Sequence[str] | None) -> str:
 
 
 def setup(args: argparse.Namespace) -> None:
+    git_commit()  # the commit of the code this run imported (cached; written with the results)
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
 
@@ -509,8 +511,12 @@ def diff_text(diff: PairedDifference) -> str:
 
 
 # -------------------------------------------------------------------------------------------------- output
+@functools.lru_cache(maxsize=1)
 def git_commit() -> str:
-    """The commit the experiment ran on (``unknown`` outside a git checkout); ``+dirty`` with local changes."""
+    """The commit the experiment ran on (``unknown`` outside a git checkout); ``+dirty`` with local changes.
+
+    Read once per process, at :func:`setup` (the code an experiment imported), not when its results are written:
+    a run of half an hour would otherwise name whatever was committed while it ran."""
     import subprocess
 
     root = Path(__file__).resolve().parents[1]
