@@ -25,6 +25,21 @@ import torch
 BASE = {"num_envs": 16, "updates_per_step": 4, "horizon": 5}  # the experiments' SAC settings (experiments/common.py)
 
 
+def git_commit() -> str:
+    """HEAD of this checkout (``+dirty`` with uncommitted changes to tracked files; ``unknown`` outside git)."""
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
+                              cwd=root).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                               text=True, check=True, cwd=root).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+dirty" if dirty else "")
+
+
 def run(checkpoint: str, setting: dict[str, Any], steps: int, every: int, goals: int, seed: int) -> list[dict]:
     from navpose_core.registry import load_plugin
     from navpose_voxel.generator import VoxelGenerator
@@ -61,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "results")
     args = p.parse_args(argv)
+    commit = git_commit()  # the code this run imported (read at start)
     torch.set_num_threads(args.threads)
     settings = [json.loads(s) for s in (args.setting or ["{}"])]
     curves = {json.dumps(s, sort_keys=True): run(args.checkpoint, s, args.steps, args.eval_every, args.eval_goals,
@@ -72,19 +88,25 @@ def main(argv: list[str] | None = None) -> int:
     name = f"sac_learning_curve_{args.checkpoint}"
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{name}.json").write_text(json.dumps(
-        {"command": command, "base": BASE, "curves": curves,
+        {"command": command, "commit": commit, "ap_unit": "percent", "base": BASE, "curves": curves,
          "machine": {"platform": platform.platform(), "torch": torch.__version__, "threads": args.threads}},
         indent=2) + "\n")
-    md = [f"# SAC learning curve: voxel {args.checkpoint}", "", f"Command: `{command}`", "",
+    md = [f"# SAC learning curve: voxel {args.checkpoint}", "", f"Command: `{command}`", "", f"Commit: `{commit}`.", "",
           f"SAC plugin from scratch, base settings {BASE} plus each row's; evaluation: deterministic policy, T = 10, "
           f"{args.eval_goals} fixed goals of the generator's prior; AP = % of final rotation errors under the "
-          "threshold. One seed per setting; the CPU was shared with other jobs (seconds are indicative).", "",
+          "threshold, [95 % Wilson interval]. One seed per setting; the CPU was shared with other jobs (seconds are "
+          "indicative).", "",
           "| setting | env steps | train s | AP10 | AP30 | mean rot. error (deg) | return (T=10) |",
           "|---|---:|---:|---:|---:|---:|---:|"]
+
+    def ap(c: dict[str, Any], key: str) -> str:
+        lo, hi = c[f"{key}_ci95"]
+        return f"{c[key]:.1f} [{lo:.1f}, {hi:.1f}]"
+
     for key, curve in curves.items():
         for c in curve:
-            md.append(f"| `{key}` | {c['env_steps']} | {c['train_seconds']:.0f} | {c['AP_rot10']:.1f} | "
-                      f"{c['AP_rot30']:.1f} | {c['rotation_error_mean_deg']:.1f} | {c['return']:.2f} |")
+            md.append(f"| `{key}` | {c['env_steps']} | {c['train_seconds']:.0f} | {ap(c, 'AP_rot10')} | "
+                      f"{ap(c, 'AP_rot30')} | {c['rotation_error_mean_deg']:.1f} | {c['return']:.2f} |")
     md += ["", f"![curve]({name}.png)"]
     (args.out / f"{name}.md").write_text("\n".join(md) + "\n")
     import matplotlib
