@@ -18,6 +18,11 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+import numpy as np
+
+from navpose_core.metrics.intervals import stratified_bootstrap_interval
+from navpose_core.metrics.thresholds import TABLE1_ROTATION_THRESHOLDS_DEG
+
 COLUMNS = ["regression", "inerf-gd", "gd", "sac", "bc", "dagger", "sac+gd10", "dagger+gd10"]
 # the paper's Table 1 "Mean AP_rot" row (over REAL275 sym./asym., Cars, Faces); no BC / regression column there
 PAPER_MEAN_ROT = {"regression": 27.4, "inerf-gd": 48.3, "gd32": 66.6, "gd": 39.7, "sac": 64.2, "dagger": 67.2,
@@ -35,6 +40,13 @@ def _column(table: dict[str, dict], name: str) -> dict | None:
 def _mean(entry: dict) -> float:
     """The Table 1 mean (10/30/60 deg) of an entry (``mean_AP_rot`` in files older than the matched tables)."""
     return float(entry["table1_mean_AP_rot"] if "table1_mean_AP_rot" in entry else entry["mean_AP_rot"])
+
+
+def _per_target_mean(record: dict) -> np.ndarray:
+    """Each target's Table 1 mean: the fraction of the 10/30/60 deg thresholds its rotation error is within (as
+    the metric module's ``match_grid``)."""
+    err = np.asarray(record["rot_err_deg"], dtype=np.float64)
+    return np.mean([err <= t for t in TABLE1_ROTATION_THRESHOLDS_DEG], axis=0)  # a NaN error never counts
 
 
 def _cell(entry: dict | None) -> str:
@@ -61,6 +73,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     md += ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] * 2 + ["---:"] * (len(header) - 2)) + "|"]
     commands = []
     per_set: dict[str, dict[str, list[float]]] = {}
+    hits: dict[str, dict[str, list[np.ndarray]]] = {}  # per set and column: each category's per-target Table 1 mean
     for path in files:
         data = json.loads(path.read_text())
         category = data["heldout"]["category"]
@@ -73,6 +86,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                 cells.append(_cell(entry))
                 if entry is not None:
                     per_set.setdefault(set_name, {}).setdefault(name, []).append(_mean(entry))
+                    record = _column(data.get("per_target", {}).get(set_name, {}), name)
+                    if record is not None:
+                        hits.setdefault(set_name, {}).setdefault(name, []).append(_per_target_mean(record))
             hybrid = _column(table, "dagger+gd10")
             if matched_tables is not None:
                 mt = matched_tables[set_name]
@@ -88,13 +104,24 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"{gd32['seconds_per_image']:.1f}" if gd32 else "–"]) + " |")
     if len(files) > 1:
         for set_name, columns in per_set.items():
-            cells = [f"{sum(v) / len(v):.1f}" if len(v) == len(files) else "–"
-                     for v in (columns.get(name, []) for name in COLUMNS)]
+            cells = []
+            for name in COLUMNS:
+                v, groups = columns.get(name, []), hits.get(set_name, {}).get(name, [])
+                if len(v) != len(files):
+                    cells.append("–")
+                    continue
+                cell = f"{sum(v) / len(v):.1f}"
+                if len(groups) == len(files):  # every file keeps per-target records: the interval of the mean
+                    lo, hi = stratified_bootstrap_interval(groups)
+                    cell += f" [{100 * lo:.1f}, {100 * hi:.1f}]"
+                cells.append(cell)
             md.append("| " + " | ".join([f"**mean of {len(files)}**", set_name] + cells + ["", "", "", ""]) + " |")
     md.append("| " + " | ".join(["paper (Table 1 mean)", "REAL275, Cars, Faces"] +
                                 [f"{PAPER_MEAN_ROT[n]}" if n in PAPER_MEAN_ROT else "–" for n in COLUMNS] +
                                 [f"{PAPER_MEAN_ROT['gd32']} / {PAPER_MEAN_ROT['dagger+gd10']}", "", "0.033", "4.68"]) + " |")
-    md += ["", "The paper's regression column is its VGG baseline, its gd32 column Chen et al.; its times are for one "
+    md += ["", "The mean of the categories' APs carries a stratified bootstrap interval (targets resampled within each "
+           "category) where every file keeps per-target records.", "",
+           "The paper's regression column is its VGG baseline, its gd32 column Chen et al.; its times are for one "
            "RTX 3090 and its 64 px generators.", "", "Runs:"] + commands
     out = args.results / "exp_summary.md"
     out.write_text("\n".join(md) + "\n")

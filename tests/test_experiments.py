@@ -87,6 +87,15 @@ def test_experiment_runs(dirs: tuple[Path, Path], module, name: str, extra: list
         rows = [line for line in (dirs[1] / "exp_summary.md").read_text().splitlines() if line.startswith("| mug |")]
         held = data["table"]["held-out renders"]["dagger+gd10"]["table1_mean_AP_rot"]
         assert len(rows) == 2 and f"{held:.1f}" in rows[1]
+        # two categories: the mean of their APs carries a stratified bootstrap interval from the per-target records
+        two = dirs[1].parent / "two_categories"
+        two.mkdir(exist_ok=True)
+        for name in ("exp_table1.json", "exp_table1_other.json"):
+            (two / name).write_text((dirs[1] / "exp_table1.json").read_text())
+        assert summary.main(["--results", str(two)]) == 0
+        (mean_row,) = [line for line in (two / "exp_summary.md").read_text().splitlines()
+                       if line.startswith("| **mean of 2** | held-out renders |")]
+        assert f"{held:.1f} [" in mean_row
     if name == "robustness":
         assert "rl (sac)" in data["table"]
     if name == "efficiency":
