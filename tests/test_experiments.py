@@ -87,6 +87,15 @@ def test_experiment_runs(dirs: tuple[Path, Path], module, name: str, extra: list
         rows = [line for line in (dirs[1] / "exp_summary.md").read_text().splitlines() if line.startswith("| mug |")]
         held = data["table"]["held-out renders"]["dagger+gd10"]["table1_mean_AP_rot"]
         assert len(rows) == 2 and f"{held:.1f}" in rows[1]
+        # two categories: the mean of their APs carries a stratified bootstrap interval from the per-target records
+        two = dirs[1].parent / "two_categories"
+        two.mkdir(exist_ok=True)
+        for name in ("exp_table1.json", "exp_table1_other.json"):
+            (two / name).write_text((dirs[1] / "exp_table1.json").read_text())
+        assert summary.main(["--results", str(two)]) == 0
+        (mean_row,) = [line for line in (two / "exp_summary.md").read_text().splitlines()
+                       if line.startswith("| **mean of 2** | held-out renders |")]
+        assert f"{held:.1f} [" in mean_row
     if name == "robustness":
         assert "rl (sac)" in data["table"]
     if name == "efficiency":
@@ -181,3 +190,29 @@ def test_graf_generator_branch_loads_the_shipped_car() -> None:
     assert voxel.checkpoint is None and voxel.generator == "voxel"
     common.load_generator(voxel)
     assert voxel.checkpoint == "mug"
+
+
+def test_cache_refuses_a_policy_trained_on_other_generator_weights(tmp_path: Path) -> None:
+    """The cache key names the generator by its checkpoint's name; a retrained checkpoint under the same name must
+    not silently reuse the old policies: each entry records the generator's weights digest and a mismatch is refused.
+    An entry without a digest (written before it was recorded) still loads."""
+    from experiments import common
+
+    args = table1.build_parser().parse_args(_common((tmp_path / "cache", tmp_path / "results")))
+    args = common.resolve(args, table1.QUICK, table1.FULL)
+    generator = common.load_generator(args)
+    first, meta = common.trained_policy(args, generator, "bc", log=False)
+    assert meta["generator_sha256"] == common.generator_digest(generator) and not meta["cached"]
+    _, again = common.trained_policy(args, generator, "bc", log=False)
+    assert again["cached"]
+    (entry,) = (tmp_path / "cache" / "policies").glob("bc_*.json")
+    record = json.loads(entry.read_text())
+    other = common.load_generator(args)
+    with torch.no_grad():
+        next(iter(other.state_dict().values())).add_(1.0)  # "retrained" under the same name
+    assert common.generator_digest(other) != common.generator_digest(generator)
+    with pytest.raises(SystemExit, match="other generator weights.*--retrain"):
+        common.trained_policy(args, other, "bc", log=False)
+    entry.write_text(json.dumps({k: v for k, v in record.items() if k != "generator_sha256"}))
+    _, legacy = common.trained_policy(args, other, "bc", log=False)  # no digest recorded: loaded as before
+    assert legacy["cached"]
