@@ -16,28 +16,17 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from experiments.common import git_commit  # noqa: E402  (HEAD of this checkout, +dirty; read once per run)
+
 BASE = {"num_envs": 16, "updates_per_step": 4, "horizon": 5}  # the experiments' SAC settings (experiments/common.py)
-
-
-def git_commit() -> str:
-    """HEAD of this checkout (``+dirty`` with uncommitted changes to tracked files; ``unknown`` outside git)."""
-    import subprocess
-
-    root = Path(__file__).resolve().parents[1]
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                              cwd=root).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                               text=True, check=True, cwd=root).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-    return head + ("+dirty" if dirty else "")
 
 
 def run(checkpoint: str, setting: dict[str, Any], steps: int, every: int, goals: int, seed: int) -> list[dict]:
