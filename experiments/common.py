@@ -580,7 +580,7 @@ def write_outputs(args: argparse.Namespace, name: str, result: dict[str, Any], m
     result = {**result, "machine": machine()}
     result.setdefault("commit", git_commit())
     paths["json"].write_text(json.dumps(result, indent=2, default=_jsonable) + "\n")
-    paths["md"].write_text("\n".join(markdown).rstrip() + "\n")
+    paths["md"].write_text("\n".join(with_commit_line(markdown, str(result["commit"]))).rstrip() + "\n")
     if figure is not None:
         paths["png"] = res / f"exp_{name}.png"
         figure.savefig(paths["png"], dpi=110, bbox_inches="tight")
@@ -590,6 +590,18 @@ def write_outputs(args: argparse.Namespace, name: str, result: dict[str, Any], m
     for p in paths.values():
         print(f"[exp] wrote {p}")
     return paths
+
+
+def with_commit_line(markdown: list[str], commit: str) -> list[str]:
+    """The markdown with a ``Commit:`` line after its ``Command:`` line (unless it names its commit already)."""
+    if any(line.startswith("Commit:") for line in markdown):
+        return list(markdown)
+    out: list[str] = []
+    for line in markdown:
+        out.append(line)
+        if line.startswith("Command:"):
+            out += ["", f"Commit: `{commit}`."]
+    return out
 
 
 def _jsonable(obj: Any) -> Any:

@@ -216,3 +216,12 @@ def test_cache_refuses_a_policy_trained_on_other_generator_weights(tmp_path: Pat
     entry.write_text(json.dumps({k: v for k, v in record.items() if k != "generator_sha256"}))
     _, legacy = common.trained_policy(args, other, "bc", log=False)  # no digest recorded: loaded as before
     assert legacy["cached"]
+
+
+def test_every_results_markdown_names_its_commit_after_its_command() -> None:
+    """A results file names its command and its commit: the Commit line follows the Command line, once."""
+    from experiments import common
+
+    lines = common.with_commit_line(["# t", "", "Command: `python x.py`", "", "body"], "abc123")
+    assert lines[:5] == ["# t", "", "Command: `python x.py`", "", "Commit: `abc123`."] and lines[-1] == "body"
+    assert common.with_commit_line(lines, "other") == lines
