@@ -184,6 +184,7 @@ def build_policy(generator: Any, variant: str, kwargs: dict[str, Any]) -> Imitat
 def _fit(policy: ImitationPolicy, rounds: int, root: Path) -> float:
     import lightning as L
 
+    from navpose_core.commands.lightning import Terminated, stop_on_sigterm
     from navpose_core.data.simulator import SimulatorTargets
 
     start = time.perf_counter()
@@ -191,7 +192,11 @@ def _fit(policy: ImitationPolicy, rounds: int, root: Path) -> float:
                         default_root_dir=str(root), enable_progress_bar=False, enable_model_summary=False,
                         devices=1, accelerator="cpu", logger=False, enable_checkpointing=False,
                         limit_val_batches=0)
-    trainer.fit(policy, datamodule=SimulatorTargets(num_targets=8, num_val_targets=0))
+    try:  # SIGTERM ends the run (exit 143) instead of Lightning's log-and-continue; the cache keeps what finished
+        with stop_on_sigterm():
+            trainer.fit(policy, datamodule=SimulatorTargets(num_targets=8, num_val_targets=0))
+    except Terminated:
+        raise SystemExit(143) from None
     return time.perf_counter() - start
 
 
