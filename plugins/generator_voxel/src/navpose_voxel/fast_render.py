@@ -191,6 +191,60 @@ class AdaINLeaky(torch.autograd.Function):
         return gx, torch.cat([sum_dy, sum_dy_xhat], 1), None, None
 
 
+_CORNERS = ((0, 0, 0), (0, 0, 1), (0, 1, 0), (0, 1, 1), (1, 0, 0), (1, 0, 1), (1, 1, 0), (1, 1, 1))  # (dz, dy, dx)
+
+
+def _axis(coord: Tensor, size: int) -> tuple[Tensor, Tensor]:
+    """One axis of ``grid_sample(bilinear, border, align_corners=True)``: normalised coord -> (lower index, fraction).
+
+    Same arithmetic as ATen's CPU kernel (unnormalise ``((x + 1) / 2) * (size - 1)``, clip to [0, size - 1]),
+    so floor() picks the same cell; the lower index is at most size - 2 (a point on the last plane is the
+    upper corner's with fraction 1).
+    """
+    c = (((coord + 1) / 2) * (size - 1)).clamp_(0, size - 1)
+    lo = c.floor().clamp_(max=size - 2)
+    return lo.long(), c - lo
+
+
+class Trilinear(torch.autograd.Function):
+    """``F.grid_sample(volume, points, "bilinear", "border", align_corners=True)`` for a channels-last volume.
+
+    volume (B, D, H, W, C) contiguous, points (B, P, 3) normalised (x=w, y=h, z=d) -> (B, P, C) contiguous.
+    Forward: each output row is ONE weighted sum of its 8 corner rows (``F.embedding_bag`` over contiguous
+    C-vectors; ATen's 3D CPU kernel walks strided channels point by point: 0.45 -> 0.26 ms/img at batch 64).
+    Backward: ATen's own ``grid_sampler_3d_backward`` on the same tensors (its border and floor rules,
+    exactly the reference's gradients); a hand-written scatter (8 ``index_add_``) + corner-row gradient
+    measured no faster.
+    """
+
+    @staticmethod
+    def forward(ctx, volume: Tensor, points: Tensor) -> Tensor:  # type: ignore[override]
+        b, d, h, w, c = volume.shape
+        p = points.shape[1]
+        (x0, tx), (y0, ty), (z0, tz) = (_axis(points[..., i], n) for i, n in ((0, w), (1, h), (2, d)))
+        base = (torch.arange(b, device=volume.device).view(b, 1) * (d * h * w) + z0 * (h * w) + y0 * w + x0).view(-1)
+        off = torch.tensor([dz * h * w + dy * w + dx for dz, dy, dx in _CORNERS], device=volume.device)
+        ax = torch.stack([1 - tx, tx], -1).view(-1, 1, 1, 2)
+        ay = torch.stack([1 - ty, ty], -1).view(-1, 1, 2, 1)
+        az = torch.stack([1 - tz, tz], -1).view(-1, 2, 1, 1)
+        out = F.embedding_bag(base.unsqueeze(1) + off, volume.view(-1, c), per_sample_weights=(az * ay * ax).view(-1, 8),
+                              mode="sum")
+        ctx.save_for_backward(volume, points)
+        return out.view(b, p, c)
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g: Tensor):  # type: ignore[override]
+        volume, points = ctx.saved_tensors
+        b, p, c = g.shape
+        mask = [bool(ctx.needs_input_grad[0]), bool(ctx.needs_input_grad[1])]
+        # the P points as a (P, 1, 1) "output volume": (B, C, P, 1, 1) gradient, (B, P, 1, 1, 3) grid
+        gvol, gpts = torch.ops.aten.grid_sampler_3d_backward(
+            g.transpose(1, 2).view(b, c, p, 1, 1), volume.permute(0, 4, 1, 2, 3), points.view(b, p, 1, 1, 3),
+            0, 1, True, mask)  # bilinear, border, align_corners
+        return (gvol.permute(0, 2, 3, 4, 1) if mask[0] else None), (gpts.view(b, p, 3) if mask[1] else None)
+
+
 def adain_leaky(h: Tensor, style: Tensor, slope: float = 0.2, eps: float = 1e-5) -> Tensor:
     """AdaIN + LeakyReLU of channels-last (B, spatial..., C) ``h``; same shape out."""
     b, c = h.shape[0], h.shape[-1]
@@ -204,10 +258,10 @@ class FastWeights:
     Convention: ``style_weight`` (sum 2C_i, D) / ``style_bias`` stack the style MLPs mlp0, mlp1, ... in
     order, ``style_sizes`` their widths 2C_i; ``code`` is the learned constant normalised per channel
     (unbiased std, eps 1e-5), channels-last (1, v, v, v, C0); ``up3d`` / ``up2d`` the transposed convs
-    enc_1, enc_2 / enc_3, ... (:class:`UpWeights`); ``proj_weight`` (C*V, K) is the 1x1 projection with
-    input rows in (c, d) order (the merge's channel c * V + d); ``grid`` (3, V^3) the identity points in
-    (d, h, w) order (the network's); ``last_weight``
-    the final transposed 3x3 conv as a conv2d kernel (3, C, 3, 3).
+    enc_1, enc_2 / enc_3, ... (:class:`UpWeights`); ``proj_weight`` (V*C, K) is the 1x1 projection with
+    input rows in (d, c) order (the network's merge channel c * V + d, reordered); ``grid`` (3, V^3) the
+    identity points (x=w, y=h, z=d) in (h, w, d) order, so the resampled rows of one pixel (h, w) are its
+    (d, c) merge vector; ``last_weight`` the final transposed 3x3 conv as a conv2d kernel (3, C, 3, 3).
     """
 
     style_weight: Tensor
@@ -239,8 +293,9 @@ def fast_weights(net: VoxelGeneratorNet) -> FastWeights:
         style_weight=torch.cat([fc.weight for fc in fcs]), style_bias=torch.cat([fc.bias for fc in fcs]),
         style_sizes=tuple(fc.out_features for fc in fcs), code=normed.permute(0, 2, 3, 4, 1).contiguous(),
         up3d=tuple(up[:2]), up2d=tuple(up[2:]),
-        proj_weight=proj.weight.view(c * v, k),  # ConvTranspose2d 1x1 weight (C*V, K, 1, 1), rows c * V + d
-        grid=net.grid,
+        # ConvTranspose2d 1x1 weight (C*V, K, 1, 1), rows c * V + d -> rows d * C + c
+        proj_weight=proj.weight.view(c, v, k).transpose(0, 1).reshape(v * c, k),
+        grid=net.grid.view(3, v, v, v).permute(0, 2, 3, 1).reshape(3, -1),  # (d, h, w) -> (h, w, d) order
         # ConvTranspose2d(k3, s1, p1) == conv2d with the kernel flipped and in/out swapped
         last_weight=last.weight.transpose(0, 1).flip(2, 3),
     )
@@ -278,14 +333,11 @@ def fast_decode(net: VoxelGeneratorNet, w: FastWeights, volume: Tensor, z: Tenso
     s = style if style is not None else styles(w, z)
     b, d, hh, ww, c = volume.shape
     rotation = rotation_matrix(angle_deg.to(volume.dtype))
-    pts = (rotation @ w.grid.to(volume.dtype).unsqueeze(0)).view(b, 3, d, hh, ww).permute(0, 2, 3, 4, 1)
-    rot = F.grid_sample(volume.permute(0, 4, 1, 2, 3), pts, mode="bilinear", padding_mode="border",
-                        align_corners=True)  # (B, C, D, H, W) contiguous
+    pts = (rotation @ w.grid.to(volume.dtype).unsqueeze(0)).transpose(1, 2)  # (B, H*W*D, 3), rows (h, w, d)
+    rot = Trilinear.apply(volume, pts)  # (B, H*W*D, C): row (h, w) holds the pixel's (d, c) merge vector
     proj = net.proj[0]
-    k = proj.out_channels
-    # channel-depth merge + 1x1 projection: rows (h, w) of the transposed (C*D, H*W) view, straight to (B, H*W, K)
-    h = torch.baddbmm(proj.bias, rot.view(b, c * d, hh * ww).transpose(1, 2), w.proj_weight.expand(b, c * d, k))
-    F.leaky_relu_(h, 0.2)
+    # channel-depth merge + 1x1 projection as one GEMM, straight to channels-last (B*H*W, K)
+    h = F.leaky_relu_(torch.addmm(proj.bias, rot.reshape(b * hh * ww, d * c), w.proj_weight), 0.2)
     h = h.view(b, hh, ww, proj.out_channels)
     for i, up in enumerate(w.up2d):
         h = adain_leaky(conv_transpose_up(h, up), s[3 + i])
