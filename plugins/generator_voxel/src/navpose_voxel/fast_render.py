@@ -13,9 +13,10 @@ image with fewer and cheaper kernels (measured in ``benchmarks/render_speed.py``
   decomposition, 2^n dense 2^n-tap convolutions of the un-upsampled input as ONE batched GEMM plus an
   interleave (:class:`PhaseConvTranspose`), where oneDNN's small-problem overhead dominates;
 * the five style MLPs as one matrix product, the learned constant normalised once (:class:`FastWeights`);
-* the channel-depth merge and the 1x1 projection as ONE batched matrix product over the transposed view
-  of the resampled volume (no copy), whose output is already the channels-last (B, H, W, K) image;
-* the final 3x3 transposed conv as the equivalent ordinary conv.
+* the rotation resampling as one ``embedding_bag`` over channels-last corner rows (:class:`Trilinear`),
+  its points ordered (h, w, d) so that each pixel's resampled rows are its (d, c) merge vector, and the
+  channel-depth merge + 1x1 projection ONE matrix product straight to the channels-last (B, H, W, K) image;
+* the final 3x3 transposed conv as one GEMM (each pixel's 27 contributions) + col2im (``F.fold``).
 
 Convention: inputs and outputs are those of ``VoxelGeneratorNet.forward`` (``networks`` module docstring):
 z (B, D), angle_deg (B, 3) -> (B, 3, S, S) in [-1, 1]. The volume of a z is (B, V, V, V, C)
@@ -261,7 +262,7 @@ class FastWeights:
     enc_1, enc_2 / enc_3, ... (:class:`UpWeights`); ``proj_weight`` (V*C, K) is the 1x1 projection with
     input rows in (d, c) order (the network's merge channel c * V + d, reordered); ``grid`` (3, V^3) the
     identity points (x=w, y=h, z=d) in (h, w, d) order, so the resampled rows of one pixel (h, w) are its
-    (d, c) merge vector; ``last_weight`` the final transposed 3x3 conv as a conv2d kernel (3, C, 3, 3).
+    (d, c) merge vector; ``last_weight`` the final transposed 3x3 conv's kernel (C, 3 * 9), columns (o, ky, kx).
     """
 
     style_weight: Tensor
@@ -296,8 +297,7 @@ def fast_weights(net: VoxelGeneratorNet) -> FastWeights:
         # ConvTranspose2d 1x1 weight (C*V, K, 1, 1), rows c * V + d -> rows d * C + c
         proj_weight=proj.weight.view(c, v, k).transpose(0, 1).reshape(v * c, k),
         grid=net.grid.view(3, v, v, v).permute(0, 2, 3, 1).reshape(3, -1),  # (d, h, w) -> (h, w, d) order
-        # ConvTranspose2d(k3, s1, p1) == conv2d with the kernel flipped and in/out swapped
-        last_weight=last.weight.transpose(0, 1).flip(2, 3),
+        last_weight=last.weight.reshape(last.weight.shape[0], -1),  # ConvTranspose2d (C, 3, 3, 3) -> (C, 27)
     )
 
 
@@ -342,7 +342,12 @@ def fast_decode(net: VoxelGeneratorNet, w: FastWeights, volume: Tensor, z: Tenso
     for i, up in enumerate(w.up2d):
         h = adain_leaky(conv_transpose_up(h, up), s[3 + i])
     last = getattr(net, f"enc_{3 + net.n_up2d}")[0]
-    return torch.tanh(F.conv2d(h.permute(0, 3, 1, 2), w.last_weight, last.bias, padding=1))
+    # the 3x3 transposed conv (stride 1, pad 1) as it is defined: every pixel's 27 kernel contributions by one
+    # GEMM, summed into place by col2im (F.fold); oneDNN's 3-output-channel conv is slower here
+    b, hh, ww, c = h.shape
+    cols = torch.matmul(h.view(b, hh * ww, c), w.last_weight).transpose(1, 2)  # (B, 3*9, H*W)
+    out = F.fold(cols, (hh, ww), 3, padding=1)
+    return torch.tanh_(out.add_(last.bias.view(1, -1, 1, 1)))
 
 
 def fast_forward(net: VoxelGeneratorNet, z: Tensor, angle_deg: Tensor, w: FastWeights | None = None) -> Tensor:
