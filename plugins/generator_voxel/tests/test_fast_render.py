@@ -236,3 +236,49 @@ def test_rotation_matrix_is_euler2mat() -> None:
 
     angle = torch.randn(7, 3, dtype=torch.float64) * 90.0
     torch.testing.assert_close(fast_render.rotation_matrix(angle), euler2mat(torch.deg2rad(angle)), atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_trilinear_is_grid_sample(dtype: torch.dtype) -> None:
+    """The embedding_bag resampling equals grid_sample(bilinear, border, align_corners): values, both gradients.
+
+    Points inside, beyond the border (clamped, zero point gradient), exactly on the border and exactly on
+    voxel planes (an unrotated identity grid: floor() must pick grid_sample's cell, whose one-sided
+    gradient differs from the other side's).
+    """
+    g = torch.Generator().manual_seed(5)
+    b, v, c = 3, 4, 5
+    vol = torch.randn(b, v, v, v, c, generator=g, dtype=dtype)
+    lin = torch.linspace(-1.0, 1.0, v, dtype=dtype)
+    d, h, w = torch.meshgrid(lin, lin, lin, indexing="ij")
+    identity = torch.stack([w, h, d], -1).view(1, -1, 3)
+    pts = torch.cat([identity, torch.rand(1, v ** 3, 3, generator=g, dtype=dtype) * 2.6 - 1.3,
+                     identity * torch.tensor([1.0, 0.5, 1.0], dtype=dtype)]).requires_grad_(True)
+    vol.requires_grad_(True)
+    ref = torch.nn.functional.grid_sample(vol.permute(0, 4, 1, 2, 3), pts.view(b, -1, 1, 1, 3), mode="bilinear",
+                                          padding_mode="border", align_corners=True).view(b, c, -1).transpose(1, 2)
+    out = fast_render.Trilinear.apply(vol, pts)
+    tol = 1e-12 if dtype == torch.float64 else 1e-5
+    torch.testing.assert_close(out, ref, atol=tol, rtol=0)
+    weight = torch.randn(out.shape, generator=g, dtype=dtype)
+    g_ref = torch.autograd.grad((ref * weight).sum(), (vol, pts))
+    g_out = torch.autograd.grad((out * weight).sum(), (vol, pts))
+    for a, r in zip(g_out, g_ref):
+        torch.testing.assert_close(a, r, atol=tol * 10, rtol=0)
+    assert float(g_ref[1][1].abs().max()) > 0 and bool((g_ref[1][1] == 0).any())  # both rules exercised
+    if dtype == torch.float64:  # away from the kinks the gradient is the derivative
+        inner = (torch.rand(2, 7, 3, generator=g, dtype=dtype) * 1.8 - 0.9).requires_grad_(True)
+        vol2 = torch.randn(2, v, v, v, c, generator=g, dtype=dtype, requires_grad=True)
+        assert torch.autograd.gradcheck(fast_render.Trilinear.apply, (vol2, inner))
+
+
+def test_last_layer_fold_is_the_transposed_conv() -> None:
+    """The final 3x3 transposed conv as GEMM + col2im equals ConvTranspose2d(k3, s1, p1), in the fast decode."""
+    net = VoxelGenerator("mug").net_g
+    last = getattr(net, f"enc_{3 + net.n_up2d}")[0]
+    w = fast_render.fast_weights(net)
+    h = torch.randn(2, 6, 5, last.in_channels, dtype=torch.float64)
+    cols = torch.matmul(h.view(2, 30, -1), w.last_weight.double()).transpose(1, 2)
+    ours = torch.nn.functional.fold(cols, (6, 5), 3, padding=1)
+    ref = torch.nn.functional.conv_transpose2d(h.permute(0, 3, 1, 2), last.weight.double(), None, 1, 1)
+    torch.testing.assert_close(ours, ref, atol=1e-12, rtol=0)
