@@ -266,6 +266,11 @@ def test_trilinear_is_grid_sample(dtype: torch.dtype) -> None:
     for a, r in zip(g_out, g_ref):
         torch.testing.assert_close(a, r, atol=tol * 10, rtol=0)
     assert float(g_ref[1][1].abs().max()) > 0 and bool((g_ref[1][1] == 0).any())  # both rules exercised
+    # points only (the cached-volume case) and volume only: the same gradients
+    only_pts = torch.autograd.grad((fast_render.Trilinear.apply(vol.detach(), pts) * weight).sum(), pts)[0]
+    only_vol = torch.autograd.grad((fast_render.Trilinear.apply(vol, pts.detach()) * weight).sum(), vol)[0]
+    torch.testing.assert_close(only_pts, g_ref[1], atol=tol * 10, rtol=0)
+    torch.testing.assert_close(only_vol, g_ref[0], atol=tol * 10, rtol=0)
     if dtype == torch.float64:  # away from the kinks the gradient is the derivative
         inner = (torch.rand(2, 7, 3, generator=g, dtype=dtype) * 1.8 - 0.9).requires_grad_(True)
         vol2 = torch.randn(2, v, v, v, c, generator=g, dtype=dtype, requires_grad=True)

@@ -228,8 +228,8 @@ class Trilinear(torch.autograd.Function):
         ax = torch.stack([1 - tx, tx], -1).view(-1, 1, 1, 2)
         ay = torch.stack([1 - ty, ty], -1).view(-1, 1, 2, 1)
         az = torch.stack([1 - tz, tz], -1).view(-1, 2, 1, 1)
-        out = F.embedding_bag(base.unsqueeze(1) + off, volume.view(-1, c), per_sample_weights=(az * ay * ax).view(-1, 8),
-                              mode="sum")
+        weight = (az * ay * ax).view(-1, 8)  # corner order of _CORNERS
+        out = F.embedding_bag(base.unsqueeze(1) + off, volume.reshape(-1, c), per_sample_weights=weight, mode="sum")
         ctx.save_for_backward(volume, points)
         return out.view(b, p, c)
 
