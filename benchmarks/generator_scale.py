@@ -63,14 +63,15 @@ def best_scale(image: torch.Tensor, reference: torch.Tensor) -> tuple[float, flo
     return float(SCALE_GRID[l1.argmin()]), float(SCALE_GRID[iou.argmax()])
 
 
-def centred_pairs(category: str, size: int, instances: list[int], views: int, seed: int):
-    """Yield (azimuth, elevation, render 64 px -> size (3, S, S), render at size directly) like synth_data.py."""
+def centred_pairs(category: str, size: int, instances: list[int], views: int, seed: int, azimuth: str = "generator"):
+    """Yield (azimuth, elevation, render 64 px -> size (3, S, S), render at size directly) like synth_data.py
+    (azimuth drawn from the category's ``generator`` range, or its ``navigation`` one)."""
     from navpose_voxel.data import to_model_images
 
     spec = category_spec(category)
     seeds = np.random.SeedSequence(seed).spawn(max(instances) + 1)
     rng = np.random.default_rng(seed + 1)
-    az_lo, az_hi = (math.radians(v) for v in spec.azimuth_generator)
+    az_lo, az_hi = (math.radians(v) for v in getattr(spec, f"azimuth_{azimuth}"))
     el_lo, el_hi = (math.radians(v) for v in spec.elevation)
     with PyBulletRenderer(Intrinsics.chen(64), spec.distance) as r64, \
             PyBulletRenderer(Intrinsics.chen(size), spec.distance) as rs:

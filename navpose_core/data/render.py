@@ -67,13 +67,23 @@ class Lighting:
 
 
 def projection_matrix(intr: Intrinsics, supersample: int = 1) -> list[float]:
-    """OpenGL projection (column-major, 16 floats) of the intrinsics at ``supersample`` x the size."""
+    """OpenGL projection (column-major, 16 floats) of the intrinsics at ``supersample`` x the size.
+
+    Convention: the principal point lands at pixel ((R - 1) / 2, (R - 1) / 2) of the R = size * supersample raster
+    (pixel centres at integers), hence at ((S - 1) / 2, (S - 1) / 2) of the area-averaged S-pixel image.
+    TinyRenderer's viewport is not OpenGL's: it samples pixel centres at integer window coordinates in x, and its
+    row flip puts window y at row R - y (not R - 1 - y). With the OpenGL pixel-edge principal point R / 2 it drew
+    everything +0.5 raster px right and 0.5 px up (+0.25 / -0.25 px of a 2x-supersampled image; measured on a
+    sphere, ``tests/data/test_render.py``), so the principal point is given in TinyRenderer's coordinates:
+    (R - 1) / 2 in x, (R - 1) / 2 + 1 in y.
+    """
     size = intr.size * supersample
     f = intr.focal * supersample
-    c = (size - 1) / 2.0 + 0.5  # principal point in pixel-edge coordinates
+    cx = (size - 1) / 2.0  # TinyRenderer: pixel centres at integer window x
+    cy = (size - 1) / 2.0 + 1.0  # TinyRenderer: row = R - window y
     m = np.array([
-        [2 * f / size, 0.0, 1.0 - 2 * c / size, 0.0],
-        [0.0, 2 * f / size, 2 * c / size - 1.0, 0.0],
+        [2 * f / size, 0.0, 1.0 - 2 * cx / size, 0.0],
+        [0.0, 2 * f / size, 2 * cy / size - 1.0, 0.0],
         [0.0, 0.0, -(FAR + NEAR) / (FAR - NEAR), -2 * FAR * NEAR / (FAR - NEAR)],
         [0.0, 0.0, -1.0, 0.0],
     ])

@@ -113,3 +113,31 @@ def test_rotation_convention_matches_renderer() -> None:
                 rot, t = synth_state_to_camera_pose(torch.from_numpy(pose[None]), intr, 1.25)
                 uv = project(torch.tensor([[point]], dtype=torch.float64), rot, t, intr)[0, 0].numpy()
                 assert np.linalg.norm(_centroid(alpha) - uv) < 1.0, (point, az, el)
+
+
+
+@pytest.mark.parametrize("size,supersample", [(32, 1), (32, 2), (64, 2), (32, 4)])
+def test_principal_point_lands_on_the_image_centre_to_a_twentieth_of_a_pixel(size: int, supersample: int) -> None:
+    """The renderer's principal point is at ((S - 1) / 2, (S - 1) / 2) to sub-pixel accuracy (issue 16 item 5).
+
+    TinyRenderer once drew everything +0.5 raster px right and 0.5 px up (+0.25 / -0.25 px with 2x supersampling):
+    held-out renders then disagreed with their own labels and with a generator trained on renders of another
+    raster size by a fraction of a pixel, which costs translation AP at 0.02 (a third of a pixel at 32 px); the
+    1-pixel tolerances above let it pass. A sphere on the optical axis is drawn exactly symmetric about the
+    principal point; off the axis its silhouette's centroid moves by a perspective and quantisation term of up to
+    ~0.2 px per view that averages out over views on both sides (measured |mean| <= 0.04 px; 0.25 px before the fix).
+    """
+    intr = Intrinsics.chen(size)
+    errors = []
+    with PyBulletRenderer(intr, 1.25, supersample=supersample) as r:
+        for point in ((0.0, 0.0, 0.0), (0.25, 0.0, 0.0), (0.0, 0.2, 0.1)):
+            r.load(_marker(point, 0.12))
+            for az, el in ((math.radians(40), math.radians(25)), (math.radians(-100), math.radians(60))):
+                pose = np.array([az, el, 0.0, 0.0, 0.0, 1.0])
+                _, alpha = r.render_centred(az, el)
+                rot, t = synth_state_to_camera_pose(torch.from_numpy(pose[None]), intr, 1.25)
+                uv = project(torch.tensor([[point]], dtype=torch.float64), rot, t, intr)[0, 0].numpy()
+                errors.append(_centroid(alpha) - uv)
+    errors_px = np.array(errors)
+    assert np.abs(errors_px[:2]).max() < 0.02, errors_px[:2]  # on the axis: exact
+    assert np.abs(errors_px.mean(0)).max() < 0.06, errors_px.mean(0)

@@ -1,0 +1,284 @@
+"""Why GD's translation is worse on held-out renders than on simulator targets (issue 16 item 5, after the scale fix).
+
+For one generator, on the 48 held-out navigation renders of ``benchmarks/generator_scale.py --part heldout`` and on
+48 simulator targets (the same seeds), single-start GD (50 steps, Chen's learning rates) from several starts, with
+per-target records (the (tx, ty, s) residual, the rotation error, the final image loss):
+
+* ``mean``: the policy's default start (the mean pose, z = 0): the figure of ``generator_scale_heldout.md``;
+* ``true_rot``: the true rotation, the mean translation and z = 0, everything free (a rotation-correct start);
+* ``true_rot_frozen``: the same with the rotation held at the truth (learning rates 0): translation and z only;
+* ``true_pose_frozen``: the true rotation and translation, z = 0, rotation held: how far the loss's optimum
+  lies from the true translation.
+
+Reported per start and set: mean AP trans (0.02 / 0.05 / 0.1, normalised (tx, ty, s) units) with a bootstrap 95 %
+interval over targets, each threshold's AP, the same on the targets whose rotation converged (< 30 deg), and
+paired differences between starts on the same targets; held-out minus simulator differences are unpaired (other
+targets) and get an unpaired bootstrap interval. Part ``centroid`` compares the silhouette centroid of the
+generator at the true state (z = E(x) and z = 0) with the render's, per target, on the held-out renders and on
+centred renders of the generator's own training instances.
+
+    OMP_NUM_THREADS=1 python benchmarks/heldout_translation.py --checkpoint mug --starts mean,true_rot
+
+Results: ``benchmarks/results/heldout_translation_<checkpoint>[_<tag>].{json,md}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from generator_scale import TRANS_THRESHOLDS, centred_pairs, git_commit  # noqa: E402
+
+from navpose_core.descent import GDConfig, build_loss, gradient_descent  # noqa: E402
+from navpose_core.geometry import state_rotation_error  # noqa: E402
+from navpose_core.state import NavState  # noqa: E402
+
+STARTS = ("mean", "true_rot", "true_rot_frozen", "true_pose_frozen")
+REPS = 2000
+
+
+def per_target_score(trans: np.ndarray) -> np.ndarray:
+    """Each target's share of the mean AP trans (mean over thresholds of err <= thr), in %."""
+    return np.mean([(trans <= t) for t in TRANS_THRESHOLDS], axis=0) * 100.0
+
+
+def ci(values: np.ndarray, seed: int = 0) -> list[float]:
+    """Bootstrap 95 % interval of the mean over targets."""
+    if len(values) == 0:
+        return [float("nan"), float("nan")]
+    rng = np.random.default_rng(seed)
+    idx = rng.integers(0, len(values), size=(REPS, len(values)))
+    return np.percentile(values[idx].mean(1), [2.5, 97.5]).round(4).tolist()
+
+
+def unpaired_ci(a: np.ndarray, b: np.ndarray, seed: int = 0) -> list[float]:
+    rng = np.random.default_rng(seed)
+    ia = rng.integers(0, len(a), size=(REPS, len(a)))
+    ib = rng.integers(0, len(b), size=(REPS, len(b)))
+    return np.percentile(a[ia].mean(1) - b[ib].mean(1), [2.5, 97.5]).round(4).tolist()
+
+
+def summary(rec: dict[str, list[float]]) -> dict[str, object]:
+    trans, rot = np.array(rec["trans"]), np.array(rec["rot_deg"])
+    score = per_target_score(trans)
+    ok = rot <= 30.0
+    out: dict[str, object] = {"n": int(len(trans)), "mean_AP_trans": float(score.mean()), "mean_AP_trans_ci95": ci(score),
+                              "AP_rot30": float(ok.mean() * 100),
+                              "median_trans": float(np.median(trans)),
+                              "median_abs_txy": float(np.median(np.abs(np.array([rec["dtx"], rec["dty"]])))),
+                              "median_abs_s": float(np.median(np.abs(rec["ds"]))),
+                              "rot_converged": {"n": int(ok.sum()), "mean_AP_trans": float(score[ok].mean()) if ok.any() else float("nan"),
+                                                "mean_AP_trans_ci95": ci(score[ok]),
+                                                "median_trans": float(np.median(trans[ok])) if ok.any() else float("nan")}}
+    for t in TRANS_THRESHOLDS:
+        out[f"AP_t{t}"] = float((trans <= t).mean() * 100)
+        out["rot_converged"][f"AP_t{t}"] = float((trans[ok] <= t).mean() * 100) if ok.any() else float("nan")  # type: ignore[index]
+    return out
+
+
+def run_gd(gen, targets: torch.Tensor, truth: torch.Tensor, start: str, config: GDConfig, prior,
+           z0: str = "zero") -> dict[str, list[float]]:
+    """GD from ``start`` on (B, 3, S, S) targets with true (B, 6) poses; per-target records."""
+    n = targets.shape[0]
+    base = prior.initial_state(n, gen.latent_dim)
+    if z0 == "encoder":
+        with torch.no_grad():
+            base = prior.clamp(NavState(base.rotation, base.translation, gen.encode(targets)))
+    rotation, translation = base.rotation.clone(), base.translation.clone()
+    if start != "mean":
+        rotation = truth[:, :3].clone()
+    if start == "true_pose_frozen":
+        translation = truth[:, 3:6].clone()
+    init = NavState(rotation, translation, base.latent.clone())
+    cfg = config
+    if start.endswith("_frozen"):
+        cfg = config.replace(lr_azimuth=0.0, lr_elevation=0.0, lr_inplane=0.0)
+    finals, losses = [], []
+    loss_fn = build_loss(cfg)
+    for i in range(0, n, 24):
+        sl = slice(i, i + 24)
+        res = gradient_descent(gen, targets[sl], init.index(sl), cfg, prior, 0, final_image_loss=True, loss_fn=loss_fn)
+        finals.append(res.state)
+        losses.append(res.final_image_loss)
+    final = NavState.cat(finals)
+    res_t = final.translation - truth[:, 3:6]
+    rot = torch.rad2deg(state_rotation_error(final.rotation, truth[:, :3], prior.symmetric))
+    return {"dtx": res_t[:, 0].tolist(), "dty": res_t[:, 1].tolist(), "ds": res_t[:, 2].tolist(),
+            "trans": res_t.norm(dim=1).tolist(), "rot_deg": rot.tolist(), "final_loss": torch.cat(losses).tolist()}
+
+
+def training_targets(gen, prior, n: int = 48) -> tuple[torch.Tensor, torch.Tensor]:
+    """Navigation targets of the generator's own training instances: centred renders made exactly like its training
+    data (``scripts/synth_data.py``, 64 px resized), warped by (in-plane, tx, ty, s) drawn from the prior."""
+    from navpose_core.warp import similarity_warp
+
+    seed = {"mug": 0, "laptop": 1, "bottle": 2}.get(str(gen.category), 0)
+    rows = list(centred_pairs(str(gen.category), gen.image_size, list(range(0, 48, 2)), n // 24, seed,
+                              azimuth="navigation"))
+    images = torch.stack([r[2] for r in rows])
+    warp = prior.sample(len(rows), gen.latent_dim, generator=torch.Generator().manual_seed(20_000)).as_vector()[:, :6]
+    truth = torch.cat([torch.tensor([[r[0], r[1]] for r in rows]), warp[:, 2:6]], 1).float()
+    return similarity_warp(images, truth[:, 2], truth[:, 3:6]), truth
+
+
+def heldout_targets(gen, args: argparse.Namespace) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    from navpose_core.data import synth as synth_mod
+    from navpose_core.data.datamodule import NavposeDataset
+
+    category, size = str(gen.category), int(gen.image_size)
+    light = "" if args.lighting == 1.0 else f"_light{args.lighting:g}"
+    out = Path(args.cache) / f"{category}_nav_{size}px_seed1000_12x4{light}"
+    synth_mod.synthesize(synth_mod.SynthConfig(category=category, out=out, instances=12, views=4, size=size,
+                                               seed=1000, split=(0.0, 0.0, 1.0), purpose="navigation",
+                                               lighting=args.lighting), progress=False)
+    ds = NavposeDataset(out, "test")
+    items = [ds[i] for i in range(len(ds))]
+    return (torch.stack([it["image"] for it in items]), torch.stack([it["state"] for it in items]).float(),
+            torch.stack([it["mask"] for it in items]))
+
+
+def centroid(images: torch.Tensor, masks: torch.Tensor | None = None) -> torch.Tensor:
+    """(B, 2) silhouette centroid (x, y) in normalised coordinates (align_corners=True); silhouette = the mask or
+    the pixels at least 10 % darker than the white background."""
+    w = masks[:, 0] if masks is not None else (((1.0 - images.mean(1)) / 2.0) > 0.05).float()
+    g = torch.linspace(-1.0, 1.0, images.shape[-1])
+    total = w.flatten(1).sum(1).clamp_min(1.0)
+    return torch.stack([(w * g[None, None, :]).flatten(1).sum(1) / total, (w * g[None, :, None]).flatten(1).sum(1) / total], 1)
+
+
+def centroid_part(gen, images: torch.Tensor, truth: torch.Tensor, masks: torch.Tensor, args) -> dict[str, object]:
+    """Generator-at-truth minus render silhouette centroids (normalised units), held-out and training renders."""
+    out: dict[str, object] = {}
+    with torch.no_grad():
+        z = gen.encode(images)
+        for name, lat in (("z=E(x)", z), ("z=0", torch.zeros_like(z))):
+            g = gen.render(NavState(truth[:, :3], truth[:, 3:6], lat))
+            d = (centroid(g) - centroid(images)).numpy()
+            dm = (centroid(g) - centroid(images, masks)).numpy()
+            out[f"heldout {name}"] = {"mean_dx": float(d[:, 0].mean()), "mean_dy": float(d[:, 1].mean()),
+                                      "mean_dx_ci95": ci(d[:, 0]), "mean_dy_ci95": ci(d[:, 1]),
+                                      "mean_abs_dx": float(np.abs(d[:, 0]).mean()), "mean_abs_dy": float(np.abs(d[:, 1]).mean()),
+                                      "median_norm": float(np.median(np.linalg.norm(d, axis=1))),
+                                      "vs_dataset_mask_mean_dx": float(dm[:, 0].mean()), "vs_dataset_mask_mean_dy": float(dm[:, 1].mean())}
+        # the generator's own training instances, centred (s = 1, t = 0), made like its training data
+        seed = {"mug": 0, "laptop": 1, "bottle": 2}.get(str(gen.category), 0)
+        rows = []
+        for az, el, real, _direct in centred_pairs(str(gen.category), gen.image_size, list(range(0, 48, 3)), 2, seed):
+            zt = gen.encode(real[None])
+            g = gen.render(NavState(torch.tensor([[az, el, 0.0]]), torch.tensor([[0.0, 0.0, 1.0]]), zt))
+            rows.append((centroid(g) - centroid(real[None]))[0].numpy())
+        d = np.array(rows)
+        out["training z=E(x)"] = {"n": int(len(d)), "mean_dx": float(d[:, 0].mean()), "mean_dy": float(d[:, 1].mean()),
+                                  "mean_dx_ci95": ci(d[:, 0]), "mean_dy_ci95": ci(d[:, 1]),
+                                  "mean_abs_dx": float(np.abs(d[:, 0]).mean()), "mean_abs_dy": float(np.abs(d[:, 1]).mean()),
+                                  "median_norm": float(np.median(np.linalg.norm(d, axis=1)))}
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--checkpoint", default="mug")
+    p.add_argument("--starts", default="mean,true_rot,true_rot_frozen,true_pose_frozen")
+    p.add_argument("--sets", default="heldout,simulator")
+    p.add_argument("--steps", type=int, default=50)
+    p.add_argument("--loss", default="ssim_l1")
+    p.add_argument("--loss-options", default="{}", help="JSON options of the loss")
+    p.add_argument("--lr-latent", type=float, default=None)
+    p.add_argument("--lighting", type=float, default=1.0, help="held-out renders' lighting variation (navpose data synth --lighting)")
+    p.add_argument("--z0", choices=("zero", "encoder"), default="zero", help="GD's start z: 0 (the policy's) or E(x)")
+    p.add_argument("--no-centroid", action="store_true")
+    p.add_argument("--cache", default="runs/generator_scale")
+    p.add_argument("--tag", default="")
+    p.add_argument("--results", default="benchmarks/results")
+    args = p.parse_args(argv)
+    commit = git_commit()
+    torch.set_num_threads(1)
+    from navpose_voxel.generator import VoxelGenerator
+
+    gen = VoxelGenerator(args.checkpoint)
+    prior = gen.prior()
+    images, truth, masks = heldout_targets(gen, args)
+    goal = prior.sample(images.shape[0], gen.latent_dim, generator=torch.Generator().manual_seed(10_000))
+    with torch.no_grad():
+        sim_images = gen.render(goal)
+    sets = {"heldout": (images, truth), "simulator": (sim_images, goal.as_vector()[:, :6].float())}
+    if "training" in args.sets.split(","):
+        sets["training"] = training_targets(gen, prior)
+    config = GDConfig(steps=args.steps, loss=args.loss, loss_options=json.loads(args.loss_options))
+    if args.lr_latent is not None:
+        config = config.replace(lr_latent=args.lr_latent)
+    records: dict[str, dict[str, dict[str, list[float]]]] = {}
+    seconds: dict[str, float] = {}
+    for start in args.starts.split(","):
+        if start not in STARTS:
+            raise SystemExit(f"unknown start {start!r}; choose from {', '.join(STARTS)}")
+        for name in args.sets.split(","):
+            t0 = time.perf_counter()
+            records.setdefault(start, {})[name] = run_gd(gen, *sets[name], start, config, prior, args.z0)
+            seconds[f"{start}/{name}"] = round(time.perf_counter() - t0, 1)
+            print(start, name, seconds[f"{start}/{name}"], "s", flush=True)
+    summaries = {s: {n: summary(r) for n, r in v.items()} for s, v in records.items()}
+    paired: dict[str, object] = {}
+    starts = list(records)
+    for name in args.sets.split(","):
+        base = per_target_score(np.array(records[starts[0]][name]["trans"]))
+        for s in starts[1:]:
+            other = per_target_score(np.array(records[s][name]["trans"]))
+            paired[f"{name}: {s} - {starts[0]}"] = {"diff": float((other - base).mean()), "ci95": ci(other - base)}
+    if {"heldout", "simulator"} <= set(args.sets.split(",")):
+        for s in starts:
+            h = per_target_score(np.array(records[s]["heldout"]["trans"]))
+            m = per_target_score(np.array(records[s]["simulator"]["trans"]))
+            paired[f"{s}: heldout - simulator (unpaired)"] = {"diff": float(h.mean() - m.mean()), "ci95": unpaired_ci(h, m)}
+    cent = {} if args.no_centroid else centroid_part(gen, images, truth, masks, args)
+    command = "OMP_NUM_THREADS=1 python benchmarks/heldout_translation.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    result = {"command": command, "commit": commit, "checkpoint": args.checkpoint, "settings": vars(args),
+              "machine": {"threads": 1, "platform": platform.platform(), "torch": torch.__version__,
+                          "note": "2-core CPU shared with other jobs (load ~2-6)"},
+              "seconds": seconds, "summary": summaries, "differences": paired, "centroid": cent, "records": records}
+    stem = f"heldout_translation_{args.checkpoint}{('_' + args.tag) if args.tag else ''}"
+    res = Path(args.results)
+    res.mkdir(parents=True, exist_ok=True)
+    (res / f"{stem}.json").write_text(json.dumps(result, indent=1))
+    lines = [f"# Held-out translation diagnosis: {args.checkpoint}", "",
+             f"Command: `{command}` on commit {commit} (1 thread, shared 2-core CPU). GD {args.steps} steps, loss "
+             f"{args.loss} {args.loss_options}. APs in % with bootstrap 95 % intervals over targets; translation "
+             "thresholds 0.02 / 0.05 / 0.1 on the (tx, ty, s) residual (normalised image units).", "",
+             "| start | set | n | mean AP trans [95 % CI] | AP t0.02 | AP t0.05 | AP t0.1 | AP rot30 | median t err | "
+             "rot < 30: n | rot < 30: mean AP trans [95 % CI] | rot < 30: AP t0.02 / 0.05 / 0.1 |",
+             "|---|---|---:|---|---:|---:|---:|---:|---:|---:|---|---|"]
+    for s, v in summaries.items():
+        for n, h in v.items():
+            rc = h["rot_converged"]
+            lines.append(f"| {s} | {n} | {h['n']} | {h['mean_AP_trans']:.1f} [{h['mean_AP_trans_ci95'][0]:.1f}, "
+                         f"{h['mean_AP_trans_ci95'][1]:.1f}] | {h['AP_t0.02']:.1f} | {h['AP_t0.05']:.1f} | {h['AP_t0.1']:.1f} | "
+                         f"{h['AP_rot30']:.1f} | {h['median_trans']:.4f} | {rc['n']} | {rc['mean_AP_trans']:.1f} "
+                         f"[{rc['mean_AP_trans_ci95'][0]:.1f}, {rc['mean_AP_trans_ci95'][1]:.1f}] | "
+                         f"{rc['AP_t0.02']:.1f} / {rc['AP_t0.05']:.1f} / {rc['AP_t0.1']:.1f} |")
+    lines += ["", "Differences of mean AP trans (points; paired over the same targets unless marked unpaired):", ""]
+    lines += [f"- {k}: {v['diff']:+.1f} [{v['ci95'][0]:+.1f}, {v['ci95'][1]:+.1f}]" for k, v in paired.items()]
+    if cent:
+        lines += ["", "Silhouette centroid of the generator at the true state minus the render's (normalised units; "
+                  "1 px = 2 / (S - 1)):", "", "| what | mean dx [95 % CI] | mean dy [95 % CI] | mean abs dx | mean abs dy | median norm |",
+                  "|---|---|---|---:|---:|---:|"]
+        for k, v in cent.items():
+            lines.append(f"| {k} | {v['mean_dx']:+.4f} [{v['mean_dx_ci95'][0]:+.4f}, {v['mean_dx_ci95'][1]:+.4f}] | "
+                         f"{v['mean_dy']:+.4f} [{v['mean_dy_ci95'][0]:+.4f}, {v['mean_dy_ci95'][1]:+.4f}] | "
+                         f"{v['mean_abs_dx']:.4f} | {v['mean_abs_dy']:.4f} | {v['median_norm']:.4f} |")
+    lines.append("")
+    (res / f"{stem}.md").write_text("\n".join(lines))
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
