@@ -18,6 +18,7 @@ generator at the true state (z = E(x) and z = 0) with the render's, per target, 
 centred renders of the generator's own training instances.
 
     OMP_NUM_THREADS=1 python benchmarks/heldout_translation.py --checkpoint mug --starts mean,true_rot
+    python benchmarks/heldout_translation.py --compare BEFORE.json AFTER.json OUT.md   # paired, same targets
 
 Results: ``benchmarks/results/heldout_translation_<checkpoint>[_<tag>].{json,md}``.
 """
@@ -184,6 +185,30 @@ def centroid_part(gen, images: torch.Tensor, truth: torch.Tensor, masks: torch.T
     return out
 
 
+def compare(before: Path, after: Path, out: Path) -> None:
+    """Paired differences (after - before) of mean AP trans per start and set, on the same targets (the same seeds:
+    the same instances and poses; e.g. the held-out renders before and after a renderer fix)."""
+    a, b = json.loads(before.read_text()), json.loads(after.read_text())
+    lines = [f"# Held-out translation: {after.name} vs {before.name}, paired on the same targets", "",
+             f"Before: `{a['command']}` on {a['commit']}; after: `{b['command']}` on {b['commit']} (1 thread, shared "
+             "2-core CPU). Mean AP trans (%, 0.02 / 0.05 / 0.1) with bootstrap 95 % intervals; the difference is paired "
+             "over targets.", "", "| start | set | n | before | after | after - before [95 % CI] | mean (dtx, dty, ds) "
+             "before | after |", "|---|---|---:|---|---|---|---|---|"]
+    for start, sets in b["records"].items():
+        for name, rec in sets.items():
+            old = a["records"].get(start, {}).get(name)
+            if old is None or len(old["trans"]) != len(rec["trans"]):
+                continue
+            x, y = per_target_score(np.array(old["trans"])), per_target_score(np.array(rec["trans"]))
+            cx, cy, cd = ci(x), ci(y), ci(y - x)
+            mb = np.array([old["dtx"], old["dty"], old["ds"]]).mean(1).round(4).tolist()
+            ma = np.array([rec["dtx"], rec["dty"], rec["ds"]]).mean(1).round(4).tolist()
+            lines.append(f"| {start} | {name} | {len(x)} | {x.mean():.1f} [{cx[0]:.1f}, {cx[1]:.1f}] | {y.mean():.1f} "
+                         f"[{cy[0]:.1f}, {cy[1]:.1f}] | {(y - x).mean():+.1f} [{cd[0]:+.1f}, {cd[1]:+.1f}] | {mb} | {ma} |")
+    out.write_text("\n".join(lines + [""]))
+    print("\n".join(lines))
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", default="mug")
@@ -199,7 +224,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cache", default="runs/generator_scale")
     p.add_argument("--tag", default="")
     p.add_argument("--results", default="benchmarks/results")
+    p.add_argument("--compare", nargs=3, metavar=("BEFORE_JSON", "AFTER_JSON", "OUT_MD"), default=None,
+                   help="only write the paired comparison of two earlier results files")
     args = p.parse_args(argv)
+    if args.compare:
+        compare(Path(args.compare[0]), Path(args.compare[1]), Path(args.compare[2]))
+        return 0
     commit = git_commit()
     torch.set_num_threads(1)
     from navpose_voxel.generator import VoxelGenerator

@@ -46,8 +46,12 @@ from navpose_core.errors import DatasetError, InvalidInputError
 
 BACKGROUNDS: tuple[str, ...] = ("white", "transparent")
 OUTPUT_FORMATS: tuple[str, ...] = ("navpose", "chen-hdf5")
-GENERATOR_NAME = "navpose_core.data.synth v1 (procedural trimesh instances, pybullet TinyRenderer)"
-MESH_GENERATOR_NAME = "navpose_core.data.synth v1 (user meshes loaded by trimesh, pybullet TinyRenderer)"
+# v2: the renderer's principal point at the image centre (v1 drew everything +0.5 raster px right and 0.5 px up);
+# a v1 dataset is not resumed into (its meta differs)
+GENERATOR_NAME = ("navpose_core.data.synth v2 (procedural trimesh instances, pybullet TinyRenderer, "
+                  "principal point at the centre)")
+MESH_GENERATOR_NAME = ("navpose_core.data.synth v2 (user meshes loaded by trimesh, pybullet TinyRenderer, "
+                       "principal point at the centre)")
 
 
 @dataclass(frozen=True)

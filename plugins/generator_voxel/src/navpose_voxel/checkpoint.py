@@ -4,7 +4,16 @@ Convention: a navpose voxel checkpoint is ``torch.save`` of a dict::
 
     {"format": "navpose-voxel", "version": 1, "category": str, "channel_order": "rgb" | "bgr",
      "config": VoxelConfig.to_dict(), "netG": state_dict, "netE": state_dict, "provenance": dict,
-     "category_facts": {"pose_ranges": {...}, "symmetric": bool}}   # optional: a user's (mesh) category
+     "category_facts": {"pose_ranges": {...}, "symmetric": bool},   # optional: a user's (mesh) category
+     "image_offset": [dx, dy]}   # where the training renders drew the principal point (see below)
+
+``image_offset`` is the normalised position (x right, y down, ``align_corners=True`` units of the generator's
+image) at which the generator draws the camera's principal point in its centred image, learned from its training
+renders; :mod:`navpose_voxel.mapping` moves the image back by it. Until navpose_core.data.synth v2 the pybullet
+renderer drew the principal point +0.5 raster px right and 0.5 px up; every navpose-voxel checkpoint written
+before then (the shipped mug, laptop and bottle: ``scripts/synth_data.py`` at 64 px with 2x supersampling,
+resized) lacks the key and gets :func:`legacy_image_offset`; checkpoints written since record [0, 0]; original
+Chen et al. files get (0, 0).
 
 ``category_facts`` (written when the training data's meta.json holds ``pose_ranges``, i.e. a category made with
 ``navpose data synth --meshes``) are the pose ranges (degrees, :mod:`navpose_core.data.pose_ranges`) and the
@@ -55,6 +64,25 @@ class VoxelCheckpoint:
     channel_order: str | None = None
     provenance: dict[str, Any] = field(default_factory=dict)
     category_facts: dict[str, Any] | None = None
+    image_offset: tuple[float, float] = (0.0, 0.0)
+
+
+LEGACY_RENDER_SIZE = 64
+"""The render size of ``scripts/synth_data.py`` (default ``--size``) that made the shipped checkpoints' data."""
+LEGACY_SUPERSAMPLE = 2
+"""``PyBulletRenderer``'s default supersampling of that data."""
+
+
+def legacy_image_offset(image_size: int) -> tuple[float, float]:
+    """(dx, dy) of a checkpoint trained on the pre-fix renderer's 64 px, 2x-supersampled renders (the shipped ones).
+
+    Convention: the old renderer drew the principal point (+0.5, -0.5) px of its (64 * 2)-px raster off centre,
+    i.e. 1/256 of the image width, which at the generator's side S is S / 256 px = 2 S / (256 (S - 1)) normalised
+    units (``align_corners=True``); +x right, +y down.
+    """
+    frac = 0.5 / (LEGACY_RENDER_SIZE * LEGACY_SUPERSAMPLE)
+    d = 2.0 * frac * image_size / (image_size - 1)
+    return (d, -d)
 
 
 def shipped_names() -> list[str]:
@@ -167,11 +195,13 @@ def read_checkpoint(checkpoint: str | os.PathLike[str]) -> VoxelCheckpoint:
                                   f"version {VERSION}: upgrade navpose-generator-voxel")
         try:
             config = VoxelConfig.from_dict(data["config"])
+            offset = data.get("image_offset")
+            image_offset = legacy_image_offset(config.image_size) if offset is None else _offset(offset, path)
             return VoxelCheckpoint(config=config, generator_state=_float_state(data["netG"], "netG", path),
                                    encoder_state=_float_state(data["netE"], "netE", path), layout="navpose",
                                    category=str(data["category"]), channel_order=data.get("channel_order"),
                                    provenance=dict(data.get("provenance", {})),
-                                   category_facts=data.get("category_facts"))
+                                   category_facts=data.get("category_facts"), image_offset=image_offset)
         except KeyError as exc:
             raise CheckpointError(f"{str(path)!r}: navpose-voxel checkpoint lacks key {exc}") from exc
     if "netG" in data and "netE" in data:
@@ -184,6 +214,14 @@ def read_checkpoint(checkpoint: str | os.PathLike[str]) -> VoxelCheckpoint:
         f"{str(path)!r} is neither a navpose-voxel checkpoint (key 'format') nor an original Chen et al. "
         f"model_latest.pth (keys 'netG', 'netE'); its keys are {sorted(map(str, data))[:10]}"
     )
+
+
+def _offset(value: Any, path: Path) -> tuple[float, float]:
+    try:
+        dx, dy = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise CheckpointError(f"{str(path)!r}: image_offset must be two numbers [dx, dy], got {value!r}") from None
+    return (dx, dy)
 
 
 def check_expectations(ckpt: VoxelCheckpoint, source: str, config: VoxelConfig | None = None,
@@ -212,8 +250,10 @@ def load_into(module: nn.Module, state: dict[str, Tensor], what: str, source: st
 def save_checkpoint(path: str | os.PathLike[str], generator_state: dict[str, Tensor],
                     encoder_state: dict[str, Tensor], config: VoxelConfig, category: str,
                     channel_order: str = "rgb", provenance: dict[str, Any] | None = None,
-                    half: bool = False, category_facts: dict[str, Any] | None = None) -> Path:
-    """Write a navpose-voxel checkpoint atomically; ``half`` stores floats as float16 (half the size)."""
+                    half: bool = False, category_facts: dict[str, Any] | None = None,
+                    image_offset: tuple[float, float] = (0.0, 0.0)) -> Path:
+    """Write a navpose-voxel checkpoint atomically; ``half`` stores floats as float16 (half the size);
+    ``image_offset`` is where its training renders drew the principal point ((0, 0) for navpose_core.data.synth v2)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
 
@@ -226,7 +266,7 @@ def save_checkpoint(path: str | os.PathLike[str], generator_state: dict[str, Ten
 
     data = {"format": FORMAT, "version": VERSION, "category": category, "channel_order": channel_order,
             "config": config.to_dict(), "netG": prep(generator_state), "netE": prep(encoder_state),
-            "provenance": provenance or {}}
+            "provenance": provenance or {}, "image_offset": [float(image_offset[0]), float(image_offset[1])]}
     if category_facts is not None:
         data["category_facts"] = category_facts
     atomic_torch_save(data, path)

@@ -96,6 +96,7 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
         self.checkpoint_layout = ckpt.layout
         self.provenance = ckpt.provenance
         self.category_facts = ckpt.category_facts
+        self.image_offset: tuple[float, float] = tuple(ckpt.image_offset)  # type: ignore[assignment]
         self.net_g = VoxelGeneratorNet(ckpt.config)
         self.net_e = VoxelEncoder(ckpt.config)
         load_into(self.net_g, ckpt.generator_state, "generator (netG)", source)
@@ -164,13 +165,14 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
         return prior_from_meta(self.category_facts or {}) or category_prior(self.category)
 
     def render_centred(self, state: NavState) -> Tensor:
-        """The generator's image before the 2D warp (RGB, [-1, 1])."""
+        """The generator's image before the 2D warp (RGB, [-1, 1]): the network's own, with the principal point at
+        ``image_offset`` (``render`` undoes it)."""
         self._check_state(state)
         return from_generator_colours(self._raw(state_to_original(state)), self.channel_order)
 
     def render(self, state: NavState) -> Tensor:
         self._check_state(state)
-        inputs = state_to_original(state)
+        inputs = state_to_original(state, self.image_offset)
         dtype = self.net_g.shape_code.dtype
         raw = self._raw(inputs)
         warped = similarity_warp(raw, inputs.inplane.to(dtype), inputs.translation.to(dtype), fill=1.0)

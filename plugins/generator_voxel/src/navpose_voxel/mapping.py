@@ -10,6 +10,10 @@ translation (tx, ty, s)):
   original's ``warp_image(raw, az * pi, s, tx, ty)``: in-plane radians = az * pi.
 * Chen's hdf5 ``poses`` (elevation, azimuth) degrees -> state (azimuth, elevation) radians, azimuth
   wrapped to [-180, 180) as vnav does (its data spans [0, 360)).
+* The generator's image offset (dx, dy) (:mod:`navpose_voxel.checkpoint`: where its training renders drew the
+  principal point, normalised units of the centred image) is undone in the warp: the output samples the centred
+  image at s (R2 p + t) + (dx, dy) = s (R2 p + t + (dx, dy) / s), so the warp's (tx, ty) is
+  (tx + dx / s, ty + dy / s).
 * Colour: the core speaks RGB; ``channel_order="bgr"`` (original Chen checkpoints, trained on BGR data)
   reverses the channels of the generator's output and of the encoder's input.
 """
@@ -44,11 +48,19 @@ class OriginalInputs:
     latent: Tensor
 
 
-def state_to_original(state: NavState) -> OriginalInputs:
-    """Map a core state to the original generator's ``angle`` and the 2D warp parameters."""
+def state_to_original(state: NavState, image_offset: tuple[float, float] = (0.0, 0.0)) -> OriginalInputs:
+    """Map a core state to the original generator's ``angle`` and the 2D warp parameters.
+
+    ``image_offset`` (dx, dy): the generator's principal-point offset, undone in the warp's (tx, ty) (module docstring).
+    """
     az, el, ip = state.rotation.unbind(1)
     angle_deg = torch.stack([torch.rad2deg(el), torch.rad2deg(az), torch.zeros_like(az)], dim=1)
-    return OriginalInputs(angle_deg=angle_deg, inplane=ip, translation=state.translation, latent=state.latent)
+    translation = state.translation
+    if image_offset[0] or image_offset[1]:
+        s = translation[:, 2:3]
+        shift = torch.tensor(image_offset, dtype=translation.dtype, device=translation.device)[None]
+        translation = torch.cat([translation[:, :2] + shift / s, s], dim=1)
+    return OriginalInputs(angle_deg=angle_deg, inplane=ip, translation=translation, latent=state.latent)
 
 
 def chen_pose_to_rotation(poses_deg: Tensor) -> Tensor:
