@@ -131,9 +131,15 @@ def gd_scores(policy, images: torch.Tensor, truth: torch.Tensor, latent_dim: int
     trans_res = (final.translation - truth[:, 3:6])
     trans = trans_res.norm(dim=1).numpy()
     rot = torch.rad2deg(state_rotation_error(final.rotation, truth[:, :3], policy.prior.symmetric)).numpy()
+    ok = rot <= 30
     return {"n": int(len(trans)), "mean_AP_trans": mean_ap_trans(trans),
             "mean_AP_trans_ci95": bootstrap(trans, mean_ap_trans),
+            "AP_trans0.02": float((trans <= 0.02).mean() * 100), "AP_trans0.05": float((trans <= 0.05).mean() * 100),
             "AP_trans0.1": float((trans <= 0.1).mean() * 100), "AP_rot30": float((rot <= 30).mean() * 100),
+            "rot30_n": int(ok.sum()), "rot30_mean_AP_trans": mean_ap_trans(trans[ok]) if ok.any() else float("nan"),
+            "rot30_mean_AP_trans_ci95": bootstrap(trans[ok], mean_ap_trans) if ok.sum() > 1 else [float("nan")] * 2,
+            "records": {"trans": trans.round(5).tolist(), "rot_deg": rot.round(3).tolist(),
+                        "residual": trans_res.numpy().round(5).tolist()},
             "mean_final_s": float(final.translation[:, 2].mean()), "mean_true_s": float(truth[:, 5].mean()),
             "mean_s_error": float(trans_res[:, 2].mean()), "mean_abs_txy_error": float(trans_res[:, :2].abs().mean()),
             "seconds": round(time.perf_counter() - t0, 1)}
@@ -206,14 +212,18 @@ def main(argv: list[str] | None = None) -> int:
             lines.append(f"| {r['checkpoint']} | {r['n']} | " + " | ".join(f"{v:.3f}" for v in r["median"].values()) + " |")
     else:
         lines += ["GD (50 steps from the mean pose) on held-out navigation renders and on as many simulator targets.", "",
-                  "| checkpoint | test set | n | mean AP trans [95 % CI] | AP t0.1 | AP rot30 | mean final s | mean true s | mean s error | mean abs tx/ty error |",
-                  "|---|---|---:|---|---:|---:|---:|---:|---:|---:|"]
+                  "| checkpoint | test set | n | mean AP trans [95 % CI] | AP t0.02 | AP t0.05 | AP t0.1 | AP rot30 | "
+                  "rot < 30 deg: n, mean AP trans [95 % CI] | mean final s | mean true s | mean s error | mean abs tx/ty error |",
+                  "|---|---|---:|---|---:|---:|---:|---:|---|---:|---:|---:|---:|"]
         for r in rows:
             for key in ("heldout", "simulator"):
                 h = r[key]
                 lines.append(f"| {r['checkpoint']} | {key} | {h['n']} | {h['mean_AP_trans']:.1f} "
                              f"[{h['mean_AP_trans_ci95'][0]:.1f}, {h['mean_AP_trans_ci95'][1]:.1f}] | "
-                             f"{h['AP_trans0.1']:.1f} | {h['AP_rot30']:.1f} | {h['mean_final_s']:.3f} | "
+                             f"{h['AP_trans0.02']:.1f} | {h['AP_trans0.05']:.1f} | "
+                             f"{h['AP_trans0.1']:.1f} | {h['AP_rot30']:.1f} | {h['rot30_n']}, {h['rot30_mean_AP_trans']:.1f} "
+                             f"[{h['rot30_mean_AP_trans_ci95'][0]:.1f}, {h['rot30_mean_AP_trans_ci95'][1]:.1f}] | "
+                             f"{h['mean_final_s']:.3f} | "
                              f"{h['mean_true_s']:.3f} | {h['mean_s_error']:+.3f} | {h['mean_abs_txy_error']:.3f} |")
         lines += ["", "Held-out data: " + "; ".join(f"`{r['data_command']}`" for r in rows)]
     lines.append("")
