@@ -3,30 +3,40 @@
 Trains the paper's policy network (navpose's ANGLE_ACTION_SCALE, +-90 deg per step) on ``--samples`` cached
 (target, mean-pose rendering) pairs of the shipped voxel mug over the full azimuth circle, with eq. (5) against the
 clipped label (``clip_expert`` on, navpose's default) and against the unclipped residual, and reports the rotation
-AP after the single step on held-out targets. Results: ``benchmarks/results/label_clipping.{json,md}``.
+AP after the single step on held-out targets, each AP with its 95 % Wilson interval, and the paired difference
+clipped - unclipped on the same held-out targets with its paired-bootstrap interval
+(:mod:`navpose_core.metrics.intervals`). Results: ``benchmarks/results/label_clipping.{json,md}`` (per-target
+rotation errors in the json).
 
-    python benchmarks/label_clipping.py --samples 8192 --steps 3000
+    OMP_NUM_THREADS=1 python benchmarks/label_clipping.py --samples 8192 --steps 3000 --threads 1
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import platform
 import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
+from _provenance import git_commit
 from navpose_core.expert import LossWeights, expert_action, imitation_loss
 from navpose_core.geometry import state_rotation_error
+from navpose_core.metrics.intervals import paired_difference, wilson_interval
 from navpose_core.policies.imitation import DAggerPolicy
 from navpose_core.registry import load_plugin
 from navpose_core.state import NavState
 
 
+THRESHOLDS_DEG = (10, 30)
+
+
 def train_and_evaluate(generator, targets: torch.Tensor, goals: NavState, n_train: int, steps: int, clip: bool,
-                       seed: int) -> dict[str, float]:
+                       seed: int) -> dict[str, object]:
     torch.manual_seed(seed)
     policy = DAggerPolicy(generator, full_azimuth=True, clip_expert=clip)
     prior, net = policy.prior, policy.network
@@ -50,8 +60,19 @@ def train_and_evaluate(generator, targets: torch.Tensor, goals: NavState, n_trai
         start = prior.initial_state(n, generator.latent_dim)
         final = prior.clamp(start + net.act(targets[test], start_image.expand(n, -1, -1, -1), deterministic=True))
         err = torch.rad2deg(state_rotation_error(final.rotation, goals.index(test).rotation, prior.symmetric))
-    return {"AP10": float((err <= 10).float().mean() * 100), "AP30": float((err <= 30).float().mean() * 100),
-            "median_rot_err_deg": float(err.median()), "train_seconds": time.perf_counter() - t0}
+    out: dict[str, object] = {"n": n}
+    for thr in THRESHOLDS_DEG:
+        k = int((err <= thr).sum())
+        out[f"AP{thr}"] = 100.0 * k / n
+        out[f"AP{thr}_ci95"] = [100.0 * b for b in wilson_interval(k, n)]
+    out["median_rot_err_deg"] = float(err.median())
+    out["train_seconds"] = time.perf_counter() - t0
+    out["rotation_error_deg"] = [round(float(e), 4) for e in err]  # per held-out target, in target order
+    return out
+
+
+def interval_text(value: float, ci: list[float]) -> str:
+    return f"{value:.1f} [{ci[0]:.1f}, {ci[1]:.1f}]"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -60,9 +81,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--test", type=int, default=200)
     p.add_argument("--steps", type=int, default=3000)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=int, default=1)
     p.add_argument("--results", default="benchmarks/results")
     args = p.parse_args(argv)
+    commit = git_commit()  # the code that runs, taken at the start
     torch.set_num_threads(args.threads)
     generator = load_plugin("generator", "voxel")(checkpoint="mug")
     prior = DAggerPolicy(generator, full_azimuth=True).prior
@@ -72,20 +94,32 @@ def main(argv: list[str] | None = None) -> int:
         targets = torch.cat([generator.render(goals.index(slice(i, i + 256))) for i in range(0, total, 256)])
     rows = {name: train_and_evaluate(generator, targets, goals, args.samples, args.steps, clip, args.seed)
             for name, clip in (("clipped label (default)", True), ("unclipped residual", False))}
-    command = "python benchmarks/label_clipping.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    clipped, unclipped = (np.asarray(r["rotation_error_deg"]) for r in rows.values())
+    paired = {f"AP{thr}": paired_difference((clipped <= thr).astype(float), (unclipped <= thr).astype(float)).as_dict(100.0)
+              for thr in THRESHOLDS_DEG}
+    command = "OMP_NUM_THREADS=1 python benchmarks/label_clipping.py " + " ".join(sys.argv[1:] if argv is None else argv)
     res = Path(args.results)
     res.mkdir(parents=True, exist_ok=True)
-    (res / "label_clipping.json").write_text(json.dumps({"command": command, "settings": vars(args), "rows": rows},
-                                                        indent=2))
+    machine = {"threads": torch.get_num_threads(), "platform": platform.platform(), "torch": torch.__version__,
+               "note": "2-core CPU shared with other jobs (seconds are indicative)"}
+    (res / "label_clipping.json").write_text(json.dumps(
+        {"command": command, "commit": commit, "machine": machine, "settings": vars(args), "rows": rows,
+         "paired_clipped_minus_unclipped": paired}, indent=2))
     lines = ["# Imitation label: clipped vs unclipped expert residual (single step from the mean pose)", "",
-             f"Command: `{command}`", "",
+             f"Command: `{command}`", "", f"Commit: `{commit}` ({machine['threads']} thread, {machine['note']}).", "",
              f"Voxel mug, full azimuth circle, {args.samples} training pairs, {args.steps} Adam steps (batch 64), "
              f"{args.test} held-out targets; rotation error after one step (at most 90 deg per angle, so targets more "
-             "than 90 deg away cannot be reached in this one step).", "",
-             "| label | AP10 | AP30 | median rot err (deg) | train s |", "|---|---:|---:|---:|---:|"]
+             "than 90 deg away cannot be reached in this one step). APs in % with 95 % Wilson intervals; the paired "
+             "difference is clipped - unclipped on the same held-out targets, percentage points with a 95 % paired "
+             "bootstrap interval over targets.", "",
+             "| label | AP10 | AP30 | median rot err (deg) | train s |", "|---|---|---|---:|---:|"]
     for name, r in rows.items():
-        lines.append(f"| {name} | {r['AP10']:.1f} | {r['AP30']:.1f} | {r['median_rot_err_deg']:.1f} | "
-                     f"{r['train_seconds']:.0f} |")
+        lines.append(f"| {name} | {interval_text(r['AP10'], r['AP10_ci95'])} | {interval_text(r['AP30'], r['AP30_ci95'])} "
+                     f"| {r['median_rot_err_deg']:.1f} | {r['train_seconds']:.0f} |")
+    d10, d30 = paired["AP10"], paired["AP30"]
+    lines.append(f"| clipped - unclipped (paired, {d10['n']} targets) | {d10['difference']:+.1f} "
+                 f"[{d10['ci95'][0]:+.1f}, {d10['ci95'][1]:+.1f}] | {d30['difference']:+.1f} "
+                 f"[{d30['ci95'][0]:+.1f}, {d30['ci95'][1]:+.1f}] | | |")
     (res / "label_clipping.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
