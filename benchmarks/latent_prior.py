@@ -3,7 +3,10 @@
 For each weight w of ``mean(z^2)`` it measures, on the same full-circle simulator targets of one generator:
 
 * GD started at the exact goal (10 steps): image loss (ssim_l1 and L1) before / after and mean z^2 — a weight
-  that makes the image worse from the goal fights the image term;
+  that makes the image worse from the goal fights the image term. The image loss after the first step is recorded
+  too: at the exact goal the gradient is numerical noise (~1e-8), and Adam's first update, ``lr * m / (sqrt(v) +
+  eps)`` with ``m = g``, ``v = g^2`` after bias correction, moves every coordinate by up to its learning rate
+  whatever the gradient's size, so every target is worse after step 1 at any weight and the later steps walk back;
 * the GD policy (50 steps from the mean pose): rotation AP10 / AP30 and mean translation AP (0.02 / 0.05 / 0.1)
   with 95 % intervals (Wilson for one threshold, bootstrap over targets for means);
 * optionally the hybrid (a DAgger policy trained here, then 10 GD steps with weight w): the same APs and the
@@ -19,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -27,12 +29,13 @@ from pathlib import Path
 import lightning as L
 import numpy as np
 import torch
-from scipy.stats import binomtest
 
+from _provenance import git_commit
 from navpose_core.data.simulator import SimulatorTargets
 from navpose_core.descent import GDConfig, gradient_descent
 from navpose_core.geometry import state_rotation_error
 from navpose_core.losses import L1Loss
+from navpose_core.metrics.intervals import bootstrap_interval, wilson_interval
 from navpose_core.policies.gd import GDPolicy
 from navpose_core.policies.imitation import DAggerPolicy
 from navpose_core.registry import load_plugin
@@ -42,16 +45,13 @@ TRANS_THRESHOLDS = (0.02, 0.05, 0.1)
 
 
 def wilson(k: int, n: int) -> list[float]:
-    ci = binomtest(k, n).proportion_ci(confidence_level=0.95, method="wilson")
-    return [100.0 * ci.low, 100.0 * ci.high]
+    return [100.0 * b for b in wilson_interval(k, n)]
 
 
-def bootstrap_mean_ap(trans: np.ndarray, thresholds: tuple[float, ...], reps: int = 2000, seed: int = 0) -> list[float]:
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, len(trans), size=(reps, len(trans)))
-    sample = trans[idx]
-    means = np.mean([(sample <= t).mean(1) for t in thresholds], axis=0) * 100.0
-    return [float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))]
+def bootstrap_mean_ap(trans: np.ndarray, thresholds: tuple[float, ...]) -> list[float]:
+    """The bootstrap interval over targets of the mean AP over ``thresholds`` (percent)."""
+    hits = np.stack([(trans <= t) for t in thresholds], axis=1).astype(np.float64)  # (N, K)
+    return [100.0 * b for b in bootstrap_interval(hits)]
 
 
 def scores(final: NavState, goal: NavState, symmetric: bool) -> dict[str, object]:
@@ -66,14 +66,9 @@ def scores(final: NavState, goal: NavState, symmetric: bool) -> dict[str, object
     out["mean_AP_trans"] = float(np.mean([(trans <= t).mean() for t in TRANS_THRESHOLDS]) * 100.0)
     out["mean_AP_trans_ci95"] = bootstrap_mean_ap(trans, TRANS_THRESHOLDS)
     out["rotation_error_median_deg"] = float(np.median(rot))
+    out["rotation_error_deg"] = [round(float(e), 4) for e in rot]  # per target, in target order
+    out["translation_error"] = [round(float(e), 5) for e in trans]
     return out
-
-
-def git_commit() -> str:
-    try:
-        return subprocess.check_output(["git", "describe", "--always", "--dirty"], text=True).strip()
-    except Exception:  # noqa: BLE001
-        return "unknown"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -105,11 +100,15 @@ def main(argv: list[str] | None = None) -> int:
     for w in weights:
         t0 = time.perf_counter()
         cfg = GDConfig(steps=args.goal_steps, latent_reg=w)
+        first = gradient_descent(generator, target, goal, cfg.replace(steps=1), prior, final_image_loss=True)
         res = gradient_descent(generator, target, goal, cfg, prior, final_image_loss=True)
         with torch.no_grad():
             after = generator.render(res.state)
         row: dict[str, object] = {
-            "from_goal": {"ssim_l1_after_mean": float(res.final_image_loss.mean()),
+            "from_goal": {"ssim_l1_after_first_step_mean": float(first.final_image_loss.mean()),
+                          "worse_targets_after_first_step": int((first.final_image_loss > first.start_image_loss
+                                                                 + 1e-6).sum()),
+                          "ssim_l1_after_mean": float(res.final_image_loss.mean()),
                           "l1_after_mean": float(l1(after, target).mean()),
                           "worse_targets": int((res.final_image_loss > res.start_image_loss + 1e-6).sum()),
                           "z2_before": float((goal.latent ** 2).mean()), "z2_after": float((res.state.latent ** 2).mean())}}
@@ -153,15 +152,21 @@ def main(argv: list[str] | None = None) -> int:
     res_dir.mkdir(parents=True, exist_ok=True)
     (res_dir / "latent_prior.json").write_text(json.dumps(result, indent=2))
     lines = [f"# GD's z-prior weight next to SSIM+L1 ({args.checkpoint}, {args.targets} full-circle simulator targets)",
-             "", f"Command: `{command}` on commit {result['commit']} (1 thread, shared 2-core CPU).", "",
+             "", f"Command: `{command}`", "", f"Commit: `{result['commit']}` (1 thread, 2-core CPU shared with other jobs: "
+             "seconds are indicative).", "",
              f"GD from the exact goal ({args.goal_steps} steps): image loss after (it is 0 before), mean z^2 "
              f"(before: {rows[str(weights[0])]['from_goal']['z2_before']:.3f}); GD policy ({args.gd_steps} steps "
-             "from the mean pose): APs with 95 % intervals (Wilson; bootstrap for the mean translation AP).", "",
-             "| weight | ssim_l1 after (from goal) | L1 after | targets worse | z^2 after | GD AP10 | GD AP30 | GD mean AP trans |",
-             "|---:|---:|---:|---:|---:|---|---|---|"]
+             "from the mean pose): APs with 95 % intervals (Wilson; bootstrap for the mean translation AP). "
+             "'after step 1': the image loss after GD's first step from the goal (Adam's first update moves every "
+             "coordinate by up to its learning rate whatever the size of the gradient, here numerical noise at the "
+             "exact goal), so 'targets worse' counts targets whose later steps did not walk all the way back.", "",
+             "| weight | ssim_l1 after step 1 | ssim_l1 after (from goal) | L1 after | targets worse | z^2 after "
+             "| GD AP10 | GD AP30 | GD mean AP trans |",
+             "|---:|---:|---:|---:|---:|---:|---|---|---|"]
     for w, r in rows.items():
         fg, g = r["from_goal"], r["gd"]
-        lines.append(f"| {w} | {fg['ssim_l1_after_mean']:.4f} | {fg['l1_after_mean']:.4f} | {fg['worse_targets']} | "
+        lines.append(f"| {w} | {fg['ssim_l1_after_first_step_mean']:.4f} | {fg['ssim_l1_after_mean']:.4f} | "
+                     f"{fg['l1_after_mean']:.4f} | {fg['worse_targets']} | "
                      f"{fg['z2_after']:.3f} | {g['AP_rot10']:.1f} [{g['AP_rot10_ci95'][0]:.0f}, {g['AP_rot10_ci95'][1]:.0f}] | "
                      f"{g['AP_rot30']:.1f} [{g['AP_rot30_ci95'][0]:.0f}, {g['AP_rot30_ci95'][1]:.0f}] | "
                      f"{g['mean_AP_trans']:.1f} [{g['mean_AP_trans_ci95'][0]:.0f}, {g['mean_AP_trans_ci95'][1]:.0f}] |")
