@@ -46,8 +46,13 @@ def test_every_loss_states_its_latent_weight_and_the_config_uses_it():
 
 
 def test_gd_started_at_the_goal_does_not_make_the_image_worse():
-    """10 GD steps from the exact goal of the shipped mug: the default weight keeps the image and z (Chen's weight
-    1.0 pulled mean z^2 from ~1.3 to 0.005 and the image L1 from 0 to 0.022)."""
+    """10 GD steps from the exact goal of the shipped mug: the default weight keeps the image close and z (Chen's
+    weight 1.0 pulled mean z^2 from ~1.3 to 0.005 and the image L1 from 0 to 0.022).
+
+    What it checks is "not worse beyond a tolerance", not "not worse": at the exact goal the gradient is numerical
+    noise (~1e-8) and Adam's first update moves every coordinate by up to its learning rate whatever the gradient's
+    size, so every target is worse after step 1 at any weight (benchmarks/latent_prior.py records it) and the later
+    steps walk back. The image bound fails for weights >= 0.1 next to SSIM+L1, the z bound for weights >= 0.01."""
     voxel = pytest.importorskip("navpose_voxel.generator")
     gen = voxel.VoxelGenerator("mug")
     prior = gen.prior().with_full_azimuth()
@@ -64,6 +69,9 @@ def test_gd_started_at_the_goal_does_not_make_the_image_worse():
     chen = gradient_descent(gen, target, goal, GDConfig(steps=10, latent_reg=1.0), prior, final_image_loss=True)
     assert float((chen.state.latent ** 2).mean()) < 0.2 * z2_before  # the defect this guards against
     assert float(result.final_image_loss.mean()) < float(chen.final_image_loss.mean())
+    with torch.no_grad():
+        chen_l1 = L1Loss()(gen.render(chen.state), target)
+    assert float(chen_l1.mean()) > IMAGE_L1_TOLERANCE, float(chen_l1.mean())  # the image bound can fail: it does here
 
 
 IMAGE_L1_TOLERANCE = 0.016
