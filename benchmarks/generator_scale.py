@@ -24,7 +24,6 @@ import argparse
 import json
 import math
 import platform
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -32,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from _provenance import git_commit
 from navpose_core.data.synth_camera import Intrinsics
 from navpose_core.data.categories import category_spec
 from navpose_core.data.render import PyBulletRenderer
@@ -42,13 +42,6 @@ from navpose_core.warp import similarity_warp
 
 TRANS_THRESHOLDS = (0.02, 0.05, 0.1)
 SCALE_GRID = torch.linspace(0.8, 1.5, 141)
-
-
-def git_commit() -> str:
-    try:
-        return subprocess.check_output(["git", "describe", "--always", "--dirty"], text=True).strip()
-    except Exception:  # noqa: BLE001
-        return "unknown"
 
 
 def best_scale(image: torch.Tensor, reference: torch.Tensor) -> tuple[float, float]:

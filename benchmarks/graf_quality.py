@@ -33,7 +33,6 @@ import argparse
 import json
 import math
 import platform
-import subprocess
 import time
 from pathlib import Path
 
@@ -43,6 +42,7 @@ import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
+from _provenance import git_commit
 from navpose_core.losses import L1Loss, SSIML1Loss
 from navpose_core.state import NavState
 from navpose_graf.checkpoint import read_checkpoint
@@ -254,8 +254,7 @@ def main() -> None:
     prov = ckpt.get("provenance", {})
     report = {"machine": f"{platform.machine()}, {args.threads} torch thread(s), shared 2-core CPU (other jobs running)",
               "torch": torch.__version__,
-              "commit": subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                       cwd=ROOT).stdout.strip(),
+              "commit": git_commit(),
               "command": "python benchmarks/graf_quality.py --data " + args.data
                          + f" --checkpoint {args.checkpoint} --fit_steps {args.fit_steps} --fit_views {args.fit_views}"
                            f" --landscape_targets {args.landscape_targets} --threads {args.threads}"

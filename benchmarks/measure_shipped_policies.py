@@ -30,7 +30,9 @@ def main() -> int:
     from navpose_core.io import atomic_write_json
     from navpose_core.policies.shipped import CHECKPOINTS, shipped_names
 
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    from _provenance import git_commit
+
+    commit = git_commit()
     rows = []
     for name in shipped_names("dagger"):
         out = Path(tempfile.mkdtemp(prefix=f"shipped_{name}_"))

@@ -23,6 +23,7 @@ import lightning as L
 import numpy as np
 import torch
 
+from _provenance import git_commit
 from navpose_core.data.simulator import SimulatorTargets
 from navpose_core.evaluate import evaluate_policies
 from navpose_core.metrics.intervals import paired_difference
@@ -35,16 +36,6 @@ from navpose_core.policies.imitation import BCPolicy, DAggerPolicy
 from navpose_core.registry import load_plugin
 
 PAPER_CARS = {"dagger+gd10": {"AP10": 65.0, "AP30": 94.0}, "dagger": {"AP30": 93.0}}
-
-
-def git_commit() -> str:
-    import subprocess
-
-    try:
-        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
-                              cwd=Path(__file__).resolve().parent).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def train(policy: L.LightningModule, rounds: int, out: Path, name: str) -> float:

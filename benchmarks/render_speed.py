@@ -24,7 +24,6 @@ import argparse
 import json
 import platform
 import statistics
-import subprocess
 import sys
 import time
 from collections.abc import Callable
@@ -32,6 +31,7 @@ from pathlib import Path
 
 import torch
 
+from _provenance import git_commit
 from navpose_core.state import NavState
 from navpose_voxel import fast_render
 from navpose_voxel.generator import VoxelGenerator
@@ -243,11 +243,9 @@ def main(argv: list[str] | None = None) -> int:
 
     before = VoxelGenerator(args.checkpoint, fast_render=False)
     after = VoxelGenerator(args.checkpoint)
-    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
-    dirty = bool(subprocess.run(["git", "status", "--porcelain"], capture_output=True, text=True).stdout.strip())
     result: dict = {
         "command": "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])]),
-        "commit": commit + ("+dirty" if dirty else ""), "torch": torch.__version__, "cpu": platform.processor(),
+        "commit": git_commit(), "torch": torch.__version__, "cpu": platform.processor(),
         "machine": "shared CPU machine (2 cores, several helpers running at the same time)",
         "checkpoint": args.checkpoint, "image_size": after.image_size, "render": [], "stages": [], "profiles": {},
     }

@@ -16,15 +16,13 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from experiments.common import git_commit  # noqa: E402  (HEAD of this checkout, +dirty; read once per run)
+from _provenance import git_commit  # HEAD of this checkout, +dirty; read once per run
 
 BASE = {"num_envs": 16, "updates_per_step": 4, "horizon": 5}  # the experiments' SAC settings (experiments/common.py)
 

@@ -18,13 +18,13 @@ import os
 import platform
 import shutil
 import statistics
-import subprocess
 import tempfile
 import time
 from pathlib import Path
 
 import torch
 
+from _provenance import git_commit
 from navpose_core.data.synth import SynthConfig, synthesize
 from navpose_core.io import atomic_write_bytes, atomic_write_json
 
@@ -37,16 +37,6 @@ def digest(root: Path) -> str:
         h.update(hashlib.sha256(path.read_bytes()).digest())
     return h.hexdigest()
 
-
-def commit() -> str:
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True,
-                             cwd=Path(__file__).resolve().parent)
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                               text=True, cwd=Path(__file__).resolve().parent).stdout.strip()
-        return out.stdout.strip() + ("+dirty" if dirty else "")
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def main() -> None:
@@ -95,7 +85,7 @@ def main() -> None:
     result = {
         "command": command, "benchmark": "python benchmarks/synth_workers.py " + " ".join(
             f"--{k} {v}" for k, v in vars(args).items()),
-        "commit": commit(), "images_per_run": images, "runs": runs, "summary": summary,
+        "commit": git_commit(), "images_per_run": images, "runs": runs, "summary": summary,
         "bitwise_identical_across_worker_counts": len(all_digests) == 1, "dataset_sha256": sorted(all_digests),
         "machine": {"cpus": os.cpu_count(), "python": platform.python_version(), "torch_threads_per_process": 1,
                     "note": "2 CPU cores shared with ~6 other jobs (see load averages): absolute figures and "

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -35,6 +34,7 @@ def main() -> int:
     import lightning as L
     import torch
 
+    from _provenance import git_commit
     from navpose_core.data.simulator import SimulatorTargets
     from navpose_core.policies.base import generator_identity
     from navpose_core.policies.imitation import DAggerPolicy
@@ -72,7 +72,7 @@ def main() -> int:
     tmp = target.with_suffix(".ckpt.tmp")
     torch.save(strip_checkpoint(checkpoint), tmp)
     os.replace(tmp, target)
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    commit = git_commit()
     provenance = {
         "policy": "dagger",
         "name": args.name,
