@@ -13,8 +13,11 @@ their deterministic policy on the same fixed goals: mean return and rotation "AP
 * ``navpose_sac_plain``: the same without relabelling and demonstrations.
 
 Usage: ``python benchmarks/sac_compare.py [--steps 2400] [--eval-every 600] [--methods ...]``;
-writes ``benchmarks/results/sac_compare.json`` and ``.md``. Seconds per step are wall-clock of the
-training only (evaluation excluded), with ``--threads`` intra-op threads.
+writes ``benchmarks/results/sac_compare.json`` and ``.md`` (with the command and the commit it ran on). Every AP
+carries its 95 % Wilson interval over the evaluation goals (navpose's metric module). Seconds per step are
+wall-clock of the training only (evaluation excluded), with ``--threads`` intra-op threads.
+stable-baselines3 is needed for ``sb3_sac`` only (``pip install stable-baselines3``, which keeps the installed
+torch).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from _provenance import git_commit
 from navpose_core.env import EnvConfig, NavEnv
 from navpose_core.io import atomic_write_text
 from navpose_core.metrics.pose_summary import summarize
@@ -107,18 +111,25 @@ def run_navpose(gen: TinyGenerator, args: argparse.Namespace, relabel: bool) -> 
             "train_return_last": float(np.mean(train_returns[-3:])) if train_returns else None}
 
 
+def _ap(point: dict[str, Any], key: str) -> str:
+    ci = point.get(f"{key}_ci95")
+    return f"{point[key]:.1f}" + (f" [{ci[0]:.1f}, {ci[1]:.1f}]" if ci else "")
+
+
 def markdown(result: dict[str, Any]) -> str:
     cfg = result["config"]
     lines = [
         f"# SAC comparison on the {cfg.get('generator', 'tiny')} navigation task",
         "",
         f"Command: `{result['command']}`  ",
+        f"Commit: `{result.get('commit', 'not recorded')}`  ",
         f"Machine: {result['machine']}, torch {result['torch']}, {cfg['threads']} thread(s); "
         f"image {cfg['image_size']} px, latent {cfg['latent_dim']}, horizon {cfg['horizon']}, "
         f"{cfg['steps']} environment steps per method, {cfg['eval_goals']} fixed evaluation goals.",
         "",
         "Deterministic evaluation (mean eq. (3) return over the horizon; AP = % of final rotation errors under "
-        "the threshold). Zero-action baseline return: " + f"{result['zero_action_return']:.2f}.",
+        "the threshold, [95 % Wilson interval] over the evaluation goals). Zero-action baseline return: "
+        + f"{result['zero_action_return']:.2f}.",
         "",
         "| method | env steps | return | AP_rot10 | AP_rot30 | mean rot. error (deg) | s / env step | updates |",
         "|---|---|---|---|---|---|---|---|",
@@ -126,8 +137,8 @@ def markdown(result: dict[str, Any]) -> str:
     for name, res in result["methods"].items():
         for point in res["curve"]:
             lines.append(
-                f"| {name} | {point['env_steps']} | {point['return']:.2f} | {point['AP_rot10']:.1f} | "
-                f"{point['AP_rot30']:.1f} | {point['rotation_error_mean_deg']:.1f} | "
+                f"| {name} | {point['env_steps']} | {point['return']:.2f} | {_ap(point, 'AP_rot10')} | "
+                f"{_ap(point, 'AP_rot30')} | {point['rotation_error_mean_deg']:.1f} | "
                 f"{res['seconds_per_step'] * 1000:.1f} ms | {res['updates'] if point is res['curve'][-1] else ''} |"
             )
     lines += ["", "Notes: navpose SAC collects `num_envs` episodes in parallel and runs `updates_per_step` "
@@ -185,6 +196,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         result = json.loads(args.markdown_from.read_text())
         atomic_write_text(args.markdown_from.with_suffix(".md"), markdown(result))
         return result
+    commit = git_commit()  # the code this run imported (read at start)
     if args.steps <= 0 or args.eval_every <= 0 or args.steps % args.eval_every:
         p.error("--steps and --eval-every must be > 0 and --steps a multiple of --eval-every")
     torch.set_num_threads(args.threads)
@@ -199,6 +211,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         args.image_size, args.latent_dim = gen.image_size, gen.latent_dim
     result: dict[str, Any] = {
         "command": "python benchmarks/sac_compare.py " + " ".join(argv if argv is not None else os.sys.argv[1:]),
+        "commit": commit,
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs", "torch": torch.__version__,
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
         "zero_action_return": zero_action_return(gen, args), "methods": {},
