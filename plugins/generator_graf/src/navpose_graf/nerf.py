@@ -66,6 +66,67 @@ class ConditionalNeRF(nn.Module):
         rgb = self.rgb_linear(h)
         return torch.cat([rgb, alpha], dim=-1)
 
+    def forward_rays(self, rays_o: Tensor, rays_d: Tensor, t: Tensor, z_shape: Tensor,
+                     z_app: Tensor) -> tuple[Tensor, Tensor]:
+        """The field at the samples ``o + t d`` of R rays without building the per-sample input rows.
+
+        Convention: rays_o, rays_d (R, 3) (d unnormalised; the view direction is d / |d|), depths t (R, N),
+        codes z_shape (R, dim_shape), z_app (R, dim_appearance); returns rgb logits (R, N, 3) and density logits
+        (R, N): the values of :meth:`forward` on ``[embed(o + t d), z_shape | embed(d/|d|), z_app]`` up to float
+        rounding (the same weights, regrouped).
+
+        Every weight column block that sees a per-ray input (z_shape, z_app, the view encoding, and the raw
+        point x = o + t d itself, which is linear in t) is applied once per ray instead of once per sample; only
+        the sin/cos part of the point encoding is multiplied per sample, for the first layer and the skip layers
+        together in one product. Without view directions the colour and density come from ``output_linear``;
+        with them ``alpha_linear`` and ``views_linears[0] o feature_linear`` (no nonlinearity between the two)
+        are one product of h.
+        """
+        cfg = self.config
+        n_rays, n_samples = t.shape
+        n_freqs = cfg.multires
+        w = cfg.netwidth
+        e = cfg.input_ch
+        # the layers that read pts_in = [embed(x), z_shape]: layer 0 and the layer after each skip
+        readers = [0] + [i + 1 for i in self.skips if i + 1 < len(self.pts_linears)]
+        w_pts = torch.cat([self.pts_linears[i].weight[:, : e + cfg.dim_shape] for i in readers], dim=0)  # (K, e+ds)
+        bias = torch.cat([self.pts_linears[i].bias for i in readers], dim=0)
+        w_x, w_z = w_pts[:, :3], w_pts[:, e:]
+        # per ray: the z_shape columns and the biases; per sample: the point x = o + t d and its sin/cos
+        # (accumulated in place into one (R N, K) product: no input rows are built and no partial sums copied)
+        base = torch.addmm(bias, z_shape, w_z.t())  # (R, K)
+        x = torch.addcmul(rays_o.unsqueeze(1), t.unsqueeze(-1), rays_d.unsqueeze(1)).view(n_rays * n_samples, 3)
+        pre = x @ w_x.t()
+        if n_freqs > 0:
+            freqs = 2.0 ** torch.linspace(0.0, n_freqs - 1, n_freqs, dtype=t.dtype, device=t.device)
+            xf = (x.unsqueeze(-2) * freqs.view(-1, 1)).flatten(-2)  # (R N, 3 L), order (freq, coord)
+            # embed columns: 3 + 6 l + c (sin), 3 + 6 l + 3 + c (cos)
+            w_sc = w_pts[:, 3:e].reshape(-1, n_freqs, 2, 3)
+            pre.addmm_(torch.sin(xf), w_sc[:, :, 0].reshape(-1, 3 * n_freqs).t())
+            pre.addmm_(torch.cos(xf), w_sc[:, :, 1].reshape(-1, 3 * n_freqs).t())
+        pre.view(n_rays, n_samples, -1).add_(base.unsqueeze(1))
+        blocks = dict(zip(readers, pre.split(w, dim=1)))  # split, not slices: one gradient copy in backward
+        h = F.relu(blocks[0])
+        for i in range(1, len(self.pts_linears)):
+            layer = self.pts_linears[i]
+            if i in blocks:  # input [pts_in, h]: the pts_in part (with the bias) is in blocks[i]
+                h = F.relu(torch.addmm(blocks[i], h, layer.weight[:, e + cfg.dim_shape:].t()))
+            else:
+                h = F.relu(F.linear(h, layer.weight, layer.bias))
+        if not self.use_viewdirs:
+            raw = self.output_linear(h).view(n_rays, n_samples, 4)
+            return raw[..., :3], raw[..., 3]
+        views = positional_encoding(rays_d / rays_d.norm(dim=-1, keepdim=True), cfg.multires_views)  # (R, ev)
+        v = self.views_linears[0]
+        v_feat, v_dir, v_app = v.weight[:, :w], v.weight[:, w: w + cfg.input_ch_views], v.weight[:, w + cfg.input_ch_views:]
+        per_ray = torch.addmm(v.bias + v_feat @ self.feature_linear.bias, views, v_dir.t()).addmm_(z_app, v_app.t())
+        head = torch.cat([self.alpha_linear.weight, v_feat @ self.feature_linear.weight], dim=0)  # (1 + W/2, W)
+        alpha, feat = (h @ head.t()).view(n_rays, n_samples, -1).split([1, head.shape[0] - 1], dim=-1)
+        sigma = (alpha + self.alpha_linear.bias).squeeze(-1)
+        hv = F.relu(feat + per_ray.unsqueeze(1))
+        rgb = self.rgb_linear(hv)
+        return rgb, sigma
+
 
 def infer_architecture(state_dict: dict[str, Tensor], multires: int = 10, multires_views: int = 4) -> dict[str, object]:
     """Architecture fields of an original GRAF NeRF state dict (which stores no config).

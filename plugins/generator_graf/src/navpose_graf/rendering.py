@@ -96,6 +96,12 @@ def composite(raw: Tensor, z_vals: Tensor, rays_d: Tensor, white_bkgd: bool,
 
     Convention: the last interval is 1e10 (NeRF), or with ``bounded`` the mean spacing of the ray's samples.
     """
+    return composite_split(raw[..., :3], raw[..., 3], z_vals, rays_d, white_bkgd, noise, bounded)
+
+
+def composite_split(rgb_logit: Tensor, sigma: Tensor, z_vals: Tensor, rays_d: Tensor, white_bkgd: bool,
+                    noise: Tensor | None = None, bounded: bool = False) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """:func:`composite` with the colour logits (R, N, 3) and density logits (R, N) as separate tensors."""
     dists = z_vals[:, 1:] - z_vals[:, :-1]
     if bounded:
         last = (z_vals[:, -1:] - z_vals[:, :1]) / max(1, z_vals.shape[1] - 1)
@@ -103,8 +109,9 @@ def composite(raw: Tensor, z_vals: Tensor, rays_d: Tensor, white_bkgd: bool,
         last = torch.full_like(dists[:, :1], 1e10)
     dists = torch.cat([dists, last], dim=-1)
     dists = dists * rays_d.norm(dim=-1, keepdim=True)
-    rgb = torch.sigmoid(raw[..., :3])
-    sigma = raw[..., 3] if noise is None else raw[..., 3] + noise
+    rgb = torch.sigmoid(rgb_logit)
+    if noise is not None:
+        sigma = sigma + noise
     alpha = 1.0 - torch.exp(-torch.relu(sigma) * dists)
     trans = torch.cumprod(torch.cat([torch.ones_like(alpha[:, :1]), 1.0 - alpha + 1e-10], dim=-1), dim=-1)[:, :-1]
     weights = alpha * trans
@@ -118,7 +125,20 @@ def composite(raw: Tensor, z_vals: Tensor, rays_d: Tensor, white_bkgd: bool,
 
 
 def _render_chunk(net: ConditionalNeRF, rays_o: Tensor, rays_d: Tensor, z_shape: Tensor, z_app: Tensor,
-                  z_vals: Tensor, noise: Tensor | None, white_bkgd: bool, bounded: bool = False) -> tuple[Tensor, ...]:
+                  z_vals: Tensor, noise: Tensor | None, white_bkgd: bool, bounded: bool = False,
+                  keep_raw: bool = True) -> tuple[Tensor, ...]:
+    rgb_logit, sigma = net.forward_rays(rays_o, rays_d, z_vals, z_shape, z_app)
+    rgb, acc, disp, depth = composite_split(rgb_logit, sigma, z_vals, rays_d, white_bkgd, noise, bounded)
+    if not keep_raw:
+        return rgb, acc, disp, depth
+    return rgb, acc, disp, depth, torch.cat([rgb_logit, sigma.unsqueeze(-1)], dim=-1)
+
+
+def _render_chunk_reference(net: ConditionalNeRF, rays_o: Tensor, rays_d: Tensor, z_shape: Tensor, z_app: Tensor,
+                            z_vals: Tensor, noise: Tensor | None, white_bkgd: bool,
+                            bounded: bool = False, keep_raw: bool = True) -> tuple[Tensor, ...]:
+    """The chunk as GRAF computes it: per-sample input rows ``[embed(p), z_shape | embed(d), z_app]`` through
+    :meth:`ConditionalNeRF.forward` (the reference the fast path is tested against)."""
     cfg = net.config
     n_rays, n_samples = z_vals.shape
     pts = rays_o.unsqueeze(1) + rays_d.unsqueeze(1) * z_vals.unsqueeze(-1)  # (R, N, 3)
@@ -129,14 +149,17 @@ def _render_chunk(net: ConditionalNeRF, rays_o: Tensor, rays_d: Tensor, z_shape:
                           z_app.unsqueeze(1).expand(n_rays, n_samples, -1)], dim=-1)
     raw = net(pts_in.reshape(n_rays * n_samples, -1), views_in.reshape(n_rays * n_samples, -1)).view(n_rays, n_samples, 4)
     rgb, acc, disp, depth = composite(raw, z_vals, rays_d, white_bkgd, noise, bounded)
-    return rgb, acc, disp, depth, raw
+    return (rgb, acc, disp, depth, raw) if keep_raw else (rgb, acc, disp, depth)
 
 
 def render_rays(net: ConditionalNeRF, rays_o: Tensor, rays_d: Tensor, z: Tensor, opts: RenderOptions,
-                keep_raw: bool = False, generator: torch.Generator | None = None) -> RayOutputs:
+                keep_raw: bool = False, generator: torch.Generator | None = None,
+                reference: bool = False) -> RayOutputs:
     """Render R rays (origins, unnormalised directions (R, 3)) with per-ray codes z (R, D), in chunks.
 
     Convention: ``z[:, :dim_shape]`` = z_shape, ``z[:, -dim_appearance:]`` = z_app (GRAF ``run_network``).
+    ``reference=True`` evaluates GRAF's per-sample input rows through ``ConditionalNeRF.forward`` (slower; the
+    default :meth:`ConditionalNeRF.forward_rays` gives the same values up to float rounding).
     """
     cfg = net.config
     n_rays = rays_o.shape[0]
@@ -157,19 +180,23 @@ def render_rays(net: ConditionalNeRF, rays_o: Tensor, rays_d: Tensor, z: Tensor,
     if opts.raw_noise_std > 0:
         noise = torch.randn(z_vals.shape, dtype=z_vals.dtype, device=z_vals.device, generator=generator) * opts.raw_noise_std
     outs: list[tuple[Tensor, ...]] = []
-    use_ckpt = opts.grad_checkpoint and torch.is_grad_enabled()
-    for start in range(0, rays_o.shape[0], opts.chunk):
+    n_live = rays_o.shape[0]
+    # one chunk keeps one chunk's graph anyway: recomputing it in backward would only cost a second forward
+    use_ckpt = opts.grad_checkpoint and torch.is_grad_enabled() and n_live > opts.chunk
+    chunk_fn = _render_chunk_reference if reference else _render_chunk
+    for start in range(0, n_live, opts.chunk):
         sl = slice(start, start + opts.chunk)
         args = (rays_o[sl], rays_d[sl], z_shape[sl], z_app[sl], z_vals[sl], None if noise is None else noise[sl])
         if use_ckpt:
-            res = torch_checkpoint.checkpoint(_render_chunk, net, *args, opts.white_bkgd, bounded, use_reentrant=False)
+            res = torch_checkpoint.checkpoint(chunk_fn, net, *args, opts.white_bkgd, bounded, keep_raw,
+                                              use_reentrant=False)
         else:
-            res = _render_chunk(net, *args, opts.white_bkgd, bounded)
-        if not keep_raw:
-            res = res[:4]
+            res = chunk_fn(net, *args, opts.white_bkgd, bounded, keep_raw)
         outs.append(res)
     n_out = 5 if keep_raw else 4
-    if outs:
+    if len(outs) == 1:
+        cat = list(outs[0])
+    elif outs:
         cat = [torch.cat([o[i] for o in outs], dim=0) for i in range(n_out)]
     else:  # every ray missed the bounding sphere
         dt, dev = rays_o.dtype, rays_o.device
