@@ -382,7 +382,8 @@ def evaluate(args: argparse.Namespace) -> None:
                                                       "long": rec},
               "table": table, "paired": diffs, "round_curve": curve, "flips_over_150deg": flips,
               "near_far_start_offset_90deg": near_far, "n_far": int(far.sum()), "per_target": per_target,
-              "goal_start_offset_deg": offs.tolist(), "table1_reproduction_max_abs_rot_err_diff_deg": repro,
+              "goal_start_offset_deg": offs.tolist(), "goal_elevation_deg": torch.rad2deg(goals.rotation[:, 1]).tolist(),
+              "goal_inplane_deg": torch.rad2deg(goals.rotation[:, 2]).tolist(), "table1_reproduction_max_abs_rot_err_diff_deg": repro,
               "eval_seconds": eval_s, "machine": "shared 2-core CPU, 1 torch thread", "load_at_end": os.getloadavg()}
     (args.results / "graf_car_dagger.json").write_text(json.dumps(result, indent=1, default=float))
     names = list(table)
