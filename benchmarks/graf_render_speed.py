@@ -78,12 +78,44 @@ def child(configs: list[str], reps: int, threads: int, dump: Path) -> None:
     print(json.dumps(out))
 
 
-def run_child(src: Path | None, configs: list[str], reps: int, threads: int, dump: Path) -> dict:
+def profile_child(threads: int, reps: int) -> None:
+    """Top operators (self CPU) of the car's render+backward, 32 px, batch 1, printed as JSON rows."""
+    import torch
+    from torch.profiler import ProfilerActivity, profile
+
+    torch.set_num_threads(threads)
+    import navpose_graf
+    from navpose_core.state import NavState
+    from navpose_graf.generator import GrafGenerator
+
+    gen = GrafGenerator("car", image_size=32)
+    st = gen.prior().sample(1, gen.latent_dim, generator=torch.Generator().manual_seed(0))
+
+    def fwd_bwd() -> None:
+        r = st.rotation.clone().requires_grad_(True)
+        z = st.latent.clone().requires_grad_(True)
+        gen.render(NavState(r, st.translation, z)).sum().backward()
+
+    fwd_bwd()
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        for _ in range(reps):
+            fwd_bwd()
+    events = sorted(prof.key_averages(), key=lambda e: e.self_cpu_time_total, reverse=True)
+    total = sum(e.self_cpu_time_total for e in events)
+    rows = [{"op": e.key, "self_cpu_ms_per_image": e.self_cpu_time_total / 1000 / reps,
+             "share": e.self_cpu_time_total / total, "calls_per_image": e.count / reps} for e in events[:10]]
+    print(json.dumps({"module": navpose_graf.__file__, "total_self_cpu_ms_per_image": total / 1000 / reps, "rows": rows}))
+
+
+def run_child(src: Path | None, configs: list[str], reps: int, threads: int, dump: Path,
+              profile_only: bool = False) -> dict:
     env = dict(os.environ, OMP_NUM_THREADS=str(threads))
     if src is not None:
         env["PYTHONPATH"] = str(src) + os.pathsep + env.get("PYTHONPATH", "")
     cmd = [sys.executable, __file__, "--child", "--threads", str(threads), "--reps", str(reps),
            "--configs", *configs, "--dump", str(dump)]
+    if profile_only:
+        cmd = [sys.executable, __file__, "--child", "--profile", "--threads", str(threads), "--reps", str(reps)]
     proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
     return json.loads(proc.stdout.strip().splitlines()[-1])
 
@@ -102,9 +134,15 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--dump", type=Path, help=argparse.SUPPRESS)
+    ap.add_argument("--profile", action="store_true",
+                    help="only the top operators of render+backward (32 px, batch 1), before and after: "
+                         "graf_render_speed_profile.md")
     args = ap.parse_args()
     if args.child:
-        child(args.configs, args.reps, args.threads, args.dump)
+        if args.profile:
+            profile_child(args.threads, args.reps)
+        else:
+            child(args.configs, args.reps, args.threads, args.dump)
         return
     import torch
 
@@ -118,6 +156,11 @@ def main() -> None:
         archive = subprocess.run(["git", "archive", base_commit, SRC], cwd=ROOT, capture_output=True, check=True).stdout
         subprocess.run(["tar", "-x", "-C", str(tmpdir)], input=archive, check=True)
         base_src = tmpdir / Path(SRC).parent
+        if args.profile:
+            write_profile(args, commit, dirty, base_commit,
+                          {label: run_child(src, [], args.reps, args.threads, tmpdir / "p.pt", profile_only=True)
+                           for label, src in (("before", base_src), ("after", None))})
+            return
         runs: dict[str, list[dict]] = {"before": [], "after": []}
         for rnd in range(args.rounds):
             for label, src in (("before", base_src), ("after", None)):
@@ -171,6 +214,26 @@ def main() -> None:
               "(gradient checkpointing only bounds memory when there are several chunks). Weights unchanged; "
               "`render_rays(..., reference=True)` keeps GRAF's per-sample path (tested equal).", ""]
     (args.out / "graf_render_speed.md").write_text("\n".join(lines))
+    print("\n".join(lines))
+
+
+def write_profile(args: argparse.Namespace, commit: str, dirty: bool, base_commit: str, prof: dict) -> None:
+    cmd = f"OMP_NUM_THREADS=1 python benchmarks/graf_render_speed.py --profile --baseline {args.baseline} --reps {args.reps}"
+    load = os.getloadavg()
+    lines = ["# GRAF car render+backward profile (32 px, batch 1): before and after", "",
+             f"Command: `{cmd}`", "", f"Commit: `{commit}{'+dirty' if dirty else ''}`; before = `{base_commit}`. "
+             f"torch.profiler self CPU time per image over {args.reps} reps, 1 thread; shared machine (load "
+             f"{load[0]:.1f}): the shares are the point, the absolute times move with the load.", ""]
+    for label in ("before", "after"):
+        p = prof[label]
+        lines += [f"## {label}: {p['total_self_cpu_ms_per_image']:.1f} ms self CPU per image", "",
+                  "| op | ms / image | share | calls / image |", "|---|---:|---:|---:|"]
+        lines += [f"| {r['op']} | {r['self_cpu_ms_per_image']:.2f} | {100 * r['share']:.1f} % | {r['calls_per_image']:.0f} |"
+                  for r in p["rows"]]
+        lines.append("")
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "graf_render_speed_profile.json").write_text(json.dumps({"command": cmd, "commit": commit, **prof}, indent=1))
+    (args.out / "graf_render_speed_profile.md").write_text("\n".join(lines))
     print("\n".join(lines))
 
 
