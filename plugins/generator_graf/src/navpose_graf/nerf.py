@@ -104,7 +104,8 @@ class ConditionalNeRF(nn.Module):
             w_sc = w_pts[:, 3:e].reshape(-1, n_freqs, 2, 3)
             pre.addmm_(torch.sin(xf), w_sc[:, :, 0].reshape(-1, 3 * n_freqs).t())
             pre.addmm_(torch.cos(xf), w_sc[:, :, 1].reshape(-1, 3 * n_freqs).t())
-        pre.view(n_rays, n_samples, -1).add_(base.unsqueeze(1))
+        # out of place: an in-place add into a view would make autograd copy the whole gradient (CopySlices)
+        pre = (pre.view(n_rays, n_samples, -1) + base.unsqueeze(1)).view(n_rays * n_samples, -1)
         blocks = dict(zip(readers, pre.split(w, dim=1)))  # split, not slices: one gradient copy in backward
         h = F.relu(blocks[0])
         for i in range(1, len(self.pts_linears)):
