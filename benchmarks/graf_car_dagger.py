@@ -358,7 +358,9 @@ def evaluate(args: argparse.Namespace) -> None:
     far = offs > 90
     per_target = {k: {"rot_err_deg": v["rot"].tolist(), "trans_err": v["trans"].tolist()} for k, v in results.items()}
     flips = {k: int(((v["rot"] > 150)).sum()) for k, v in results.items()}
-    near_far = {k: {"near_AP30": common.rotation_ap(v["rot"][~far], 30), "far_AP30": common.rotation_ap(v["rot"][far], 30)}
+    high = torch.rad2deg(goals.rotation[:, 1]) > 60  # near top-down: azimuth and in-plane rotation nearly alias
+    near_far = {k: {"near_AP30": common.rotation_ap(v["rot"][~far], 30), "far_AP30": common.rotation_ap(v["rot"][far], 30),
+                    "low_el_AP30": common.rotation_ap(v["rot"][~high], 30), "high_el_AP30": common.rotation_ap(v["rot"][high], 30)}
                 for k, v in results.items()}
     pairs = [("long dagger", "quick dagger"), ("long dagger+gd10", "quick dagger+gd10"),
              ("quick dagger x2 starts", "quick dagger"), ("quick dagger+gd10 x2 starts", "quick dagger+gd10"),
@@ -407,6 +409,10 @@ def evaluate(args: argparse.Namespace) -> None:
         f"{near_far[n]['near_AP30'][0]:.1f} [{near_far[n]['near_AP30'][1][0]:.1f}, {near_far[n]['near_AP30'][1][1]:.1f}]" for n in names) + " |")
     lines.append("| AP30, goal > 90° from start | " + " | ".join(
         f"{near_far[n]['far_AP30'][0]:.1f} [{near_far[n]['far_AP30'][1][0]:.1f}, {near_far[n]['far_AP30'][1][1]:.1f}]" for n in names) + " |")
+    lines.append(f"| AP30, goal elevation <= 60° ({int((~high).sum())}) | " + " | ".join(
+        f"{near_far[n]['low_el_AP30'][0]:.1f} [{near_far[n]['low_el_AP30'][1][0]:.1f}, {near_far[n]['low_el_AP30'][1][1]:.1f}]" for n in names) + " |")
+    lines.append(f"| AP30, goal elevation > 60° ({int(high.sum())}) | " + " | ".join(
+        f"{near_far[n]['high_el_AP30'][0]:.1f} [{near_far[n]['high_el_AP30'][1][0]:.1f}, {near_far[n]['high_el_AP30'][1][1]:.1f}]" for n in names) + " |")
     lines.append("| errors > 150° (flips) | " + " | ".join(str(flips[n]) for n in names) + " |")
     lines.append("| s / image | " + " | ".join(f"{table[n]['seconds_per_image']:.2f}" for n in names) + " |")
     lines += ["", "## Paired differences (percentage points, paired bootstrap 95 %)", ""]
