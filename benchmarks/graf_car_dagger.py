@@ -349,7 +349,7 @@ def evaluate(args: argparse.Namespace) -> None:
         if (args.run / f"round{r}.pt").exists() and not args.no_curve:
             res_r = common.navigate_batches(run_policy(gen, args.run, f"round{r}.pt"), images, truth, None, 25)
             s = common.summary(res_r)
-            curve.append({"round": r, "trained_on": next((x["trained_on"] for x in rec["round_log"] if x["round"] == r), None),
+            curve.append({"round": r, "trained_on": next((x.get("trained_on", x.get("aggregate")) for x in rec["round_log"] if x["round"] == r), None),
                           **{k: s[k] for k in ("AP_rot10", "AP_rot10_ci95", "AP_rot30", "AP_rot30_ci95", "AP_rot60", "AP_rot60_ci95")}})
             print("[eval] round", r, s["AP_rot30"], flush=True)
     eval_s = time.perf_counter() - t0
@@ -377,8 +377,8 @@ def evaluate(args: argparse.Namespace) -> None:
     repro = {}
     for ours, theirs in (("quick dagger", "dagger"), ("quick dagger+gd10", "dagger+gd10")):
         if theirs in t1 and isinstance(t1[theirs], dict) and "rot_err_deg" in t1[theirs]:
-            a = torch.tensor(t1[theirs]["rot_err_deg"], dtype=torch.float64)
-            repro[ours] = float((a - results[ours]["rot"]).abs().max())
+            a = torch.tensor(t1[theirs]["rot_err_deg"], dtype=torch.float64)[: args.targets]
+            repro[ours] = float((a - results[ours]["rot"][: a.numel()]).abs().max())
     result = {"command": " ".join(["python", "benchmarks/graf_car_dagger.py", *sys.argv[1:]]), "commit": common.git_commit(),
               "targets": args.targets, "training": {"quick": {**QUICK, "train_seconds": 1509.1, "source": QUICK_CACHE},
                                                       "long": rec},
