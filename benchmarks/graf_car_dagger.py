@@ -99,9 +99,11 @@ def train(args: argparse.Namespace) -> None:
     kwargs = dagger_kwargs(args.samples_per_round, args.initial_samples, args.passes, args.seed)
     torch.manual_seed(common.init_seed("dagger", args.seed))
     policy = common.build_policy(gen, "dagger", kwargs)
+    if args.init_from is not None:  # warm start: continue a trained network with fresh DAgger rounds
+        policy.network.load_state_dict(torch.load(ROOT / args.init_from, weights_only=True))
     atomic_write_json(out / "run.json", {"command": " ".join(["python", "benchmarks/graf_car_dagger.py", *sys.argv[1:]]),
-                                         "commit": common.git_commit(), "kwargs": kwargs, "rounds": args.rounds},
-                      sort_keys=False)
+                                         "commit": common.git_commit(), "kwargs": kwargs, "rounds": args.rounds,
+                                         "init_from": args.init_from}, sort_keys=False)
     last = out / "last.ckpt"
     ckpt = AtomicCheckpoint(dirpath=str(out), save_last=True, save_top_k=0, every_n_epochs=1)
     trainer = L.Trainer(max_epochs=args.rounds, reload_dataloaders_every_n_epochs=1, inference_mode=False,
@@ -114,7 +116,7 @@ def train(args: argparse.Namespace) -> None:
     atomic_torch_save(policy.network.state_dict(), out / "policy.pt")
     rounds = [json.loads(x) for x in log_path.read_text().splitlines() if x.strip()]
     record = {"command": " ".join(["python", "benchmarks/graf_car_dagger.py", *sys.argv[1:]]),
-              "commit": common.git_commit(), "kwargs": kwargs, "rounds": args.rounds,
+              "commit": common.git_commit(), "kwargs": kwargs, "rounds": args.rounds, "init_from": args.init_from,
               "aggregate_size": len(policy.aggregate), "this_session_wall_s": time.perf_counter() - w0,
               "this_session_cpu_s": time.process_time() - c0, "round_log": rounds,
               "machine": "shared 2-core CPU (other helpers' jobs and figure runs), 1 torch thread, nice 5"}
@@ -451,6 +453,9 @@ def main() -> None:
             p.add_argument("--initial-samples", type=int, default=8192)
             p.add_argument("--passes", type=int, default=3)
             p.add_argument("--out", type=Path, default=ROOT / "runs" / "car_dagger_r8x2048")
+            p.add_argument("--init-from", default=None,
+                           help="network weights to start from (e.g. exp_table1_car's cached quick DAgger, "
+                                f"{QUICK_CACHE}.pt): the new rounds continue it")
         if name == "evaluate":
             p.add_argument("--run", type=Path, default=ROOT / "runs" / "car_dagger_r8x2048")
             p.add_argument("--no-two-start", action="store_true")
