@@ -399,7 +399,11 @@ def evaluate(args: argparse.Namespace) -> None:
              f"(4 rounds x 1024, round 0 4096, 3 passes; 1509 s); long = {rec['rounds']} rounds x "
              f"{rec['kwargs']['samples_per_round']}, round 0 {rec['kwargs']['initial_samples']}, "
              f"{rec['kwargs']['passes_per_round']} passes ({rec['aggregate_size']} samples trained on"
-             + (f"; stopped after {rec['rounds']} of {rec['planned_rounds']} planned rounds for the deadline" if "planned_rounds" in rec else "")
+             + (f"; stopped after {rec['rounds']} of {rec['planned_rounds']} planned rounds for the deadline"
+                if rec.get("planned_rounds", rec["rounds"]) > rec["rounds"] else "")
+             + (f"; warm start from `{rec['init_from']}`" if rec.get("init_from") else "")
+             + (f"; trained {rec['round_log'][-1]['wall_s']:.0f} s wall / {rec['round_log'][-1]['cpu_s']:.0f} s CPU"
+                if rec.get("round_log") else "")
              + "), the same hyper-parameters "
              "otherwise. APs in % with 95 % intervals (Wilson; bootstrap over targets for the mean). Shared 2-core CPU, "
              f"1 thread; evaluation {eval_s:.0f} s.", "",
