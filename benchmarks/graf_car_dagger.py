@@ -59,19 +59,22 @@ def load_car() -> Any:
 # ------------------------------------------------------------------------------------------------ training
 def train(args: argparse.Namespace) -> None:
     import lightning as L
-    from lightning.pytorch.callbacks import Callback, ModelCheckpoint
+    from lightning.pytorch.callbacks import Callback, Checkpoint
 
     from navpose_core.data.simulator import SimulatorTargets
     from navpose_core.io import atomic_torch_save, atomic_write_json
 
-    class AtomicCheckpoint(ModelCheckpoint):
-        """ModelCheckpoint whose files are written to a temporary sibling and moved into place."""
+    class RoundCheckpoint(Checkpoint):
+        """``last.ckpt`` after every round, written to a temporary sibling and moved into place. A Checkpoint
+        callback runs after the policy's AggregationCallback, so the file holds the round's new samples."""
 
-        def _save_checkpoint(self, trainer: L.Trainer, filepath: str) -> None:
-            tmp = filepath + ".tmp"
-            super()._save_checkpoint(trainer, tmp)
-            os.replace(tmp, filepath)
-            self._last_checkpoint_saved = filepath
+        def __init__(self, path: Path) -> None:
+            self.path = path
+
+        def on_train_epoch_end(self, trainer: L.Trainer, pl_module: Any) -> None:
+            tmp = str(self.path) + ".tmp"
+            trainer.save_checkpoint(tmp)
+            os.replace(tmp, self.path)
 
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -105,7 +108,7 @@ def train(args: argparse.Namespace) -> None:
                                          "commit": common.git_commit(), "kwargs": kwargs, "rounds": args.rounds,
                                          "init_from": args.init_from}, sort_keys=False)
     last = out / "last.ckpt"
-    ckpt = AtomicCheckpoint(dirpath=str(out), save_last=True, save_top_k=0, every_n_epochs=1)
+    ckpt = RoundCheckpoint(last)
     trainer = L.Trainer(max_epochs=args.rounds, reload_dataloaders_every_n_epochs=1, inference_mode=False,
                         default_root_dir=str(out), enable_progress_bar=False, enable_model_summary=False,
                         devices=1, accelerator="cpu", logger=False, callbacks=[RoundLog(), ckpt],
