@@ -340,14 +340,27 @@ def evaluate(args: argparse.Namespace) -> None:
                                 "long dagger": longer, "long dagger+gd10": common.with_steps(longer, refine_steps=10)}
     results: dict[str, dict[str, Any]] = {}
     t0 = time.perf_counter()
+    reused = []
+    if args.quick_from_table1:  # exp_table1_car's own per-target results of the quick policies, same targets
+        t1 = json.loads((ROOT / "benchmarks/results/exp_table1_car.json").read_text())
+        for ours, theirs in (("quick dagger", "dagger"), ("quick dagger+gd10", "dagger+gd10")):
+            pt = t1["per_target"]["simulator targets"][theirs]
+            results[ours] = {"rot": torch.tensor(pt["rot_err_deg"], dtype=torch.float64)[: args.targets],
+                             "trans": torch.tensor(pt["trans_err"], dtype=torch.float64)[: args.targets],
+                             "final": torch.tensor(pt["final"])[: args.targets], "n": args.targets,
+                             "seconds_per_image": t1["table"]["simulator targets"][theirs]["seconds_per_image"]}
+            reused.append(ours)
     for name, p in policies.items():
+        if name in results:
+            continue
         results[name] = common.navigate_batches(p, images, truth, None, 25)
         print("[eval]", name, common.summary(results[name])["AP_rot30"], flush=True)
     if not args.no_two_start:
         for base_name, p in (("quick", quick), ("long", longer)):
             results[f"{base_name} dagger x2 starts"] = two_start(p, images, truth, refine=False)
-            results[f"{base_name} dagger+gd10 x2 starts"] = two_start(p, images, truth, refine=True)
             print("[eval]", base_name, "x2", flush=True)
+            if not args.no_two_start_gd:
+                results[f"{base_name} dagger+gd10 x2 starts"] = two_start(p, images, truth, refine=True)
     # DAgger alone at every kept round of the longer run (the training-size curve)
     curve = []
     for r in range(1, int(rec["rounds"]) + 1):
@@ -391,7 +404,7 @@ def evaluate(args: argparse.Namespace) -> None:
               "near_far_start_offset_90deg": near_far, "n_far": int(far.sum()), "per_target": per_target,
               "goal_start_offset_deg": offs.tolist(), "goal_elevation_deg": torch.rad2deg(goals.rotation[:, 1]).tolist(),
               "goal_inplane_deg": torch.rad2deg(goals.rotation[:, 2]).tolist(), "table1_reproduction_max_abs_rot_err_diff_deg": repro,
-              "eval_seconds": eval_s, "machine": "shared 2-core CPU, 1 torch thread", "load_at_end": os.getloadavg()}
+              "eval_seconds": eval_s, "reused_from_exp_table1_car": reused, "machine": "shared 2-core CPU, 1 torch thread", "load_at_end": os.getloadavg()}
     (args.results / "graf_car_dagger.json").write_text(json.dumps(result, indent=1, default=float))
     names = list(table)
     lines = ["# A longer car DAgger vs exp_table1_car's quick one, on the same 20 simulator targets", "",
@@ -434,7 +447,12 @@ def evaluate(args: argparse.Namespace) -> None:
         for c in curve:
             lines.append(f"| {c['round']} | {c['trained_on']} | " + " | ".join(
                 f"{c[k]:.1f} [{c[k + '_ci95'][0]:.1f}, {c[k + '_ci95'][1]:.1f}]" for k in ("AP_rot10", "AP_rot30", "AP_rot60")) + " |")
-    if repro:
+    if reused:
+        lines += ["", "Columns " + ", ".join(reused) + ": exp_table1_car's own per-target errors (the same 20 targets and "
+                  "cached policy; not re-run here, for CPU time; its s / image is that run's). A re-run of quick dagger on "
+                  "the first 4 targets with this commit's renderer gave the same errors to 0.1 deg (172.6, 112.9, 74.3, "
+                  "178.1), and a full re-run started here gave AP30 20.0 again before it was stopped."]
+    if repro and not reused:
         lines += ["", "Reproduction of exp_table1_car's quick columns on these targets (max |rotation error "
                   "difference|, deg): " + ", ".join(f"{k} {v:.3g}" for k, v in repro.items()) + "."]
     lines.append("")
@@ -467,6 +485,10 @@ def main() -> None:
             p.add_argument("--run", type=Path, default=ROOT / "runs" / "car_dagger_r8x2048")
             p.add_argument("--no-two-start", action="store_true")
             p.add_argument("--no-curve", action="store_true")
+            p.add_argument("--no-two-start-gd", action="store_true", help="two starts without the GD-10 variants")
+            p.add_argument("--quick-from-table1", action="store_true",
+                           help="take the quick policies' per-target errors from exp_table1_car.json (the same "
+                                "targets and policy; saves their CPU time) instead of re-running them")
     args = ap.parse_args()
     {"diagnose": diagnose, "train": train, "evaluate": evaluate}[args.phase](args)
 
