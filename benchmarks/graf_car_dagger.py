@@ -253,7 +253,7 @@ def diagnose(args: argparse.Namespace) -> None:
     ssim_l1 = loss_by_name("ssim_l1")
     with torch.no_grad():
         ref = gen.render(base)
-        d_l1, d_loss, d_mirror = [], [], []
+        d_l1, d_loss = [], []
         for d in deltas:
             img = gen.render(turned(base, math.radians(d)))
             d_l1.append(float((img - ref).abs().mean()))
