@@ -1,0 +1,387 @@
+"""Benchmark: learning curves of the learned policies (DAgger, BC, SAC) on a shipped voxel generator.
+
+Trains one policy from scratch and evaluates it at fixed intervals on fixed simulator targets (the policy's own
+prior, target seed 1234 as ``navpose test``'s default: none of the training goals), recording per point the
+labelled samples (imitation) or environment steps (SAC), the training CPU seconds and wall seconds, and every
+rotation AP with its 95 % interval (the Table 1 mean over 10/30/60 degrees, the report mean over
+5/10/15/30/60 degrees, AP10, AP30). Evaluation time is not counted in the training clocks.
+
+    OMP_NUM_THREADS=1 nice -n 5 python benchmarks/learning_curve.py --policy dagger --checkpoint mug --seed 0 \\
+        --cpu-minutes 45 --eval-every 3 --eval-targets 200 --threads 1
+
+Imitation recipe: the shipped policies' (``benchmarks/train_shipped_policy.py``: 4096 initial samples, rounds of
+1024, 3 passes over the whole aggregate per round, T = 10 for DAgger and 1 for BC, seed ``--seed``), for as many
+rounds as ``--cpu-minutes`` of training CPU allow. SAC: the experiments' settings (``experiments/common.py``
+``SAC_KWARGS``, T = 10 at evaluation), ``--eval-every`` counts environment steps.
+
+Resumable: the run directory (``runs/learning_curve/<policy>_<checkpoint>_s<seed>/``) holds ``last.ckpt``
+(written atomically at every evaluation point, with the curve so far and the training clocks); a re-run with the
+same options continues from it (a larger ``--cpu-minutes`` extends the curve). A resumed imitation run re-renders
+its aggregate once (the image cache is not checkpointed; that time is recorded as ``resume_cpu_s``, not as
+training). A resumed SAC run restarts with an empty replay buffer unless ``--sac-save-replay`` kept it.
+
+Writes ``benchmarks/results/learning_curve_<policy>_<checkpoint>_s<seed>.json`` after every point, and
+``learning_curve_<checkpoint>.{md,png}`` from every such json of that checkpoint (``--report-only`` rewrites them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+from experiments.common import (  # noqa: E402
+    SAC_KWARGS, SAC_STEPS, git_commit, navigate_batches, render, summary,
+)
+
+RESULTS = ROOT / "benchmarks" / "results"
+RECIPE = {"samples_per_round": 1024, "initial_samples": 4096, "passes_per_round": 3}
+STEPS = {"dagger": 10, "bc": 1, "sac": SAC_STEPS}
+KEYS = ("table1_mean_AP_rot", "report_mean_AP_rot", "AP_rot10", "AP_rot30")
+TARGET_SEED = 1234
+
+
+# ---------------------------------------------------------------------------------------------- evaluation
+class FixedTargets:
+    """The evaluation targets: ``n`` goals of the policy's prior (seed 1234), rendered once.
+
+    Convention: goals are drawn as :class:`navpose_core.data.simulator.SimulatorTargets` draws its test goals
+    (``prior.sample(n, D, generator=manual_seed(1234))``, full azimuth only if the policy uses it), so a
+    point of the curve is measured on the same targets as ``navpose test --data.num_targets n``.
+    """
+
+    def __init__(self, policy: Any, n: int) -> None:
+        gen = policy.generator
+        prior = gen.prior().with_full_azimuth() if policy.full_azimuth else gen.prior()
+        self.goals = prior.sample(n, gen.latent_dim, generator=torch.Generator().manual_seed(TARGET_SEED))
+        self.images = render(gen, self.goals)
+        self.truth = self.goals.as_vector()[:, :6]
+
+    def evaluate(self, policy: Any) -> dict[str, Any]:
+        was_training = policy.training
+        try:
+            result = navigate_batches(policy, self.images, self.truth, batch=50)
+        finally:
+            policy.train(was_training)
+        s = summary(result)
+        return {k: v for k, v in s.items() if k.startswith(KEYS) or k in ("rot_err_median_deg", "n")}
+
+
+class Clock:
+    """Training CPU and wall seconds of this process since ``start``, minus what ``pause`` excluded."""
+
+    def __init__(self, cpu_s: float = 0.0, wall_s: float = 0.0) -> None:
+        self.base_cpu, self.base_wall = cpu_s, wall_s
+        self.cpu0, self.wall0 = time.process_time(), time.perf_counter()
+        self.excluded_cpu = self.excluded_wall = 0.0
+
+    def read(self) -> tuple[float, float]:
+        return (self.base_cpu + time.process_time() - self.cpu0 - self.excluded_cpu,
+                self.base_wall + time.perf_counter() - self.wall0 - self.excluded_wall)
+
+    def exclude(self, fn: Any) -> Any:
+        c, w = time.process_time(), time.perf_counter()
+        try:
+            return fn()
+        finally:
+            self.excluded_cpu += time.process_time() - c
+            self.excluded_wall += time.perf_counter() - w
+
+
+def atomic_save(obj: Any, path: Path) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def atomic_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+# ------------------------------------------------------------------------------------------------ imitation
+def run_imitation(args: argparse.Namespace, run_dir: Path, record: Any) -> None:
+    import lightning as L
+    from lightning.pytorch.callbacks import Checkpoint
+
+    from navpose_core.data.simulator import SimulatorTargets
+    from navpose_core.policies.imitation import BCPolicy, DAggerPolicy
+    from navpose_core.registry import build_plugin
+
+    generator = build_plugin("generator", "voxel", [f"checkpoint={args.checkpoint}"])
+    cls = DAggerPolicy if args.policy == "dagger" else BCPolicy
+    L.seed_everything(args.seed, verbose=False)
+    policy = cls(generator, steps=STEPS[args.policy], seed=args.seed, **RECIPE)
+    last = run_dir / "last.ckpt"
+    budget = 60.0 * args.cpu_minutes
+
+    class Curve(Checkpoint):
+        """Evaluates, checkpoints (atomically, with the curve) and stops on the CPU budget at round ends.
+
+        A ``Checkpoint`` subclass: Lightning runs it after the aggregation callback, so the checkpoint holds
+        the next round's samples (as ``navpose fit``'s checkpoints do)."""
+
+        def __init__(self) -> None:
+            self.points: list[dict[str, Any]] = []
+            self.clock_cpu = self.clock_wall = self.resume_cpu = 0.0
+            self.clock: Clock | None = None
+            self.targets: FixedTargets | None = None
+
+        def state_dict(self) -> dict[str, Any]:
+            cpu, wall = self.clock.read() if self.clock else (self.clock_cpu, self.clock_wall)
+            return {"points": self.points, "cpu_s": cpu, "wall_s": wall, "resume_cpu_s": self.resume_cpu}
+
+        def load_state_dict(self, state: dict[str, Any]) -> None:
+            self.points = list(state["points"])
+            self.clock_cpu, self.clock_wall = float(state["cpu_s"]), float(state["wall_s"])
+            self.resume_cpu = float(state.get("resume_cpu_s", 0.0))
+
+        def on_fit_start(self, trainer: L.Trainer, module: Any) -> None:
+            if self.points:  # resumed: rebuild the image cache outside the training clock
+                c = time.process_time()
+                module.aggregate.rendered()
+                self.resume_cpu += time.process_time() - c
+            self.clock = Clock(self.clock_cpu, self.clock_wall)
+            self.targets = self.clock.exclude(lambda: FixedTargets(module, args.eval_targets))
+            if not self.points:
+                self._point(trainer, module, rounds=0)
+
+        def _point(self, trainer: L.Trainer, module: Any, rounds: int) -> None:
+            assert self.clock is not None and self.targets is not None
+            cpu, wall = self.clock.read()
+            values = self.clock.exclude(lambda: self.targets.evaluate(module))
+            trained_on = len(module.aggregate) - (module.samples_per_round if rounds else 0)
+            point = {"rounds": rounds, "labelled_samples": trained_on if rounds else 0,
+                     "collected_samples": len(module.aggregate), "cpu_s": round(cpu, 1), "wall_s": round(wall, 1),
+                     "load1": round(os.getloadavg()[0], 2), **values}
+            self.points.append(point)
+            print(f"[curve] {args.policy} s{args.seed} round {rounds}: {point['labelled_samples']} samples, "
+                  f"{cpu:.0f} CPU s, {wall:.0f} wall s: Table 1 mean AP_rot {values['table1_mean_AP_rot']:.1f} "
+                  f"[{values['table1_mean_AP_rot_ci95'][0]:.1f}, {values['table1_mean_AP_rot_ci95'][1]:.1f}]",
+                  flush=True)
+            if rounds:
+                self.clock.exclude(lambda: self._save(trainer))
+            record(self.points, {"resume_cpu_s": round(self.resume_cpu, 1)})
+
+        def _save(self, trainer: L.Trainer) -> None:
+            tmp = last.with_name("last.ckpt.tmp")
+            trainer.save_checkpoint(tmp, weights_only=False)  # with optimizer and callback states
+            os.replace(tmp, last)
+
+        def on_train_epoch_end(self, trainer: L.Trainer, module: Any) -> None:
+            rounds = module.aggregate.round
+            assert self.clock is not None
+            over = self.clock.read()[0] >= budget or rounds >= args.max_rounds
+            if rounds % args.eval_every == 0 or over:
+                self._point(trainer, module, rounds)
+            if over:
+                trainer.should_stop = True
+
+    curve = Curve()
+    if last.is_file():
+        state = torch.load(last, map_location="cpu", weights_only=True)
+        saved = next(v for k, v in state.get("callbacks", {}).items() if "Curve" in k)
+        if saved["cpu_s"] >= budget or saved["points"][-1]["rounds"] >= args.max_rounds:
+            print(f"[curve] {last} already holds {saved['cpu_s']:.0f} CPU s (budget {budget:.0f}): nothing to train")
+            record(saved["points"], {"resume_cpu_s": saved.get("resume_cpu_s", 0.0)})
+            return
+    trainer = L.Trainer(max_epochs=args.max_rounds, reload_dataloaders_every_n_epochs=1, inference_mode=False,
+                        default_root_dir=str(run_dir), enable_progress_bar=False, enable_model_summary=False,
+                        devices=1, accelerator="cpu", logger=False, enable_checkpointing=True, callbacks=[curve],
+                        limit_val_batches=0, num_sanity_val_steps=0)
+    trainer.fit(policy, datamodule=SimulatorTargets(num_targets=8, num_val_targets=0),
+                ckpt_path=str(last) if last.is_file() else None, weights_only=True)
+
+
+# ------------------------------------------------------------------------------------------------------ SAC
+def run_sac(args: argparse.Namespace, run_dir: Path, record: Any) -> None:
+    from navpose_core.registry import build_plugin, load_plugin
+
+    generator = build_plugin("generator", "voxel", [f"checkpoint={args.checkpoint}"])
+    torch.manual_seed(args.seed)
+    sac = load_plugin("policy", "sac")(generator, steps=SAC_STEPS, seed=args.seed, **SAC_KWARGS)
+    opts = sac.configure_optimizers()
+    last = run_dir / "last.ckpt"
+    points: list[dict[str, Any]] = []
+    cpu0 = wall0 = resume_cpu = 0.0
+    if last.is_file():
+        c = time.process_time()
+        state = torch.load(last, map_location="cpu", weights_only=True)
+        sac.load_state_dict(state["state_dict"])
+        sac.on_load_checkpoint(state)
+        for opt, sd in zip(opts, state["optimizers"]):
+            opt.load_state_dict(sd)
+        points, cpu0, wall0 = list(state["curve"]["points"]), state["curve"]["cpu_s"], state["curve"]["wall_s"]
+        resume_cpu = float(state["curve"].get("resume_cpu_s", 0.0)) + time.process_time() - c
+    clock = Clock(cpu0, wall0)
+    targets = clock.exclude(lambda: FixedTargets(sac, args.eval_targets))
+
+    def point() -> None:
+        cpu, wall = clock.read()
+        values = clock.exclude(lambda: targets.evaluate(sac))
+        points.append({"env_steps": sac.env_steps, "updates": sac.updates, "cpu_s": round(cpu, 1),
+                       "wall_s": round(wall, 1), "load1": round(os.getloadavg()[0], 2), **values})
+        print(f"[curve] sac s{args.seed} {sac.env_steps} env steps, {cpu:.0f} CPU s: Table 1 mean AP_rot "
+              f"{values['table1_mean_AP_rot']:.1f}", flush=True)
+
+    if not points:
+        point()
+    budget = 60.0 * args.cpu_minutes
+    while clock.read()[0] < budget and sac.env_steps < args.max_env_steps:
+        target = sac.env_steps + args.eval_every
+        while sac.env_steps < target:  # SACPolicy.fit_steps, with optimizers kept across evaluation points
+            episode = sac.collect_step()
+            stats: dict[str, float] = {}
+            if len(sac.replay) >= max(sac.learning_starts, sac.batch_size):
+                for _ in range(sac.updates_per_step):
+                    stats = sac.update(opts)
+            if episode is not None:
+                sac.history.append(sac.episode_summary(episode) | stats)
+        point()
+
+        def save() -> None:
+            ckpt: dict[str, Any] = {"state_dict": sac.state_dict(), "optimizers": [o.state_dict() for o in opts]}
+            sac.on_save_checkpoint(ckpt)
+            if not args.sac_save_replay:
+                ckpt["navpose_sac"]["replay"] = None
+            cpu, wall = clock.read()
+            ckpt["curve"] = {"points": points, "cpu_s": cpu, "wall_s": wall, "resume_cpu_s": resume_cpu}
+            atomic_save(ckpt, last)
+
+        clock.exclude(save)
+        record(points, {"resume_cpu_s": round(resume_cpu, 1), "replay_checkpointed": bool(args.sac_save_replay)})
+    record(points, {"resume_cpu_s": round(resume_cpu, 1), "replay_checkpointed": bool(args.sac_save_replay)})
+
+
+# --------------------------------------------------------------------------------------------------- report
+def _fmt(p: dict[str, Any], key: str) -> str:
+    lo, hi = p[f"{key}_ci95"]
+    return f"{p[key]:.1f} [{lo:.1f}, {hi:.1f}]"
+
+
+def write_report(checkpoint: str, out: Path) -> None:
+    runs = []
+    for path in sorted(out.glob(f"learning_curve_*_{checkpoint}_s*.json")):
+        runs.append(json.loads(path.read_text()))
+    if not runs:
+        return
+    md = [f"# Learning curves on the shipped voxel {checkpoint}", "",
+          "Each run: `benchmarks/learning_curve.py` (command and commit per run below), one torch thread, "
+          "evaluated on the same fixed simulator targets (the policy's prior, target seed 1234, the targets of "
+          "`navpose test --data.num_targets N`; none are training goals). AP: % of targets whose final rotation "
+          "error is under the threshold, [95 % interval] (Wilson for one threshold, bootstrap over targets for "
+          "the means). 'samples' = labelled samples the network has trained on; CPU s / wall s = training only "
+          "(evaluation excluded). The machine was shared (2 cores, other helpers' jobs; load average per point "
+          "in the json): seconds are indicative, samples are exact.", ""]
+    for run in runs:
+        imitation = run["policy"] != "sac"
+        md += [f"## {run['policy']} seed {run['seed']}", "", f"Command: `{run['command']}`", "",
+               f"Commit: `{run['commit']}`. Settings: {json.dumps(run['settings'])}. "
+               f"Resume CPU s (cache rebuild, not training): {run.get('resume_cpu_s', 0)}.", ""]
+        head = ("rounds | samples" if imitation else "env steps | updates")
+        md += [f"| {head} | CPU s | wall s | Table 1 mean AP_rot | report mean AP_rot | AP10 | AP30 | "
+               "median rot. err. deg | targets |", "|---:|---:|---:|---:|---|---|---|---|---:|---:|"]
+        for p in run["points"]:
+            first = (f"{p['rounds']} | {p['labelled_samples']}" if imitation else f"{p['env_steps']} | {p['updates']}")
+            md.append(f"| {first} | {p['cpu_s']:.0f} | {p['wall_s']:.0f} | {_fmt(p, 'table1_mean_AP_rot')} | "
+                      f"{_fmt(p, 'report_mean_AP_rot')} | {_fmt(p, 'AP_rot10')} | {_fmt(p, 'AP_rot30')} | "
+                      f"{p['rot_err_median_deg']:.1f} | {p['n']} |")
+        md.append("")
+    md += [f"![curves](learning_curve_{checkpoint}.png)", ""]
+    notes = out / f"learning_curve_{checkpoint}_notes.md"
+    if notes.is_file():
+        md += [notes.read_text().rstrip(), ""]
+    atomic_text(out / f"learning_curve_{checkpoint}.md", "\n".join(md))
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for run in runs:
+        label = f"{run['policy']} s{run['seed']}"
+        pts = run["points"]
+        y = [p["table1_mean_AP_rot"] for p in pts]
+        lo = [p["table1_mean_AP_rot_ci95"][0] for p in pts]
+        hi = [p["table1_mean_AP_rot_ci95"][1] for p in pts]
+        xs = [p["labelled_samples"] if run["policy"] != "sac" else p["env_steps"] for p in pts]
+        ts = [p["cpu_s"] / 60.0 for p in pts]
+        for ax, x in ((axes[0], xs), (axes[1], ts)):
+            (line,) = ax.plot(x, y, marker="o", markersize=3, label=label)
+            ax.fill_between(x, lo, hi, alpha=0.15, color=line.get_color())
+    axes[0].set_xlabel("labelled samples (imitation) / environment steps (SAC)")
+    axes[1].set_xlabel("training CPU minutes (one thread, shared machine)")
+    for ax in axes:
+        ax.set_ylabel("Table 1 mean AP_rot % (10/30/60 deg), 95 % band")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(f"Learning curves on the voxel {checkpoint} (fixed simulator targets)")
+    fig.tight_layout()
+    tmp = out / f"learning_curve_{checkpoint}.png.tmp.png"
+    fig.savefig(tmp, dpi=110)
+    os.replace(tmp, out / f"learning_curve_{checkpoint}.png")
+    plt.close(fig)
+
+
+# ----------------------------------------------------------------------------------------------------- main
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--policy", choices=("dagger", "bc", "sac"), default="dagger")
+    p.add_argument("--checkpoint", default="mug", help="shipped voxel generator (mug, laptop, bottle)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--cpu-minutes", type=float, default=45.0, help="training CPU budget (evaluation excluded)")
+    p.add_argument("--eval-every", type=int, default=3, help="rounds (bc/dagger) or env steps (sac) per point")
+    p.add_argument("--eval-targets", type=int, default=200)
+    p.add_argument("--max-rounds", type=int, default=1000)
+    p.add_argument("--max-env-steps", type=int, default=10**9)
+    p.add_argument("--sac-save-replay", action="store_true", help="keep SAC's replay buffer in the checkpoint")
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--run-dir", type=Path, default=None)
+    p.add_argument("--out", type=Path, default=RESULTS)
+    p.add_argument("--report-only", action="store_true", help="only rewrite the md and png from the jsons")
+    args = p.parse_args(argv)
+    if args.eval_every <= 0 or args.eval_targets <= 0 or args.cpu_minutes <= 0:
+        p.error("--eval-every, --eval-targets and --cpu-minutes must be > 0")
+    args.out.mkdir(parents=True, exist_ok=True)
+    if args.report_only:
+        write_report(args.checkpoint, args.out)
+        return 0
+    commit = git_commit()
+    torch.set_num_threads(args.threads)
+    run_dir = args.run_dir or ROOT / "runs" / "learning_curve" / f"{args.policy}_{args.checkpoint}_s{args.seed}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    command = ("OMP_NUM_THREADS=1 python benchmarks/learning_curve.py "
+               + " ".join(sys.argv[1:] if argv is None else argv))
+    settings = ({**RECIPE, "steps": STEPS[args.policy]} if args.policy != "sac"
+                else {**SAC_KWARGS, "steps": SAC_STEPS})
+    name = f"learning_curve_{args.policy}_{args.checkpoint}_s{args.seed}"
+    started = json.loads((args.out / f"{name}.json").read_text()) if (args.out / f"{name}.json").is_file() else {}
+    commits = [c for c in started.get("commits", []) if c != commit] + [commit]
+
+    def record(points: list[dict[str, Any]], extra: dict[str, Any]) -> None:
+        data = {"policy": args.policy, "checkpoint": args.checkpoint, "seed": args.seed, "command": command,
+                "commit": commit, "commits": commits, "settings": settings, "cpu_minutes_budget": args.cpu_minutes,
+                "eval_every": args.eval_every, "eval_targets": args.eval_targets, "target_seed": TARGET_SEED,
+                "ap_unit": "percent", "machine": {"platform": platform.platform(), "torch": torch.__version__,
+                                                  "threads": args.threads, "shared": "2-core CPU, other jobs"},
+                **extra, "points": points}
+        atomic_text(args.out / f"{name}.json", json.dumps(data, indent=2, allow_nan=True) + "\n")
+        write_report(args.checkpoint, args.out)
+
+    (run_sac if args.policy == "sac" else run_imitation)(args, run_dir, record)
+    print(f"[curve] wrote {args.out / name}.json and learning_curve_{args.checkpoint}.{{md,png}}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
