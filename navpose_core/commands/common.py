@@ -268,7 +268,7 @@ def require_weights(policy: Any, has_weights: bool, command: str, name: str) -> 
         return
     from navpose_core.policies.shipped import describe_shipped
 
-    shipped = describe_shipped(shipped_prefix(name))
+    shipped = describe_shipped(shipped_prefix(name), type(policy))
     raise ConfigError(
         f"policy {name} is a learned policy and no weights were given: `navpose {command}` would run it with "
         f"random weights. Pass {shipped + ', ' if shipped else ''}--ckpt_path CKPT (a checkpoint written by "
@@ -279,6 +279,18 @@ def require_weights(policy: Any, has_weights: bool, command: str, name: str) -> 
 def shipped_prefix(policy: str) -> str:
     """The shipped-file prefix of a policy name: ``dagger`` for ``dagger`` and the hybrid ``dagger+gd``."""
     return policy.rpartition(".")[2].split("+")[0].lower()
+
+
+def shipped_policy_class(policy: str) -> type | None:
+    """The installed class of policy ``policy`` (``dagger+gd``: dagger's), whose ``shipped_checkpoints`` folder
+    holds a plugin's shipped files; None when no such policy is installed (the lookup error lists no names then)."""
+    from navpose_core.errors import PluginError
+    from navpose_core.registry import load_plugin
+
+    try:
+        return load_plugin("policy", shipped_prefix(policy))
+    except PluginError:
+        return None
 
 
 def take_policy_checkpoint(options: list[str], policy: str, ckpt_path: str | None) -> str | None:
@@ -295,7 +307,7 @@ def take_policy_checkpoint(options: list[str], policy: str, ckpt_path: str | Non
                           "not both")
     from navpose_core.policies.shipped import resolve_checkpoint
 
-    return resolve_checkpoint(shipped_prefix(policy), values[-1])
+    return resolve_checkpoint(shipped_prefix(policy), values[-1], shipped_policy_class(policy))
 
 
 # --------------------------------------------------------------------------------- plugin options

@@ -107,6 +107,9 @@ class NavPolicyModule(L.LightningModule):
     """
 
     policy_name = "policy"
+    #: folder of this policy's shipped checkpoints (``<policy>_<name>.ckpt``) when its package ships some outside
+    #: navpose_core's own (a plugin's package data, e.g. the SAC plugin's); None: only navpose_core's folder
+    shipped_checkpoints: Path | None = None
     #: attributes holding modules kept out of the state dict that still follow the module's device / dtype
     _outside_modules: tuple[str, ...] = ("_generator", "_refine_loss_fn")
 

@@ -218,6 +218,8 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
     """
 
     policy_name = "sac"
+    #: the shipped SAC policies (``sac_<name>.ckpt``, package data of this plugin: ``--policy.checkpoint mug``)
+    shipped_checkpoints = Path(__file__).resolve().parent / "checkpoints"
 
     def __init__(self, generator: Generator, steps: int = 5, refine_steps: int = 0, refine_loss: str = "ssim_l1",
                  use_encoder: bool = False, full_azimuth: bool = False, report_dir: str | None = None,
