@@ -263,6 +263,64 @@ def run_sac(args: argparse.Namespace, run_dir: Path, record: Any) -> None:
     record(points, {"resume_cpu_s": round(resume_cpu, 1), "replay_checkpointed": bool(args.sac_save_replay)})
 
 
+# ------------------------------------------------------------------------------------------------ diagnosis
+def diagnose(args: argparse.Namespace, run_dir: Path) -> dict[str, Any]:
+    """What limits an imitation run's last point, measured on its last checkpoint (evaluation only).
+
+    * generalisation: the same evaluation on goals the network trained on (the first ``--eval-targets`` goals
+      of round 0, rendered as the aggregate renders them) next to the held-out targets;
+    * inference horizon: the held-out targets with T = 2 x the trained T (more steps of the same network; the
+      k-th step is damped by step_decay^k, 0.6 by default) and with T undamped steps (step_decay 1);
+    * where the misses are: the fraction of held-out targets with a final rotation error over 60 and 90 deg
+      (gross failures: a wrong side or flip) and the median error of those under 30 deg (fine precision).
+    """
+    import numpy as np
+
+    from navpose_core.policies.imitation import BCPolicy, DAggerPolicy
+    from navpose_core.registry import build_plugin
+
+    if args.policy == "sac":
+        raise SystemExit("--diagnose is for the imitation runs (dagger, bc)")
+    last = run_dir / "last.ckpt"
+    if not last.is_file():
+        raise SystemExit(f"--diagnose needs {last}: run the curve first")
+    generator = build_plugin("generator", "voxel", [f"checkpoint={args.checkpoint}"])
+    cls = DAggerPolicy if args.policy == "dagger" else BCPolicy
+    policy = cls(generator, steps=STEPS[args.policy], seed=args.seed, **RECIPE)
+    state = torch.load(last, map_location="cpu", weights_only=True)
+    policy.load_state_dict(state["state_dict"])
+    policy.on_load_checkpoint(state)
+    policy.eval()
+    targets = FixedTargets(policy, args.eval_targets)
+    out: dict[str, Any] = {"rounds": int(policy.aggregate.round), "checkpoint": str(last.relative_to(ROOT))
+                           if last.is_relative_to(ROOT) else str(last)}
+    result = navigate_batches(policy, targets.images, targets.truth, batch=50)
+    out["heldout"] = {k: v for k, v in summary(result).items() if k.startswith(KEYS) or k == "n"}
+    rot = result["rot"].numpy()
+    fine = rot[rot < 30.0]
+    out["errors"] = {"over_60_deg_pct": round(100.0 * float((rot > 60.0).mean()), 1),
+                     "over_90_deg_pct": round(100.0 * float((rot > 90.0).mean()), 1),
+                     "median_of_under_30_deg": round(float(np.median(fine)), 2) if fine.size else None,
+                     "median_deg": round(float(np.median(rot)), 2)}
+    n = min(args.eval_targets, int(policy.aggregate.goals.shape[0]))
+    train_goals = policy.aggregate.goals[:n]
+    from navpose_core.state import NavState
+
+    goals = NavState.from_vector(train_goals)
+    images = render(generator, goals)
+    trained = navigate_batches(policy, images, train_goals[:, :6], batch=50)
+    out["training_goals"] = {k: v for k, v in summary(trained).items() if k.startswith(KEYS) or k == "n"}
+    policy.steps = 2 * STEPS[args.policy]
+    longer = navigate_batches(policy, targets.images, targets.truth, batch=50)
+    out["heldout_2T"] = {"steps": policy.steps,
+                         **{k: v for k, v in summary(longer).items() if k.startswith(KEYS) or k == "n"}}
+    decay, policy.steps, policy.step_decay = policy.step_decay, STEPS[args.policy], 1.0
+    undamped = navigate_batches(policy, targets.images, targets.truth, batch=50)
+    out["heldout_undamped"] = {"steps": policy.steps, "step_decay": 1.0, "trained_step_decay": decay,
+                               **{k: v for k, v in summary(undamped).items() if k.startswith(KEYS) or k == "n"}}
+    return out
+
+
 # --------------------------------------------------------------------------------------------------- report
 def _fmt(p: dict[str, Any], key: str) -> str:
     lo, hi = p[f"{key}_ci95"]
@@ -297,6 +355,17 @@ def write_report(checkpoint: str, out: Path) -> None:
                       f"{_fmt(p, 'report_mean_AP_rot')} | {_fmt(p, 'AP_rot10')} | {_fmt(p, 'AP_rot30')} | "
                       f"{p['rot_err_median_deg']:.1f} | {p['n']} |")
         md.append("")
+        d = run.get("diagnosis")
+        if d:
+            md += [f"Diagnosis of the last checkpoint (round {d['rounds']}, `--diagnose`): held-out Table 1 mean "
+                   f"{_fmt(d['heldout'], 'table1_mean_AP_rot')} vs {_fmt(d['training_goals'], 'table1_mean_AP_rot')} "
+                   f"on {d['training_goals']['n']} goals it trained on (round 0); with T = {d['heldout_2T']['steps']} "
+                   f"instead of {run['settings']['steps']}: {_fmt(d['heldout_2T'], 'table1_mean_AP_rot')}, with "
+                   f"{run['settings']['steps']} undamped steps (step_decay 1 instead of "
+                   f"{d['heldout_undamped']['trained_step_decay']}): {_fmt(d['heldout_undamped'], 'table1_mean_AP_rot')}; "
+                   f"held-out errors over 60 deg: {d['errors']['over_60_deg_pct']} %, over 90 deg: "
+                   f"{d['errors']['over_90_deg_pct']} %, median of those under 30 deg: "
+                   f"{d['errors']['median_of_under_30_deg']} deg.", ""]
     md += [f"![curves](learning_curve_{checkpoint}.png)", ""]
     notes = out / f"learning_curve_{checkpoint}_notes.md"
     if notes.is_file():
@@ -349,6 +418,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--run-dir", type=Path, default=None)
     p.add_argument("--out", type=Path, default=RESULTS)
     p.add_argument("--report-only", action="store_true", help="only rewrite the md and png from the jsons")
+    p.add_argument("--diagnose", action="store_true",
+                   help="evaluate the run's last checkpoint for what limits it (into its json); no training")
     args = p.parse_args(argv)
     if args.eval_every <= 0 or args.eval_targets <= 0 or args.cpu_minutes <= 0:
         p.error("--eval-every, --eval-targets and --cpu-minutes must be > 0")
@@ -378,6 +449,14 @@ def main(argv: list[str] | None = None) -> int:
         atomic_text(args.out / f"{name}.json", json.dumps(data, indent=2, allow_nan=True) + "\n")
         write_report(args.checkpoint, args.out)
 
+    if args.diagnose:
+        if not started:
+            p.error(f"--diagnose needs {args.out / name}.json: run the curve first")
+        started["diagnosis"] = {**diagnose(args, run_dir), "command": command, "commit": commit}
+        atomic_text(args.out / f"{name}.json", json.dumps(started, indent=2, allow_nan=True) + "\n")
+        write_report(args.checkpoint, args.out)
+        print(f"[curve] diagnosis: {json.dumps(started['diagnosis'])}")
+        return 0
     (run_sac if args.policy == "sac" else run_imitation)(args, run_dir, record)
     print(f"[curve] wrote {args.out / name}.json and learning_curve_{args.checkpoint}.{{md,png}}")
     return 0

@@ -1,12 +1,13 @@
-"""Measure every shipped DAgger policy on 60 simulator targets with ``navpose test``; record it.
+"""Measure every shipped policy (DAgger, BC, SAC) on simulator targets with ``navpose test``; record it.
 
-Usage: ``OMP_NUM_THREADS=1 python benchmarks/measure_shipped_policies.py [--targets 60]``
+Usage: ``OMP_NUM_THREADS=1 python benchmarks/measure_shipped_policies.py [--targets 60] [--policy dagger ...]``
 
-For each ``navpose_core/policies/checkpoints/dagger_<name>.ckpt`` runs
-``navpose test --generator voxel --generator.checkpoint <name> --policy dagger --policy.checkpoint <name>
+For each shipped file ``<policy>_<name>.ckpt`` (navpose_core's, and the SAC plugin's package data) runs
+``navpose test --generator voxel --generator.checkpoint <name> --policy <policy> --policy.checkpoint <name>
 --data.num_targets 60`` (the simulator's default target seed, 1234: none of the training or validation
-targets, which use seed 0), adds mean AP_rot with its 95 % interval to the file's provenance JSON and
-writes ``benchmarks/results/shipped_policies.md`` (command, commit, machine).
+targets, which use seed 0), adds every AP with its 95 % interval to the file's provenance JSON and writes
+``benchmarks/results/shipped_policies.md`` (command, commit, machine) with a row per shipped file (the rows of
+policies not measured in this run are kept from their JSON).
 """
 
 from __future__ import annotations
@@ -14,73 +15,132 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+POLICIES = ("dagger", "bc", "sac")
+
+
+def _files() -> list[tuple[str, str, Path]]:
+    from navpose_core.commands.common import shipped_policy_class
+    from navpose_core.policies.shipped import shipped_files
+
+    return [(policy, name, path) for policy in POLICIES
+            for name, path in shipped_files(policy, shipped_policy_class(policy)).items()]
+
+
+def _pct(pair: list[float]) -> list[float]:
+    return [round(float(v), 2) for v in pair]
+
+
+def measure(policy: str, name: str, targets: int, commit: str) -> dict[str, Any]:
+    out = Path(tempfile.mkdtemp(prefix=f"shipped_{policy}_{name}_"))
+    command = ["navpose", "test", "--generator", "voxel", "--generator.checkpoint", name, "--policy", policy,
+               "--policy.checkpoint", name, "--data.num_targets", str(targets),
+               "--trainer.enable_progress_bar", "false", "--trainer.logger", "false",
+               "--trainer.default_root_dir", str(out / "run"), "--policy.report_dir", str(out)]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    start = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "navpose_core", *command[1:]], check=True, cwd=ROOT,
+                   capture_output=True, text=True)
+    wall = time.perf_counter() - start
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    report = json.loads((out / "report.json").read_text())
+    (entry,) = report["results"][policy].values()
+    ap = {f"AP_rot{float(k):g}": round(float(v), 2) for k, v in entry["ap_rot_pct"].items()}
+    ci = {f"AP_rot{float(k):g}": _pct(v) for k, v in entry["ap_rot_ci95_pct"].items()}
+    return {"command": " ".join(command[:-4]), "targets": entry["n"], "target_seed": 1234,
+            "mean_ap_rot_pct": round(entry["mean_ap_rot_pct"], 2),
+            "mean_ap_rot_ci95_pct": _pct(entry["mean_ap_rot_ci95_pct"]),
+            "mean_ap_rot_thresholds_deg": entry["mean_ap_rot_thresholds_deg"],
+            "table1_mean_ap_rot_pct": round(entry["table1_mean_ap_rot_pct"], 2),
+            "table1_mean_ap_rot_ci95_pct": _pct(entry["table1_mean_ap_rot_ci95_pct"]),
+            "ap_rot_pct": ap, "ap_rot_ci95_pct": ci,
+            "median_rot_err_deg": round(entry["median_rot_err_deg"], 2),
+            "seconds_per_image": entry["seconds_per_image"], "wall_time_s": round(wall, 1),
+            "cpu_time_s": round((after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime), 1),
+            "load_avg_1min": round(os.getloadavg()[0], 2), "commit": commit}
+
+
+def _ap(m: dict[str, Any], key: str) -> str:
+    value, (lo, hi) = m["ap_rot_pct"][key], m["ap_rot_ci95_pct"][key]
+    return f"{value:.1f} [{lo:.1f}, {hi:.1f}]"
 
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--targets", type=int, default=60)
+    p.add_argument("--policy", action="append", choices=POLICIES, default=None,
+                   help="measure only these policies (repeatable; default all); the others' rows are kept")
     args = p.parse_args()
+    from experiments.common import git_commit
     from navpose_core.io import atomic_write_json
-    from navpose_core.policies.shipped import CHECKPOINTS, shipped_names
 
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    commit = git_commit()  # the code this run imported (read at start)
+    chosen = set(args.policy or POLICIES)
     rows = []
-    for name in shipped_names("dagger"):
-        out = Path(tempfile.mkdtemp(prefix=f"shipped_{name}_"))
-        command = ["navpose", "test", "--generator", "voxel", "--generator.checkpoint", name, "--policy", "dagger",
-                   "--policy.checkpoint", name, "--data.num_targets", str(args.targets),
-                   "--trainer.enable_progress_bar", "false", "--trainer.logger", "false",
-                   "--trainer.default_root_dir", str(out / "run"), "--policy.report_dir", str(out)]
-        start = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "navpose_core", *command[1:]], check=True, cwd=ROOT,
-                       capture_output=True, text=True)
-        wall = time.perf_counter() - start
-        report = json.loads((out / "report.json").read_text())
-        (entry,) = report["results"]["dagger"].values()
-        lo, hi = entry["mean_ap_rot_ci95_pct"]
-        measured = {"command": " ".join(command[:-4]), "targets": entry["n"], "target_seed": 1234,
-                    "mean_ap_rot_pct": round(entry["mean_ap_rot_pct"], 2),
-                    "mean_ap_rot_ci95_pct": [round(lo, 2), round(hi, 2)],
-                    "table1_mean_ap_rot_pct": round(entry["table1_mean_ap_rot_pct"], 2),
-                    "median_rot_err_deg": round(entry["median_rot_err_deg"], 2),
-                    "wall_time_s": round(wall, 1), "commit": commit}
-        provenance_path = CHECKPOINTS / f"dagger_{name}.json"
+    for policy, name, path in _files():
+        provenance_path = path.with_suffix(".json")
         provenance = json.loads(provenance_path.read_text())
-        provenance["measured"] = measured
-        atomic_write_json(provenance_path, provenance)
-        rows.append((name, provenance, measured))
-        print(f"[measure] {name}: mean AP_rot {measured['mean_ap_rot_pct']:.1f} [{lo:.1f}, {hi:.1f}] on "
-              f"{entry['n']} targets ({wall:.0f} s)")
+        if policy in chosen:
+            measured = measure(policy, name, args.targets, commit)
+            provenance["measured"] = measured
+            atomic_write_json(provenance_path, provenance)
+            lo, hi = measured["table1_mean_ap_rot_ci95_pct"]
+            print(f"[measure] {policy} {name}: Table 1 mean AP_rot {measured['table1_mean_ap_rot_pct']:.1f} "
+                  f"[{lo:.1f}, {hi:.1f}] on {measured['targets']} targets ({measured['wall_time_s']:.0f} s)",
+                  flush=True)
+        rows.append((policy, name, provenance))
     lines = [
-        "# Shipped DAgger policies on simulator targets",
+        "# Shipped policies on simulator targets",
         "",
-        f"Command: `OMP_NUM_THREADS=1 python benchmarks/measure_shipped_policies.py --targets {args.targets}` on commit "
-        f"`{commit}`; it runs, per shipped policy, `navpose test --generator voxel --generator.checkpoint NAME "
-        f"--policy dagger --policy.checkpoint NAME --data.num_targets {args.targets}` (target seed 1234, none of the "
-        "training or validation targets). Machine: shared 2-core CPU, one thread, other jobs running (wall times "
-        "are indicative only).",
+        f"Command: `OMP_NUM_THREADS=1 python benchmarks/measure_shipped_policies.py --targets {args.targets}` (commit "
+        "per row, `measured at`); it runs, per shipped file, `navpose test --generator voxel --generator.checkpoint "
+        f"NAME --policy POLICY --policy.checkpoint NAME --data.num_targets {args.targets}` (target seed 1234, none "
+        "of the training or validation targets). AP: % of targets whose final rotation error is under the "
+        "threshold, [95 % interval] (Wilson for one threshold, bootstrap over targets for the means). Machine: "
+        "shared 2-core CPU, one thread, other jobs running (seconds are indicative only).",
         "",
-        "Training: `OMP_NUM_THREADS=1 python benchmarks/train_shipped_policy.py NAME` (the quick-start demo's "
-        "recipe: 4096 initial samples, 6 rounds x 1024, 3 passes per round, 10 steps, seed 0).",
+        "Training: `OMP_NUM_THREADS=1 python benchmarks/train_shipped_policy.py NAME --policy POLICY` (exact command "
+        "in each file's JSON). DAgger and BC: the quick-start demo's recipe (4096 initial samples, 6 rounds x 1024, "
+        "3 passes per round, seed 0; T = 10 for DAgger, T = 1 for BC, whose rounds are off-policy samples). SAC: "
+        "the experiments' settings (16 parallel episodes of horizon 5, 4 updates per step, gamma 0.5, hindsight "
+        "relabelling, 1/8 expert demonstrations; T = 10 at inference), 12000 environment steps, seed 0.",
         "",
-        "| policy | generator | mean AP_rot % [95 % interval] | Table 1 mean AP_rot % | median rot. err. deg | "
-        "targets | labelled samples | training s | training commit |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| policy | generator | Table 1 mean AP_rot % (10/30/60) | report mean AP_rot % (5/10/15/30/60) | AP10 | "
+        "AP30 | AP60 | median rot. err. deg | targets | training data | training wall s / CPU s | "
+        "training commit | measured at |",
+        "|---|---|---|---|---|---|---|---:|---:|---|---|---|---|",
     ]
-    for name, prov, m in rows:
-        lo, hi = m["mean_ap_rot_ci95_pct"]
-        lines.append(f"| dagger_{name} | voxel {name} | {m['mean_ap_rot_pct']:.1f} [{lo:.1f}, {hi:.1f}] | "
-                     f"{m['table1_mean_ap_rot_pct']:.1f} | {m['median_rot_err_deg']:.1f} | {m['targets']} | "
-                     f"{prov['labelled_samples']} | {prov['wall_time_s']:.0f} | `{prov['commit'][:7]}` |")
-    lines += ["", "Each category's policy runs on its own generator's targets: the rows are not a comparison "
-              "between policies on the same targets."]
+    for policy, name, prov in rows:
+        m = prov.get("measured")
+        if m is None or "table1_mean_ap_rot_ci95_pct" not in m:
+            lines.append(f"| {policy}_{name} | voxel {name} | not measured with this script's current version | "
+                         "| | | | | | | | | |")
+            continue
+        t_lo, t_hi = m["table1_mean_ap_rot_ci95_pct"]
+        r_lo, r_hi = m["mean_ap_rot_ci95_pct"]
+        data = (f"{prov['env_steps']} env steps" if policy == "sac" else f"{prov['labelled_samples']} samples")
+        cpu = prov.get("cpu_time_s")
+        seconds = f"{prov['wall_time_s']:.0f} / {cpu:.0f}" if cpu is not None else f"{prov['wall_time_s']:.0f} / –"
+        lines.append(f"| {policy}_{name} | voxel {name} | {m['table1_mean_ap_rot_pct']:.1f} [{t_lo:.1f}, {t_hi:.1f}] | "
+                     f"{m['mean_ap_rot_pct']:.1f} [{r_lo:.1f}, {r_hi:.1f}] | {_ap(m, 'AP_rot10')} | "
+                     f"{_ap(m, 'AP_rot30')} | {_ap(m, 'AP_rot60')} | {m['median_rot_err_deg']:.1f} | "
+                     f"{m['targets']} | {data} | {seconds} | `{prov['commit'][:7]}` | `{m['commit'][:7]}` |")
+    lines += ["", "The policies of one generator run on the same targets (same seed, same prior): within a "
+              "generator the rows compare on matched targets (unpaired intervals above). Rows of different "
+              "generators are not a comparison. The DAgger files' training s is wall time only (their CPU time "
+              "was not recorded when they were trained)."]
+    notes = ROOT / "benchmarks" / "results" / "shipped_policies_notes.md"
+    if notes.is_file():
+        lines += ["", notes.read_text().rstrip()]
     results = ROOT / "benchmarks" / "results" / "shipped_policies.md"
     tmp = results.with_suffix(".md.tmp")
     tmp.write_text("\n".join(lines) + "\n")

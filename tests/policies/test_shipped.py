@@ -1,4 +1,4 @@
-"""The shipped DAgger policies (navpose_core/policies/shipped.py): safe to load, with provenance, chosen by name."""
+"""The shipped DAgger and BC policies (navpose_core/policies/shipped.py): safe to load, with provenance, chosen by name."""
 
 from __future__ import annotations
 
@@ -13,30 +13,36 @@ from navpose_core.policies.shipped import CHECKPOINTS, resolve_checkpoint, shipp
 from navpose_core.errors import CheckpointError
 
 NAMES = shipped_names("dagger")
+SHIPPED = [(policy, name) for policy in ("dagger", "bc") for name in shipped_names(policy)]
+CLASSES = {"dagger": "navpose_core.policies.imitation.DAggerPolicy", "bc": "navpose_core.policies.imitation.BCPolicy"}
 QUIET = ["--trainer.enable_progress_bar", "false", "--trainer.enable_model_summary", "false",
          "--trainer.logger", "false"]
 
 
-def test_the_voxel_generators_have_shipped_dagger_policies():
-    assert NAMES, f"no dagger_*.ckpt under {CHECKPOINTS}"
-    assert set(NAMES) <= {"mug", "laptop", "bottle"}
+@pytest.mark.parametrize("policy", ["dagger", "bc"])
+def test_the_voxel_generators_have_shipped_dagger_and_bc_policies(policy):
+    names = shipped_names(policy)
+    assert names, f"no {policy}_*.ckpt under {CHECKPOINTS}"
+    assert set(names) <= {"mug", "laptop", "bottle"}
 
 
-@pytest.mark.parametrize("name", NAMES)
-def test_shipped_file_loads_safely_is_small_and_has_provenance(name):
+@pytest.mark.parametrize(("policy", "name"), SHIPPED)
+def test_shipped_file_loads_safely_is_small_and_has_provenance(policy, name):
     from navpose_core.policies.base import generator_identity
     from navpose_core.registry import build_plugin
 
-    path = CHECKPOINTS / f"dagger_{name}.ckpt"
+    path = CHECKPOINTS / f"{policy}_{name}.ckpt"
     assert path.stat().st_size < 5 * 2**20
     checkpoint = torch.load(path, map_location="cpu", weights_only=True)
-    assert checkpoint["navpose"]["policy"] == "navpose_core.policies.imitation.DAggerPolicy"
+    assert checkpoint["navpose"]["policy"] == CLASSES[policy]
     assert checkpoint["imitation"]["goals"].shape[0] == 0  # the aggregate stays out of the shipped file
     assert all(torch.isfinite(v).all() for v in checkpoint["state_dict"].values() if v.is_floating_point())
     provenance = json.loads(path.with_suffix(".json").read_text())
     for key in ("command", "labelled_samples", "wall_time_s", "seed", "commit", "generator"):
         assert key in provenance, key
     assert provenance["labelled_samples"] == 4096 + 6 * 1024
+    assert provenance["policy"] == policy and provenance["seed"] == 0
+    assert checkpoint["hyper_parameters"]["steps"] == (10 if policy == "dagger" else 1)
     generator = build_plugin("generator", "voxel", [f"checkpoint={name}"])
     identity = generator_identity(generator)
     assert checkpoint["navpose"]["generator"] == identity
@@ -50,11 +56,27 @@ def test_a_name_resolves_to_the_shipped_file_and_a_path_passes_through(tmp_path)
     assert resolve_checkpoint("dagger", str(own)) == str(own)
     with pytest.raises(CheckpointError, match=r"neither a shipped dagger policy \(.*\) nor an existing file"):
         resolve_checkpoint("dagger", "teapot")
+    assert resolve_checkpoint("bc", "mug") == str(CHECKPOINTS / "bc_mug.ckpt")
 
 
-def _test_argv(name: str, out, policy: list[str]) -> list[str]:
-    return ["test", "--generator", "voxel", "--generator.checkpoint", name, "--policy", "dagger", *policy,
-            "--data.num_targets", "6", "--data.batch_size", "6", *QUIET,
+@pytest.mark.parametrize("policy", ["dagger", "bc"])
+def test_an_unknown_name_is_one_line_listing_the_shipped_names(policy, tmp_path, capsys):
+    argv = _test_argv("mug", tmp_path, ["--policy.checkpoint", "teapot"], policy)
+    assert main(argv) != 0
+    err = [line for line in capsys.readouterr().err.splitlines() if line.startswith("error:")]
+    assert len(err) == 1, err  # the whole message on its error line
+    assert f"'teapot' is neither a shipped {policy} policy ({', '.join(shipped_names(policy))})" in err[0]
+
+
+def test_a_learned_policy_without_weights_refuses_and_lists_the_shipped_names(tmp_path, capsys):
+    assert main(_test_argv("mug", tmp_path, [], "bc")) != 0
+    err = capsys.readouterr().err
+    assert f"--policy.checkpoint NAME (a shipped bc policy: {', '.join(shipped_names('bc'))})" in err
+
+
+def _test_argv(name: str, out, policy: list[str], kind: str = "dagger", targets: int = 6) -> list[str]:
+    return ["test", "--generator", "voxel", "--generator.checkpoint", name, "--policy", kind, *policy,
+            "--data.num_targets", str(targets), "--data.batch_size", str(targets), *QUIET,
             "--trainer.default_root_dir", str(out / "run"), "--policy.report_dir", str(out)]
 
 
@@ -73,3 +95,14 @@ def test_navpose_test_runs_a_shipped_policy_by_name_and_it_beats_an_untrained_on
     assert shipped["n"] == 6 and shipped["n_nan"] == 0
     assert math.isfinite(shipped["mean_rot_err_deg"])
     assert shipped["mean_rot_err_deg"] < untrained["mean_rot_err_deg"]
+
+
+@pytest.mark.parametrize(("policy", "name"), [pair for pair in SHIPPED if pair != ("dagger", "mug")])
+def test_navpose_test_runs_every_shipped_policy_by_name(policy, name, tmp_path, capsys):
+    """Every shipped file is a working policy for `navpose test` (3 targets; dagger mug: the test above)."""
+    assert main(_test_argv(name, tmp_path, ["--policy.checkpoint", name], policy, targets=3)) == 0
+    capsys.readouterr()
+    report = json.loads((tmp_path / "report.json").read_text())
+    (entry,) = report["results"][policy].values()
+    assert entry["n"] == 3 and entry["n_nan"] == 0
+    assert math.isfinite(entry["mean_rot_err_deg"])
