@@ -71,3 +71,15 @@ def test_navpose_test_runs_a_shipped_sac_policy_by_name(name, tmp_path, capsys):
     (entry,) = report["results"]["sac"].values()
     assert entry["n"] == 3 and entry["n_nan"] == 0
     assert math.isfinite(entry["mean_rot_err_deg"])
+
+
+def test_the_plugin_pyproject_installs_the_shipped_files_as_package_data():
+    """A wheel of the plugin carries checkpoints/*.ckpt and *.json (setuptools package-data)."""
+    import fnmatch
+    import tomllib
+    from pathlib import Path
+
+    pyproject = tomllib.loads((Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())
+    patterns = pyproject["tool"]["setuptools"]["package-data"]["navpose_sac"]
+    for path in sorted(FOLDER.glob("sac_*")):
+        assert any(fnmatch.fnmatch(f"checkpoints/{path.name}", pattern) for pattern in patterns), path.name
