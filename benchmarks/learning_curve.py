@@ -376,7 +376,7 @@ def write_report(checkpoint: str, out: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4))
     for run in runs:
         label = f"{run['policy']} s{run['seed']}"
         pts = run["points"]
@@ -388,10 +388,18 @@ def write_report(checkpoint: str, out: Path) -> None:
         for ax, x in ((axes[0], xs), (axes[1], ts)):
             (line,) = ax.plot(x, y, marker="o", markersize=3, label=label)
             ax.fill_between(x, lo, hi, alpha=0.15, color=line.get_color())
+        for key, style in (("AP_rot10", "--"), ("AP_rot30", "-")):
+            (line,) = axes[2].plot(xs, [p[key] for p in pts], marker="o", markersize=3, linestyle=style,
+                                   label=f"{label} {key}")
+            axes[2].fill_between(xs, [p[f"{key}_ci95"][0] for p in pts], [p[f"{key}_ci95"][1] for p in pts],
+                                 alpha=0.12, color=line.get_color())
     axes[0].set_xlabel("labelled samples (imitation) / environment steps (SAC)")
     axes[1].set_xlabel("training CPU minutes (one thread, shared machine)")
-    for ax in axes:
+    axes[2].set_xlabel(axes[0].get_xlabel())
+    for ax in axes[:2]:
         ax.set_ylabel("Table 1 mean AP_rot % (10/30/60 deg), 95 % band")
+    axes[2].set_ylabel("AP_rot10 / AP_rot30 %, 95 % band")
+    for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle(f"Learning curves on the voxel {checkpoint} (fixed simulator targets)")
