@@ -1,6 +1,7 @@
 """Measure every shipped policy (DAgger, BC, SAC) on simulator targets with ``navpose test``; record it.
 
-Usage: ``OMP_NUM_THREADS=1 python benchmarks/measure_shipped_policies.py [--targets 60] [--policy dagger ...]``
+Usage: ``OMP_NUM_THREADS=1 python benchmarks/measure_shipped_policies.py [--targets 60] [--policy dagger ...]
+[--name mug ...]``
 
 For each shipped file ``<policy>_<name>.ckpt`` (navpose_core's, and the SAC plugin's package data) runs
 ``navpose test --generator voxel --generator.checkpoint <name> --policy <policy> --policy.checkpoint <name>
@@ -79,6 +80,8 @@ def main() -> int:
     p.add_argument("--targets", type=int, default=60)
     p.add_argument("--policy", action="append", choices=POLICIES, default=None,
                    help="measure only these policies (repeatable; default all); the others' rows are kept")
+    p.add_argument("--name", action="append", default=None,
+                   help="measure only these generator names (repeatable; default all); the others' rows are kept")
     args = p.parse_args()
     from experiments.common import git_commit
     from navpose_core.io import atomic_write_json
@@ -89,7 +92,7 @@ def main() -> int:
     for policy, name, path in _files():
         provenance_path = path.with_suffix(".json")
         provenance = json.loads(provenance_path.read_text())
-        if policy in chosen:
+        if policy in chosen and (args.name is None or name in args.name):
             measured = measure(policy, name, args.targets, commit)
             provenance["measured"] = measured
             atomic_write_json(provenance_path, provenance)
