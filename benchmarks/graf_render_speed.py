@@ -145,10 +145,11 @@ def main() -> None:
             child(args.configs, args.reps, args.threads, args.dump)
         return
     import torch
+    from _provenance import git_commit  # here, not at the top: the child processes import the baseline's code
 
-    commit = git("rev-parse", "HEAD")
+    commit = git_commit()  # the run's own commit: the benchmarks' shared lookup
     dirty = bool(git("status", "--porcelain", "--", "plugins/generator_graf", "benchmarks/graf_render_speed.py"))
-    base_commit = git("rev-parse", args.baseline)
+    base_commit = git("log", "-1", "--format=%H", args.baseline)  # the baseline ref resolved to its commit
     cmd = ("OMP_NUM_THREADS=1 python benchmarks/graf_render_speed.py --baseline " + args.baseline +
            f" --threads {args.threads} --rounds {args.rounds} --reps {args.reps} --configs {' '.join(args.configs)}")
     with tempfile.TemporaryDirectory() as tmp:

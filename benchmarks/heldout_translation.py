@@ -36,7 +36,8 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from generator_scale import TRANS_THRESHOLDS, centred_pairs, git_commit  # noqa: E402
+from _provenance import git_commit  # noqa: E402
+from generator_scale import TRANS_THRESHOLDS, centred_pairs  # noqa: E402
 
 from navpose_core.descent import GDConfig, build_loss, gradient_descent  # noqa: E402
 from navpose_core.geometry import state_rotation_error  # noqa: E402

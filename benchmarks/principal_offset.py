@@ -27,7 +27,7 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "plugins" / "generator_voxel" / "tests"))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from generator_scale import git_commit  # noqa: E402
+from _provenance import git_commit  # noqa: E402
 
 import navpose_core.data.render as render_mod  # noqa: E402
 
