@@ -5,6 +5,11 @@ Every loss returns one value per sample (so a batch of independent fits can be o
 ``target``), and accepts an optional mask that restricts it to the object's pixels.
 
 * :class:`SSIML1Loss` (``"ssim_l1"``, the default): weight-free, runs everywhere (kornia SSIM + L1).
+* :class:`PyramidSSIML1Loss` (``"ssim_l1_pyramid"``): SSIM+L1 averaged over a Gaussian pyramid (optionally on
+  Gaussian-blurred images; ``levels=1, blur_sigma>0`` is SSIM+L1 on blurred images): weighs the coarse layout
+  (where the object is, how large) more than the fine texture an unseen instance cannot match.
+* :class:`SilhouetteSSIML1Loss` (``"ssim_l1_silhouette"``): SSIM+L1 plus a soft silhouette-mismatch (1 - Dice) term on the soft foreground
+  (the pixels darker than the white background) of both images.
 * :class:`L1Loss` (``"l1"``), :class:`MSELoss` (``"mse"``).
 * :class:`PerceptualLoss` (``"perceptual"``): MSE between VGG16/VGG19 features, with the weights
   from a file the user names (no package here ships ImageNet VGG weights; nothing is downloaded).
@@ -24,12 +29,15 @@ Convention: images are float (B, C, H, W) in [-1, 1] (C = 3, RGB, for the percep
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 import torch
 import torch.nn.functional as F
+from kornia.filters import gaussian_blur2d
+from kornia.geometry.transform import pyrdown
 from kornia.metrics import ssim as kornia_ssim
 from torch import Tensor, nn
 
@@ -48,6 +56,8 @@ LATENT_WEIGHT_SSIM_L1 = 0.0
 #: L1 and MSE: the same reasoning (Adam's step does not scale with the weight); not measured separately.
 LATENT_WEIGHT_L1 = 0.0
 LATENT_WEIGHT_MSE = 0.0
+#: The pyramid and silhouette variants of SSIM+L1: the same value as SSIM+L1 (not measured separately).
+LATENT_WEIGHT_SSIM_L1_VARIANTS = 0.0
 
 
 @runtime_checkable
@@ -150,6 +160,100 @@ class SSIML1Loss(nn.Module):
             total = total + self.ssim_weight * masked_mean((1.0 - ssim_map) * 0.5, mask)
         if self.l1_weight > 0:
             total = total + self.l1_weight * masked_mean((a - b).abs(), mask)
+        return total
+
+
+class PyramidSSIML1Loss(nn.Module):
+    """SSIM+L1 (:class:`SSIML1Loss`) averaged over ``levels`` levels of a Gaussian pyramid.
+
+    Level 0 is the image (blurred by a Gaussian of ``blur_sigma`` pixels first when ``blur_sigma`` > 0), each
+    further level kornia's ``pyrdown`` of the previous one (5x5 Gaussian, half the side); the loss is the mean of
+    the levels' SSIM+L1 values (a mask is area-resized to each level). Every level must keep a side of at least
+    ``window + 1`` pixels (the SSIM window; 32 px images allow 3 levels with ``window=7``).
+
+    Convention: see :mod:`navpose_core.losses`; ``blur_sigma`` in pixels of the input image.
+    """
+
+    latent_weight: float = LATENT_WEIGHT_SSIM_L1_VARIANTS
+
+    def __init__(self, levels: int = 3, blur_sigma: float = 0.0, ssim_weight: float = 0.85, l1_weight: float = 0.15,
+                 window: int = 7) -> None:
+        super().__init__()
+        if levels < 1:
+            raise ConfigError(f"PyramidSSIML1Loss.levels must be >= 1, got {levels}")
+        if not blur_sigma >= 0:
+            raise ConfigError(f"PyramidSSIML1Loss.blur_sigma must be >= 0 (0 = no blur), got {blur_sigma}")
+        self.levels = int(levels)
+        self.blur_sigma = float(blur_sigma)
+        self.base = SSIML1Loss(ssim_weight=ssim_weight, l1_weight=l1_weight, window=window)
+
+    def forward(self, rendering: Tensor, target: Tensor, mask: Tensor | None = None) -> Tensor:
+        check_pair(rendering, target, mask)
+        smallest = min(rendering.shape[-2:]) // 2 ** (self.levels - 1)
+        if smallest < self.base.window + 1:
+            raise ImageError(
+                f"PyramidSSIML1Loss: {self.levels} levels of a {tuple(rendering.shape[-2:])} image leave {smallest} px, "
+                f"less than the SSIM window {self.base.window} + 1; use fewer levels or a smaller window")
+        a, b = rendering, target
+        if self.blur_sigma > 0:
+            k = 2 * math.ceil(3.0 * self.blur_sigma) + 1
+            a = gaussian_blur2d(a, (k, k), (self.blur_sigma, self.blur_sigma), border_type="replicate")
+            b = gaussian_blur2d(b, (k, k), (self.blur_sigma, self.blur_sigma), border_type="replicate")
+        total = self.base(a, b, mask)
+        for _ in range(1, self.levels):
+            a, b = pyrdown(a, border_type="replicate"), pyrdown(b, border_type="replicate")
+            m = None if mask is None else F.interpolate(mask.to(a.dtype), size=a.shape[-2:], mode="area")
+            total = total + self.base(a, b, m)
+        return total / self.levels
+
+
+def soft_foreground(image: Tensor, threshold: float = 0.05, temperature: float = 0.02) -> Tensor:
+    """(B, 1, H, W) soft silhouette of images on a white background: ``sigmoid((darkness - threshold) / temperature)``.
+
+    Convention: ``image`` in [-1, 1] (white = 1); darkness = ``(1 - mean over channels) / 2`` in [0, 1]; a pixel
+    ``threshold`` darker than white has foreground 0.5.
+    """
+    darkness = (1.0 - image.mean(1, keepdim=True)) * 0.5
+    return torch.sigmoid((darkness - threshold) / temperature)
+
+
+class SilhouetteSSIML1Loss(nn.Module):
+    """SSIM+L1 plus ``silhouette_weight`` times a soft silhouette mismatch of both images.
+
+    The foreground is :func:`soft_foreground` (not-white pixels, soft); the mismatch is
+    ``sum |f_r - f_t| / sum (f_r + f_t)`` per sample (mask-weighted when a mask is given): in [0, 1], 0 for
+    identical images, ``1 - Dice`` for binary silhouettes. It scores the object's outline, which an unseen instance's shape still matches
+    when its texture and shading do not.
+
+    Convention: see :mod:`navpose_core.losses`; the images' background is white (the voxel generators' and
+    ``navpose data synth``'s).
+    """
+
+    latent_weight: float = LATENT_WEIGHT_SSIM_L1_VARIANTS
+
+    def __init__(self, silhouette_weight: float = 0.5, threshold: float = 0.05, temperature: float = 0.02,
+                 ssim_weight: float = 0.85, l1_weight: float = 0.15, window: int = 7) -> None:
+        super().__init__()
+        if not silhouette_weight >= 0:
+            raise ConfigError(f"SilhouetteSSIML1Loss.silhouette_weight must be >= 0, got {silhouette_weight}")
+        if not (0.0 < threshold < 1.0 and temperature > 0):
+            raise ConfigError(f"SilhouetteSSIML1Loss needs 0 < threshold < 1 and temperature > 0, got {threshold}, "
+                              f"{temperature}")
+        self.silhouette_weight = float(silhouette_weight)
+        self.threshold = float(threshold)
+        self.temperature = float(temperature)
+        self.base = SSIML1Loss(ssim_weight=ssim_weight, l1_weight=l1_weight, window=window)
+
+    def forward(self, rendering: Tensor, target: Tensor, mask: Tensor | None = None) -> Tensor:
+        check_pair(rendering, target, mask)
+        total = self.base(rendering, target, mask)
+        if self.silhouette_weight > 0:
+            fr = soft_foreground(rendering, self.threshold, self.temperature)
+            ft = soft_foreground(target, self.threshold, self.temperature)
+            w = torch.ones_like(fr) if mask is None else mask.to(fr.dtype)
+            xor = ((fr - ft).abs() * w).flatten(1).sum(1)
+            area = ((fr + ft) * w).flatten(1).sum(1)
+            total = total + self.silhouette_weight * xor / area.clamp_min(_MASK_EPS)
         return total
 
 
@@ -295,6 +399,8 @@ class PerceptualLoss(nn.Module):
 
 LOSSES: dict[str, type[nn.Module]] = {
     "ssim_l1": SSIML1Loss,
+    "ssim_l1_pyramid": PyramidSSIML1Loss,
+    "ssim_l1_silhouette": SilhouetteSSIML1Loss,
     "l1": L1Loss,
     "mse": MSELoss,
     "perceptual": PerceptualLoss,
@@ -310,7 +416,8 @@ def default_latent_weight(name: str = DEFAULT_LOSS) -> float:
 
 
 def loss_by_name(name: str = DEFAULT_LOSS, **kwargs: object) -> nn.Module:
-    """Build an image loss by its registry name (``ssim_l1`` default, ``l1``, ``mse``, ``perceptual``).
+    """Build an image loss by its registry name (``ssim_l1`` default, ``ssim_l1_pyramid``,
+    ``ssim_l1_silhouette``, ``l1``, ``mse``, ``perceptual``).
 
     ``kwargs`` go to the loss's constructor (``perceptual`` needs ``weights_path``).
     """
