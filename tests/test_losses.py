@@ -11,11 +11,15 @@ from navpose_core.losses import (
     L1Loss,
     MSELoss,
     PerceptualLoss,
+    PyramidSSIML1Loss,
+    SilhouetteSSIML1Loss,
     SSIML1Loss,
     build_vgg_features,
     loss_by_name,
+    soft_foreground,
     vgg_layer_names,
 )
+from navpose_core.descent import GDConfig, build_loss
 from navpose_core.state import NavState
 from navpose_core.testing.tiny_generator import TinyGenerator
 
@@ -44,7 +48,9 @@ def _images(b: int = 3, size: int = 32) -> tuple[torch.Tensor, torch.Tensor]:
 @pytest.fixture
 def losses(tmp_path) -> dict[str, torch.nn.Module]:
     return {"ssim_l1": SSIML1Loss(), "l1": L1Loss(), "mse": MSELoss(),
-            "perceptual": PerceptualLoss(_vgg_file(tmp_path))}
+            "perceptual": PerceptualLoss(_vgg_file(tmp_path)),
+            "ssim_l1_pyramid": PyramidSSIML1Loss(), "ssim_l1_blur": PyramidSSIML1Loss(levels=1, blur_sigma=1.0),
+            "ssim_l1_silhouette": SilhouetteSSIML1Loss()}
 
 
 def test_shapes_zero_at_identity_positive_elsewhere(losses) -> None:
@@ -69,6 +75,7 @@ def test_gradients_reach_the_state(losses) -> None:
         state = NavState(rot, start.translation, start.latent)
         loss(gen.render(state), target).sum().backward()
         assert rot.grad is not None and rot.grad.abs().sum() > 0, name
+        assert torch.isfinite(rot.grad).all(), name
 
 
 def test_loss_decreases_towards_the_goal() -> None:
@@ -90,8 +97,8 @@ def test_masks(losses) -> None:
     b_outside = a.clone()
     b_outside[:, :, :4] = b[:, :, :4]  # differences only outside the mask
     for name, loss in losses.items():
-        if name == "ssim_l1" or name == "perceptual":
-            continue  # their receptive fields reach across the mask border
+        if name.startswith("ssim_l1") or name == "perceptual":
+            continue  # their receptive fields (SSIM window, pyramid, VGG) reach across the mask border
         assert loss(a, b_outside, mask).abs().max() < 1e-6, name
         assert (loss(a, b_outside) > 0).all(), name
     for name, loss in losses.items():
@@ -162,3 +169,43 @@ def test_registry_and_bad_inputs(tmp_path) -> None:
         L1Loss()(a, a, torch.ones(2, 32, 32))
     with pytest.raises(ImageError, match=r"\(B, C, H, W\)"):
         MSELoss()(a[0], a[0])
+
+
+def test_pyramid_and_silhouette_losses() -> None:
+    """The SSIM+L1 variants: selectable by name (and by GD), 0 at identical images, finite translation gradients, the
+    silhouette term alone sees a shifted outline and ignores a colour change inside it, bad options are refused."""
+    a, b = _images(2)
+    pyr = loss_by_name("ssim_l1_pyramid", levels=2, blur_sigma=0.5)
+    sil = loss_by_name("ssim_l1_silhouette", silhouette_weight=1.0)
+    assert isinstance(pyr, PyramidSSIML1Loss) and pyr.levels == 2 and pyr.blur_sigma == 0.5
+    assert isinstance(sil, SilhouetteSSIML1Loss) and sil.silhouette_weight == 1.0
+    assert isinstance(build_loss(GDConfig(loss="ssim_l1_pyramid", loss_options={"levels": 3})), PyramidSSIML1Loss)
+    assert isinstance(build_loss(GDConfig(loss="ssim_l1_silhouette")), SilhouetteSSIML1Loss)
+    for loss in (pyr, sil):
+        assert loss(a, a).abs().max() < 1e-6
+        assert (loss(a, b) > 1e-4).all()
+    # one pyramid level without blur is SSIM+L1 itself
+    torch.testing.assert_close(PyramidSSIML1Loss(levels=1)(a, b), SSIML1Loss()(a, b))
+    # the silhouette term alone: a darker object of the same outline costs ~0, a shifted one does not
+    only = SilhouetteSSIML1Loss(silhouette_weight=1.0, ssim_weight=0.0, l1_weight=1e-12)
+    fg = soft_foreground(a) > 0.99
+    darker = torch.where(fg, a - 0.3, a)
+    assert only(a, darker).max() < 0.05
+    assert (only(a, torch.roll(a, 3, dims=-1)) > 0.1).all()
+    gen = TinyGenerator(image_size=32)
+    prior = gen.prior()
+    goal = prior.sample(2, gen.latent_dim, generator=torch.Generator().manual_seed(1))
+    target = gen.render(goal)
+    start = prior.initial_state(2, gen.latent_dim)
+    for loss in (pyr, sil, only):
+        tr = start.translation.clone().requires_grad_(True)
+        loss(gen.render(NavState(goal.rotation, tr, goal.latent)), target).sum().backward()
+        assert tr.grad is not None and torch.isfinite(tr.grad).all() and tr.grad.abs().sum() > 0
+    with pytest.raises(ImageError, match="fewer levels"):
+        PyramidSSIML1Loss(levels=4)(a, b)
+    with pytest.raises(ConfigError, match="levels"):
+        loss_by_name("ssim_l1_pyramid", levels=0)
+    with pytest.raises(ConfigError, match="silhouette_weight"):
+        SilhouetteSSIML1Loss(silhouette_weight=-1.0)
+    with pytest.raises(ConfigError, match="bad options"):
+        loss_by_name("ssim_l1_silhouette", sigma=1.0)
