@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -269,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
             m = per_target_score(np.array(records[s]["simulator"]["trans"]))
             paired[f"{s}: heldout - simulator (unpaired)"] = {"diff": float(h.mean() - m.mean()), "ci95": unpaired_ci(h, m)}
     cent = {} if args.no_centroid else centroid_part(gen, images, truth, masks, args)
-    command = "OMP_NUM_THREADS=1 python benchmarks/heldout_translation.py " + " ".join(sys.argv[1:] if argv is None else argv)
+    command = "OMP_NUM_THREADS=1 python benchmarks/heldout_translation.py " + shlex.join(sys.argv[1:] if argv is None else argv)
     result = {"command": command, "commit": commit, "checkpoint": args.checkpoint, "settings": vars(args),
               "machine": {"threads": 1, "platform": platform.platform(), "torch": torch.__version__,
                           "note": "2-core CPU shared with other jobs (load ~2-6)"},
