@@ -238,15 +238,7 @@ def run_sac(args: argparse.Namespace, run_dir: Path, record: Any) -> None:
         point()
     budget = 60.0 * args.cpu_minutes
     while clock.read()[0] < budget and sac.env_steps < args.max_env_steps:
-        target = sac.env_steps + args.eval_every
-        while sac.env_steps < target:  # SACPolicy.fit_steps, with optimizers kept across evaluation points
-            episode = sac.collect_step()
-            stats: dict[str, float] = {}
-            if len(sac.replay) >= max(sac.learning_starts, sac.batch_size):
-                for _ in range(sac.updates_per_step):
-                    stats = sac.update(opts)
-            if episode is not None:
-                sac.history.append(sac.episode_summary(episode) | stats)
+        sac.fit_steps(args.eval_every, optimizers=opts)  # optimizers kept across evaluation points
         point()
 
         def save() -> None:

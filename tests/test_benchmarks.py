@@ -59,6 +59,6 @@ def test_the_shared_lookup_names_this_checkouts_head():
         head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True,
                               cwd=ROOT).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
-        pytest.skip("not a git checkout")
+        pytest.skip("needs `git` on PATH and a git checkout (.git) of navpose: absent here")
     commit = _provenance.git_commit()
     assert commit.removesuffix("+dirty") == head and len(head) == 40, (commit, head)

@@ -577,14 +577,17 @@ class SACPolicy(TargetFeatureCache, NavPolicyModule):
             self.log("train/final_rotation_error_deg", summary["final_rotation_error_deg"], sync_dist=True)
         self.log("train/env_steps", float(self.env_steps), sync_dist=True, reduce_fx="sum")
 
-    def fit_steps(self, env_steps: int, progress: bool = False) -> list[dict[str, float]]:
+    def fit_steps(self, env_steps: int, progress: bool = False,
+                  optimizers: Any = None) -> list[dict[str, float]]:
         """Train without a Trainer for ``env_steps`` environment steps (of all parallel episodes together).
 
         For scripts and benchmarks; ``navpose fit`` uses the Lightning loop (same collection and update).
+        ``optimizers``: the ones :meth:`configure_optimizers` returned earlier, to continue with their state across
+        several calls (a learning curve's evaluation points); new ones when omitted.
         """
         from tqdm.auto import tqdm
 
-        opts = self.configure_optimizers()
+        opts = self.configure_optimizers() if optimizers is None else optimizers
         target = self.env_steps + int(env_steps)
         bar = tqdm(total=int(env_steps), disable=not progress, desc="sac", unit="step")
         while self.env_steps < target:
