@@ -38,5 +38,5 @@ def tiny_checkpoint(tmp_path, tiny_config):
     path = tmp_path / "tiny.pt"
     sd = net.state_dict()
     atomic_save({"format": FORMAT, "version": VERSION, "config": tiny_config.to_dict(), "generator": sd,
-                 "generator_test": sd}, path)
+                 "generator_test": sd, "image_offset": [0.0, 0.0]}, path)
     return path

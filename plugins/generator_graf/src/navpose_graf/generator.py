@@ -45,15 +45,33 @@ def shipped_checkpoint(name: str) -> str:
 
 def render_view_points(net: ConditionalNeRF, config: GrafConfig, azimuth: Tensor, elevation: Tensor, z: Tensor,
                        points: Tensor, image_size: int, opts: RenderOptions, keep_raw: bool = False,
-                       generator: torch.Generator | None = None) -> RayOutputs:
+                       generator: torch.Generator | None = None,
+                       image_offset: tuple[float, float] = (0.0, 0.0)) -> RayOutputs:
     """Render the centred view of (azimuth, elevation, z) at normalised points (B, N, 2) of an image of side
-    ``image_size``; returns per-ray outputs flattened over (B, N)."""
+    ``image_size``; returns per-ray outputs flattened over (B, N).
+
+    ``image_offset``: the field's learned principal-point offset in normalised units of this ``image_size``
+    (:mod:`navpose_graf.checkpoint`, :func:`offset_at_size`), undone by casting each point's ray through the point
+    moved by it.
+    """
+    if image_offset[0] or image_offset[1]:
+        points = points + torch.tensor(image_offset, dtype=points.dtype, device=points.device)
     b, n = points.shape[:2]
     rot, pos = state_camera(azimuth, elevation, config.radius)
     rays_o, rays_d = rays_for_points(rot, pos, points, image_size, config.focal(image_size),
                                      config.centred_principal)
     z_rays = z.unsqueeze(1).expand(b, n, z.shape[1]).reshape(b * n, -1)
     return render_rays(net, rays_o.reshape(b * n, 3), rays_d.reshape(b * n, 3), z_rays, opts, keep_raw, generator)
+
+
+def offset_at_size(offset: tuple[float, float], trained_size: int, image_size: int) -> tuple[float, float]:
+    """A normalised offset learned at side ``trained_size``, in normalised units at side ``image_size``.
+
+    Convention: the offset is a fixed fraction of the image width; normalised units (``align_corners=True``)
+    are 2 / (S - 1) per pixel, so ``d_S = d_T (T - 1) / T * S / (S - 1)``.
+    """
+    scale = (trained_size - 1) / trained_size * image_size / (image_size - 1)
+    return (offset[0] * scale, offset[1] * scale)
 
 
 def pixel_grid_points(size: int, batch: int, dtype: torch.dtype, device: torch.device) -> Tensor:
@@ -98,6 +116,7 @@ class GrafGenerator(nn.Module, Generator):
         encoder_state: dict[str, Tensor] | None = None
         encoder_cfg: dict[str, Any] | None = None
         self.category_facts: dict[str, Any] | None = None
+        trained_offset, trained_size = (0.0, 0.0), 2
         if checkpoint is None:
             raise CheckpointError(
                 "GrafGenerator has no checkpoint: it is untrained. Train one with `navpose-graf-train` and pass "
@@ -114,7 +133,11 @@ class GrafGenerator(nn.Module, Generator):
             config, nerf_state = parsed.config, parsed.nerf_state
             encoder_state, encoder_cfg = parsed.encoder_state, parsed.encoder_config
             self.category_facts = parsed.category_facts
+            trained_offset, trained_size = parsed.image_offset, parsed.config.image_size
         self.config = config.with_render(image_size=image_size, n_samples=n_samples, chunk=chunk)
+        self.image_offset: tuple[float, float] = offset_at_size(trained_offset, trained_size, self.config.image_size)
+        """The field's principal-point offset at this image size (normalised; :mod:`navpose_graf.checkpoint`),
+        undone in every render; set it to (0, 0) to see the field as trained."""
         self.grad_checkpoint = bool(grad_checkpoint)
         if checkpoint == RANDOM:
             with torch.random.fork_rng(devices=[]):
@@ -177,7 +200,7 @@ class GrafGenerator(nn.Module, Generator):
         s = self.config.image_size
         pts = pixel_grid_points(s, state.batch_size, z.dtype, z.device)
         out = render_view_points(self.nerf, self.config, state.rotation[:, 0].to(z.dtype), state.rotation[:, 1].to(z.dtype),
-                                 z, pts, s, self._opts())
+                                 z, pts, s, self._opts(), image_offset=self.image_offset)
         img = (out.rgb * 2.0 - 1.0).view(state.batch_size, s, s, 3).permute(0, 3, 1, 2)
         return similarity_warp(img, state.rotation[:, 2].to(z.dtype), state.translation.to(z.dtype), fill=self._fill())
 
@@ -194,7 +217,7 @@ class GrafGenerator(nn.Module, Generator):
         src = warp_points(points, state.rotation[:, 2].to(z.dtype), state.translation.to(z.dtype))
         s = self.config.image_size
         out = render_view_points(self.nerf, self.config, state.rotation[:, 0].to(z.dtype), state.rotation[:, 1].to(z.dtype),
-                                 z, src, s, self._opts())
+                                 z, src, s, self._opts(), image_offset=self.image_offset)
         rgb = (out.rgb * 2.0 - 1.0).view(state.batch_size, points.shape[1], 3)
         outside = out_of_bounds(src.unsqueeze(1)).squeeze(1).unsqueeze(-1)  # (B, N, 1)
         rgb = torch.where(outside, torch.full_like(rgb, self._fill()), rgb)

@@ -213,6 +213,7 @@ class GrafGAN(L.LightningModule):
     # ---------------------------------------------------------------------------------------------- checkpoints
     def checkpoint_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"format": FORMAT, "version": VERSION, "config": self.config.to_dict(),
+                               "image_offset": [0.0, 0.0],  # trained on current images (checkpoint.py)
                                "gan_config": self.gan.to_dict(), "generator": self.generator.state_dict(),
                                "generator_test": self.generator_test.state_dict(),
                                "discriminator": self.discriminator.state_dict(), "it": self.iteration, "seed": self.seed}

@@ -297,6 +297,7 @@ class PosedTrainer:
         folded = fold_prior(raw, self.config, prior["shape_mean"], prior["shape_L"], prior["app_mean"],
                             prior["app_L"]) if prior else raw
         return {"format": FORMAT, "version": VERSION, "config": self.config.to_dict(), "objective": OBJECTIVE,
+                "image_offset": [0.0, 0.0],  # trained on navpose_core.data.synth v2 renders (checkpoint.py)
                 "generator": folded, "generator_test": folded, "it": self.step_index, "seed": self.seed,
                 "code_prior": {**prior, "codes_whitened": white},
                 "posed": {"net": raw, "codes": codes, "optimizer": self.opt.state_dict(), "step": self.step_index,
