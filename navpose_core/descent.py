@@ -10,8 +10,18 @@ in-plane 0.01, tx/ty/s 0.03, betas (0.5, 0.999). The objective per sample is
 ``image_loss(G(state), target) + w * mean(z^2)``, where the z-prior weight ``w`` belongs to the image
 loss (each loss class states its ``latent_weight``, e.g. 1 for Chen's VGG loss; ``GDConfig.latent_reg``
 overrides it). After every step the state is clamped into the prior's limits; a sample whose update
-would become non-finite keeps its last finite state (GD never writes NaN into the state). The
-returned state is the one after the last update.
+would become non-finite keeps its last finite state (GD never writes NaN into the state).
+
+Returned state (``GDConfig.return_best``, default True): per sample, the state with the lowest objective
+GD evaluated. Full-image GD compares the states it rendered at its steps (the initial state and the
+state after each update but the last) and the state after the last update, evaluated once more
+without gradient (one extra forward render per call); ties keep the earlier state, non-finite
+objectives never win. GD therefore never returns a state whose objective is above the initial
+state's; with a z-prior weight of 0 (SSIM+L1's default) that is "GD never makes the image worse".
+Patch GD's per-step objective is on a random patch per step, so its values are not comparable across
+steps: there "best" compares only the initial state and the state after the last update, both on the
+full image (two extra forward renders per call, no per-step full render). ``return_best`` False gives
+the old semantics: the state after the last update, ``loss`` that of the state before it.
 """
 
 from __future__ import annotations
@@ -38,7 +48,9 @@ class GDConfig:
 
     ``latent_reg`` None uses the loss's own z-prior weight (:func:`navpose_core.losses.default_latent_weight`);
     ``loss_options`` go to the loss's constructor (``perceptual`` needs ``weights_path``); ``patch_size`` > 0
-    renders only a random square patch of that side per step (GRAF's sampler, scales in [patch_min_scale, 1]).
+    renders only a random square patch of that side per step (GRAF's sampler, scales in [patch_min_scale, 1]);
+    ``return_best`` returns each sample's lowest-objective state (see the module's convention), False the state
+    after the last update.
     """
 
     steps: int = 50
@@ -55,6 +67,7 @@ class GDConfig:
     loss_options: dict[str, Any] = field(default_factory=dict)
     patch_size: int = 0
     patch_min_scale: float = 0.5
+    return_best: bool = True
 
     def __post_init__(self) -> None:
         if self.steps <= 0:
@@ -104,11 +117,13 @@ class GDConfig:
 class DescentResult:
     """What :func:`gradient_descent` returns.
 
-    Convention: ``state`` after the last update; ``loss`` (B,) the objective (image loss + z prior) of
-    the last evaluated state (the one before the last update, as Chen et al. vote on it);
-    ``start_image_loss`` (B,) the image loss of the initial state (free: the first step computes it);
-    ``final_image_loss`` (B,) the image loss of the returned state (one extra render, only when asked),
-    full image even when GD used patches.
+    Convention (``return_best`` True, the default): ``state`` each sample's lowest-objective state (module
+    docstring); ``loss`` (B,) its objective (image loss + z prior; full image, also in patch mode), so GD-32's
+    vote and the hybrid's refinement see the best states; ``start_image_loss`` (B,) the full image loss of the
+    initial state; ``final_image_loss`` (B,) the full image loss of the returned state (free in full-image
+    mode; only when asked). ``return_best`` False (Chen et al.'s loop): ``state`` after the last update,
+    ``loss`` the objective of the state before it (as Chen et al. vote), ``start_image_loss`` the first step's
+    image loss (a patch's in patch mode), ``final_image_loss`` one extra full render when asked.
     """
 
     state: NavState
@@ -144,7 +159,8 @@ def gradient_descent(generator: Generator, target: Tensor, init: NavState, confi
     """Adam on (rotation, translation, z) from ``init`` towards ``target`` (B, 3, S, S) RGB in [-1, 1].
 
     ``check_target`` False skips the target's validation (for callers that validated it already);
-    ``final_image_loss`` True renders the final state once more to report its image loss; ``loss_fn`` is
+    ``final_image_loss`` True reports the returned state's full image loss (free with ``return_best`` in
+    full-image mode, else one extra render); ``loss_fn`` is
     ``build_loss(config)`` built by the caller once (default: built here).
     """
     prior = prior or generator.prior()
@@ -175,8 +191,41 @@ def gradient_descent(generator: Generator, target: Tensor, init: NavState, confi
         t = torch.cat([leaves["txy"], leaves["scale"]], dim=1)
         return NavState(r, t, leaves["latent"])
 
-    last_loss = torch.full((target.shape[0],), float("inf"), device=target.device)
+    def objective(state: NavState) -> tuple[Tensor, Tensor]:
+        """(objective, image loss) of ``state`` on the full image, without gradient."""
+        with torch.no_grad():
+            image = loss_fn(generator.render(state), target).detach()
+            total = image + latent_weight * (state.latent ** 2).mean(dim=1) if latent_weight and state.latent.shape[1] \
+                else image
+        return total, image
+
+    def keep_better(state: NavState, total: Tensor, image: Tensor) -> None:
+        """Per sample, ``state`` replaces the best one where its objective is finite and strictly lower."""
+        nonlocal best_state, best_loss, best_image
+        better = torch.isfinite(total) & (total < best_loss)
+        if best_state is None:
+            best_state = NavState(state.rotation.detach().clone(), state.translation.detach().clone(),
+                                  state.latent.detach().clone())
+        else:
+            m = better.unsqueeze(1)
+            best_state = NavState(torch.where(m, state.rotation.detach(), best_state.rotation),
+                                  torch.where(m, state.translation.detach(), best_state.translation),
+                                  torch.where(m, state.latent.detach(), best_state.latent))
+        best_loss = torch.where(better, total, best_loss)
+        best_image = torch.where(better, image, best_image)
+
+    n = target.shape[0]
+    last_loss = torch.full((n,), float("inf"), device=target.device)
     start_image = last_loss
+    best_state: NavState | None = None
+    best_loss = torch.full((n,), float("inf"), device=target.device)
+    best_image = torch.full((n,), float("inf"), device=target.device)
+    track = config.return_best
+    if track:
+        keep_better(init, torch.full((n,), float("inf"), device=target.device), best_image)  # the fallback state
+        if use_points:  # patch losses are not comparable across steps: the start is scored on the full image
+            start_total, start_image = objective(assemble().detach())
+            keep_better(assemble().detach(), start_total, start_image)
     for step in range(config.steps):
         optim.zero_grad(set_to_none=True)
         state = assemble()
@@ -191,7 +240,7 @@ def gradient_descent(generator: Generator, target: Tensor, init: NavState, confi
         else:
             rendering, goal = generator.render(state), target
         image_term = loss_fn(rendering, goal)
-        if step == 0:
+        if step == 0 and not (track and use_points):
             start_image = image_term.detach().clone()
         per_sample = image_term
         if latent_weight and leaves["latent"].shape[1]:
@@ -215,7 +264,19 @@ def gradient_descent(generator: Generator, target: Tensor, init: NavState, confi
                     v[~finite] = before[k][~finite]
             loss_now = per_sample.detach()
             last_loss = torch.where(torch.isfinite(loss_now), loss_now, last_loss)
+            if track and not use_points:  # the state just rendered (before this update), full image
+                rendered = NavState(torch.cat([before["azimuth"], before["elevation"], before["inplane"]], dim=1)
+                                    * math.pi, torch.cat([before["txy"], before["scale"]], dim=1), before["latent"])
+                keep_better(rendered, loss_now, image_term.detach())
     final = assemble().detach()
+    if track:
+        final_total, final_image = objective(final)
+        keep_better(final, final_total, final_image)
+        assert best_state is not None
+        result = DescentResult(best_state, best_loss, start_image)
+        if final_image_loss:
+            result.final_image_loss = best_image
+        return result
     result = DescentResult(final, last_loss, start_image)
     if final_image_loss:
         with torch.no_grad():

@@ -1,5 +1,6 @@
-"""GD's machinery (``navpose_core.descent``): the loss's z-prior weight, GD from the goal, the hybrid's ``refine``
-option (down to the real CLI), ``navigate(start=...)`` and an episode loop that wastes nothing."""
+"""GD's machinery (``navpose_core.descent``): the loss's z-prior weight, GD from the goal (it returns its best
+state), the hybrid's ``refine`` option (down to the real CLI), ``navigate(start=...)`` and an episode loop that
+wastes nothing."""
 
 from __future__ import annotations
 
@@ -45,36 +46,93 @@ def test_every_loss_states_its_latent_weight_and_the_config_uses_it():
         GDConfig(loss="vgg")
 
 
-def test_gd_started_at_the_goal_does_not_make_the_image_worse():
-    """10 GD steps from the exact goal of the shipped mug: the default weight keeps the image close and z (Chen's
-    weight 1.0 pulled mean z^2 from ~1.3 to 0.005 and the image L1 from 0 to 0.022).
+def _from_the_goal(gen, seeds, config):
+    """GD from the exact goal of several target batches: (goal, target, result) per seed."""
+    prior = gen.prior().with_full_azimuth()
+    out = []
+    for seed in seeds:
+        goal = prior.sample(6, gen.latent_dim, generator=torch.Generator().manual_seed(seed))
+        with torch.no_grad():
+            target = gen.render(goal)
+        out.append((goal, target, gradient_descent(gen, target, goal, config, prior, final_image_loss=True)))
+    return out
 
-    What it checks is "not worse beyond a tolerance", not "not worse": at the exact goal the gradient is numerical
-    noise (~1e-8) and Adam's first update moves every coordinate by up to its learning rate whatever the gradient's
-    size, so every target is worse after step 1 at any weight (benchmarks/latent_prior.py records it) and the later
-    steps walk back. The image bound fails for weights >= 0.1 next to SSIM+L1, the z bound for weights >= 0.01."""
+
+def _assert_never_worse(gen, config, seeds=(3, 11, 29)):
+    loss = build_loss(config)
+    worse_last = 0
+    for goal, target, res in _from_the_goal(gen, seeds, config):
+        with torch.no_grad():
+            start = loss(gen.render(goal), target)
+            again = loss(gen.render(res.state), target)
+        assert float(start.max()) < 1e-4  # it did start at the goal
+        assert bool((res.final_image_loss <= res.start_image_loss).all()), (res.start_image_loss, res.final_image_loss)
+        assert bool((again <= start + 1e-6).all()), (start, again)  # the returned state, rendered afresh
+        assert torch.allclose(res.loss, res.final_image_loss)  # weight 0: the objective is the image loss
+        last = gradient_descent(gen, target, goal, config.replace(return_best=False), gen.prior().with_full_azimuth(),
+                                final_image_loss=True)
+        worse_last += int((last.final_image_loss > start + 1e-6).sum())
+    assert worse_last > 0  # the state after the last update is worse: the test can fail without the best state
+
+
+def test_gd_started_at_the_goal_never_makes_the_image_worse_voxel_mug():
+    """10 GD steps from the exact goal of the shipped mug, 18 targets: the returned state's image loss is never above
+    the goal's (Adam's first update at a zero-gradient optimum moves every coordinate by up to its learning rate, so
+    the state after the last update is worse; GD returns its best state)."""
+    voxel = pytest.importorskip("navpose_voxel.generator")
+    _assert_never_worse(voxel.VoxelGenerator("mug"), GDConfig(steps=10))
+
+
+def test_gd_started_at_the_goal_never_makes_the_image_worse_tiny(tiny):
+    _assert_never_worse(tiny, GDConfig(steps=10))
+    _assert_never_worse(tiny, GDConfig(steps=10, loss="l1", latent_reg=0.0))
+
+
+def test_patch_gd_returns_the_better_of_start_and_last_on_the_full_image(tiny):
+    cfg = GDConfig(steps=8, patch_size=8)
+    loss = build_loss(cfg)
+    for goal, target, res in _from_the_goal(tiny, (5, 7), cfg):
+        with torch.no_grad():
+            start = loss(tiny.render(goal), target)
+        assert torch.allclose(res.start_image_loss, start, atol=1e-6)  # full image, not the first patch
+        assert bool((res.final_image_loss <= res.start_image_loss).all())
+    prior = tiny.prior()
+    goal = prior.sample(4, tiny.latent_dim, generator=torch.Generator().manual_seed(8))
+    target = tiny.render(goal)
+    res = gradient_descent(tiny, target, prior.initial_state(4, tiny.latent_dim), GDConfig(steps=30, patch_size=16),
+                           prior, final_image_loss=True)
+    assert bool((res.final_image_loss < res.start_image_loss).all())  # from afar, the last state wins and moved
+
+
+def test_chens_latent_weight_still_drags_z_and_the_image_from_the_goal():
+    """Chen's weight 1.0 next to SSIM+L1: the objective falls by pulling z to 0 (mean z^2 ~1.3 -> < 0.2 of it), so
+    even the best state's image is worse than the goal's (L1 ~0.02): the reason SSIM+L1's own weight is 0."""
     voxel = pytest.importorskip("navpose_voxel.generator")
     gen = voxel.VoxelGenerator("mug")
-    prior = gen.prior().with_full_azimuth()
-    goal = prior.sample(8, gen.latent_dim, generator=torch.Generator().manual_seed(3))
-    with torch.no_grad():
-        target = gen.render(goal)
-    result = gradient_descent(gen, target, goal, GDConfig(steps=10), prior, final_image_loss=True)
-    with torch.no_grad():
-        l1_after = L1Loss()(gen.render(result.state), target)
-    z2_before, z2_after = float((goal.latent ** 2).mean()), float((result.state.latent ** 2).mean())
-    assert float(result.start_image_loss.max()) < 1e-5  # it did start at the goal
-    assert float(l1_after.mean()) < IMAGE_L1_TOLERANCE, float(l1_after.mean())
-    assert z2_after > 0.8 * z2_before, (z2_before, z2_after)
-    chen = gradient_descent(gen, target, goal, GDConfig(steps=10, latent_reg=1.0), prior, final_image_loss=True)
+    ((goal, target, default),) = _from_the_goal(gen, (3,), GDConfig(steps=10))
+    ((_, _, chen),) = _from_the_goal(gen, (3,), GDConfig(steps=10, latent_reg=1.0))
+    z2_before = float((goal.latent ** 2).mean())
     assert float((chen.state.latent ** 2).mean()) < 0.2 * z2_before  # the defect this guards against
-    assert float(result.final_image_loss.mean()) < float(chen.final_image_loss.mean())
+    assert float((default.state.latent ** 2).mean()) > 0.8 * z2_before
+    assert bool((chen.loss <= 1e-5 + (goal.latent ** 2).mean(dim=1)).all())  # its objective did not get worse
+    assert float(default.final_image_loss.mean()) < float(chen.final_image_loss.mean())
     with torch.no_grad():
         chen_l1 = L1Loss()(gen.render(chen.state), target)
-    assert float(chen_l1.mean()) > IMAGE_L1_TOLERANCE, float(chen_l1.mean())  # the image bound can fail: it does here
+    assert float(chen_l1.mean()) > 0.01, float(chen_l1.mean())
 
 
-IMAGE_L1_TOLERANCE = 0.016
+def test_best_state_loss_is_the_returned_states_objective_and_nan_never_wins(tiny):
+    prior = tiny.prior()
+    goal = prior.sample(3, tiny.latent_dim, generator=torch.Generator().manual_seed(12))
+    target = tiny.render(goal)
+    start = prior.initial_state(3, tiny.latent_dim)
+    cfg = GDConfig(steps=15, latent_reg=0.3)
+    res = gradient_descent(tiny, target, start, cfg, prior, final_image_loss=True)
+    with torch.no_grad():
+        image = build_loss(cfg)(tiny.render(res.state), target)
+    assert torch.allclose(res.final_image_loss, image, atol=1e-6)
+    assert torch.allclose(res.loss, image + 0.3 * (res.state.latent ** 2).mean(dim=1), atol=1e-6)
+    assert res.state.as_vector().isfinite().all() and res.loss.isfinite().all()
 
 
 # ---------------------------------------------------------------------------------------------- the config

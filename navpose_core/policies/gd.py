@@ -38,6 +38,8 @@ class GDPolicy(NavPolicyModule):
             (``navpose_core.losses.default_latent_weight``: 1 for Chen's VGG loss, 0 for SSIM+L1, as measured).
         lr_scale: multiplies all of Chen's learning rates.
         lr_latent: overrides Chen's z learning rate (0.3, tuned for his VGG loss).
+        return_best: return each start's lowest-objective state (default; ``GDConfig.return_best``), False the
+            state after the last update (Chen et al.'s loop).
         seed: seed of the patch sampler and of the start latents.
     """
 
@@ -49,7 +51,7 @@ class GDPolicy(NavPolicyModule):
                  latent_reg: float | None = None, lr_scale: float = 1.0, lr_latent: float | None = None,
                  use_encoder: bool = False,
                  full_azimuth: bool = False, report_dir: str | None = None, grid_samples: int = 4,
-                 seed: int = 0) -> None:
+                 seed: int = 0, return_best: bool = True) -> None:
         if steps <= 0:
             raise ConfigError(f"GD steps must be > 0, got {steps}")
         super().__init__(generator, steps=steps, refine_steps=0, use_encoder=use_encoder,
@@ -66,7 +68,7 @@ class GDPolicy(NavPolicyModule):
                                lr_elevation=base.lr_elevation * lr_scale, lr_inplane=base.lr_inplane * lr_scale,
                                lr_translation=base.lr_translation * lr_scale, lr_scale=base.lr_scale * lr_scale,
                                latent_reg=latent_reg, loss=loss, loss_options=dict(loss_options or {}),
-                               patch_size=patch_size)
+                               patch_size=patch_size, return_best=return_best)
         object.__setattr__(self, "_loss_fn", build_loss(self.config))  # once; out of the state dict
         # a learnable-free policy still needs one parameter for Lightning's device placement
         self.register_buffer("_device_anchor", torch.zeros(1), persistent=False)
@@ -80,9 +82,10 @@ class GDPolicy(NavPolicyModule):
     def act(self, observation: Observation, generator: Generator) -> NavState:
         """One Adam-free gradient step would lose Adam's moments; GD navigates whole episodes.
 
-        For step-wise use (e.g. inside another controller) this runs a fresh single-step GD.
+        For step-wise use (e.g. inside another controller) this runs a fresh single-step GD and returns its update
+        (never the best-state fallback, which would be a zero action repeated forever from the same state).
         """
-        cfg = self.config.replace(steps=1)
+        cfg = self.config.replace(steps=1, return_best=False)
         with torch.enable_grad():
             new = gradient_descent(generator, observation.target, observation.state, cfg, self.prior, self.seed,
                                    loss_fn=self._loss_fn).state
