@@ -10,6 +10,12 @@ per-target records (the (tx, ty, s) residual, the rotation error, the final imag
 * ``true_pose_frozen``: the true rotation and translation, z = 0, rotation held: how far the loss's optimum
   lies from the true translation.
 
+``--variants`` runs GD variants per start on the same targets, paired against the first (``parse_variant``):
+``last`` (the state after the last update: GD before it returned its best state), ``moments`` / ``momentsfg``
+((tx, ty, s) initialised from the target's silhouette moments, ``navpose_core.descent.silhouette_translation``),
+``warmupK`` (K translation-only steps first), ``cosineD`` / ``stepD`` (translation learning-rate decay in the last
+D steps), ``lrtX`` (translation learning rates times X), joined with ``+``.
+
 Reported per start and set: mean AP trans (0.02 / 0.05 / 0.1, normalised (tx, ty, s) units) with a bootstrap 95 %
 interval over targets, each threshold's AP, the same on the targets whose rotation converged (< 30 deg), and
 paired differences between starts on the same targets; held-out minus simulator differences are unpaired (other
@@ -18,6 +24,8 @@ generator at the true state (z = E(x) and z = 0) with the render's, per target, 
 centred renders of the generator's own training instances.
 
     OMP_NUM_THREADS=1 python benchmarks/heldout_translation.py --checkpoint mug --starts mean,true_rot
+    OMP_NUM_THREADS=1 python benchmarks/heldout_translation.py --checkpoint mug --starts mean --no-centroid \
+        --variants default,last,moments,warmup10,cosine20 --tag variants
     python benchmarks/heldout_translation.py --compare BEFORE.json AFTER.json OUT.md   # paired, same targets
 
 Results: ``benchmarks/results/heldout_translation_<checkpoint>[_<tag>].{json,md}``.
@@ -40,7 +48,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _provenance import git_commit  # noqa: E402
 from generator_scale import TRANS_THRESHOLDS, centred_pairs  # noqa: E402
 
-from navpose_core.descent import GDConfig, build_loss, gradient_descent  # noqa: E402
+from navpose_core.descent import GDConfig, build_loss, gradient_descent, silhouette_translation  # noqa: E402
+from navpose_core.metrics.thresholds import ROTATION_THRESHOLDS_DEG  # noqa: E402
 from navpose_core.geometry import state_rotation_error  # noqa: E402
 from navpose_core.state import NavState  # noqa: E402
 
@@ -51,6 +60,40 @@ REPS = 2000
 def per_target_score(trans: np.ndarray) -> np.ndarray:
     """Each target's share of the mean AP trans (mean over thresholds of err <= thr), in %."""
     return np.mean([(trans <= t) for t in TRANS_THRESHOLDS], axis=0) * 100.0
+
+
+def per_target_rot_score(rot_deg: np.ndarray) -> np.ndarray:
+    """Each target's share of the report's mean AP rot (mean over 5/10/15/30/60 deg of err <= thr), in %."""
+    return np.mean([(rot_deg <= t) for t in ROTATION_THRESHOLDS_DEG], axis=0) * 100.0
+
+
+def parse_variant(variant: str, config: GDConfig) -> tuple[GDConfig, str]:
+    """A variant name (tokens joined by '+': ``default``, ``last``, ``moments`` (silhouette-moment start from the
+    target's mask where one exists), ``momentsfg`` (from the target's foreground, as the reference's), ``warmupK``,
+    ``cosineD``, ``stepD``, ``lrtX`` (translation and scale learning rates times X)) -> (GD config, moment start:
+    ``""``, ``"mask"`` or ``"fg"``)."""
+    moments = ""
+    for tok in variant.split("+"):
+        if tok == "default":
+            continue
+        if tok == "last":
+            config = config.replace(return_best=False)
+        elif tok == "moments":
+            moments = "mask"
+        elif tok == "momentsfg":
+            moments = "fg"
+        elif tok.startswith("warmup"):
+            config = config.replace(translation_warmup=int(tok[6:]))
+        elif tok.startswith("cosine"):
+            config = config.replace(translation_decay="cosine", decay_steps=int(tok[6:]))
+        elif tok.startswith("step"):
+            config = config.replace(translation_decay="step", decay_steps=int(tok[4:]))
+        elif tok.startswith("lrt"):
+            f = float(tok[3:])
+            config = config.replace(lr_translation=config.lr_translation * f, lr_scale=config.lr_scale * f)
+        else:
+            raise SystemExit(f"unknown variant token {tok!r} in {variant!r}")
+    return config, moments
 
 
 def ci(values: np.ndarray, seed: int = 0) -> list[float]:
@@ -73,8 +116,13 @@ def summary(rec: dict[str, list[float]]) -> dict[str, object]:
     trans, rot = np.array(rec["trans"]), np.array(rec["rot_deg"])
     score = per_target_score(trans)
     ok = rot <= 30.0
+    rscore = per_target_rot_score(rot)
     out: dict[str, object] = {"n": int(len(trans)), "mean_AP_trans": float(score.mean()), "mean_AP_trans_ci95": ci(score),
+                              "mean_AP_rot": float(rscore.mean()), "mean_AP_rot_ci95": ci(rscore),
                               "AP_rot30": float(ok.mean() * 100),
+                              "rot_failed": {"n": int((~ok).sum()),
+                                             "mean_AP_trans": float(score[~ok].mean()) if (~ok).any() else float("nan"),
+                                             "mean_AP_trans_ci95": ci(score[~ok])},
                               "median_trans": float(np.median(trans)),
                               "median_abs_txy": float(np.median(np.abs(np.array([rec["dtx"], rec["dty"]])))),
                               "median_abs_s": float(np.median(np.abs(rec["ds"]))),
@@ -88,8 +136,10 @@ def summary(rec: dict[str, list[float]]) -> dict[str, object]:
 
 
 def run_gd(gen, targets: torch.Tensor, truth: torch.Tensor, start: str, config: GDConfig, prior,
-           z0: str = "zero") -> dict[str, list[float]]:
-    """GD from ``start`` on (B, 3, S, S) targets with true (B, 6) poses; per-target records."""
+           z0: str = "zero", masks: torch.Tensor | None = None, moments: str = "") -> dict[str, list[float]]:
+    """GD from ``start`` on (B, 3, S, S) targets with true (B, 6) poses; per-target records. ``moments`` ``"mask"``:
+    (tx, ty, s) start from the target's silhouette moments (``masks`` where given, else the target's foreground),
+    ``"fg"``: from the foreground always."""
     n = targets.shape[0]
     base = prior.initial_state(n, gen.latent_dim)
     if z0 == "encoder":
@@ -101,6 +151,8 @@ def run_gd(gen, targets: torch.Tensor, truth: torch.Tensor, start: str, config: 
     if start == "true_pose_frozen":
         translation = truth[:, 3:6].clone()
     init = NavState(rotation, translation, base.latent.clone())
+    if moments and start in ("mean", "true_rot"):
+        init = silhouette_translation(gen, targets, init, prior, masks if moments == "mask" else None)
     cfg = config
     if start.endswith("_frozen"):
         cfg = config.replace(lr_azimuth=0.0, lr_elevation=0.0, lr_inplane=0.0)
@@ -114,8 +166,10 @@ def run_gd(gen, targets: torch.Tensor, truth: torch.Tensor, start: str, config: 
     final = NavState.cat(finals)
     res_t = final.translation - truth[:, 3:6]
     rot = torch.rad2deg(state_rotation_error(final.rotation, truth[:, :3], prior.symmetric))
+    init_t = init.translation - truth[:, 3:6]
     return {"dtx": res_t[:, 0].tolist(), "dty": res_t[:, 1].tolist(), "ds": res_t[:, 2].tolist(),
-            "trans": res_t.norm(dim=1).tolist(), "rot_deg": rot.tolist(), "final_loss": torch.cat(losses).tolist()}
+            "trans": res_t.norm(dim=1).tolist(), "rot_deg": rot.tolist(), "final_loss": torch.cat(losses).tolist(),
+            "init_trans": init_t.norm(dim=1).tolist(), "init_ds": init_t[:, 2].tolist()}
 
 
 def training_targets(gen, prior, n: int = 48) -> tuple[torch.Tensor, torch.Tensor]:
@@ -221,6 +275,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lr-latent", type=float, default=None)
     p.add_argument("--lighting", type=float, default=1.0, help="held-out renders' lighting variation (navpose data synth --lighting)")
     p.add_argument("--z0", choices=("zero", "encoder"), default="zero", help="GD's start z: 0 (the policy's) or E(x)")
+    p.add_argument("--variants", default="default",
+                   help="comma-separated GD variants run per start on the same targets (see parse_variant), e.g. "
+                        "default,last,moments,warmup10,cosine20,moments+cosine20; paired against the first")
     p.add_argument("--no-centroid", action="store_true")
     p.add_argument("--cache", default="runs/generator_scale")
     p.add_argument("--tag", default="")
@@ -241,30 +298,41 @@ def main(argv: list[str] | None = None) -> int:
     goal = prior.sample(images.shape[0], gen.latent_dim, generator=torch.Generator().manual_seed(10_000))
     with torch.no_grad():
         sim_images = gen.render(goal)
-    sets = {"heldout": (images, truth), "simulator": (sim_images, goal.as_vector()[:, :6].float())}
+    sets = {"heldout": (images, truth, masks), "simulator": (sim_images, goal.as_vector()[:, :6].float(), None)}
     if "training" in args.sets.split(","):
-        sets["training"] = training_targets(gen, prior)
+        sets["training"] = (*training_targets(gen, prior), None)
     config = GDConfig(steps=args.steps, loss=args.loss, loss_options=json.loads(args.loss_options))
     if args.lr_latent is not None:
         config = config.replace(lr_latent=args.lr_latent)
     records: dict[str, dict[str, dict[str, list[float]]]] = {}
     seconds: dict[str, float] = {}
+    variants = {}
+    for variant in args.variants.split(","):
+        variants[variant] = parse_variant(variant, config)
     for start in args.starts.split(","):
         if start not in STARTS:
             raise SystemExit(f"unknown start {start!r}; choose from {', '.join(STARTS)}")
-        for name in args.sets.split(","):
-            t0 = time.perf_counter()
-            records.setdefault(start, {})[name] = run_gd(gen, *sets[name], start, config, prior, args.z0)
-            seconds[f"{start}/{name}"] = round(time.perf_counter() - t0, 1)
-            print(start, name, seconds[f"{start}/{name}"], "s", flush=True)
+        for variant, (cfg, moments) in variants.items():
+            key = start if variant == "default" else f"{start}:{variant}"
+            for name in args.sets.split(","):
+                im, tr, mk = sets[name]
+                t0, c0 = time.perf_counter(), time.process_time()
+                records.setdefault(key, {})[name] = run_gd(gen, im, tr, start, cfg, prior, args.z0, mk, moments)
+                seconds[f"{key}/{name}"] = round(time.perf_counter() - t0, 1)
+                seconds[f"{key}/{name} cpu"] = round(time.process_time() - c0, 1)
+                print(key, name, seconds[f"{key}/{name}"], "s", flush=True)
     summaries = {s: {n: summary(r) for n, r in v.items()} for s, v in records.items()}
     paired: dict[str, object] = {}
     starts = list(records)
     for name in args.sets.split(","):
         base = per_target_score(np.array(records[starts[0]][name]["trans"]))
+        base_r = per_target_rot_score(np.array(records[starts[0]][name]["rot_deg"]))
         for s in starts[1:]:
             other = per_target_score(np.array(records[s][name]["trans"]))
-            paired[f"{name}: {s} - {starts[0]}"] = {"diff": float((other - base).mean()), "ci95": ci(other - base)}
+            other_r = per_target_rot_score(np.array(records[s][name]["rot_deg"]))
+            paired[f"{name}: {s} - {starts[0]}"] = {"diff": float((other - base).mean()), "ci95": ci(other - base),
+                                                   "rot_diff": float((other_r - base_r).mean()),
+                                                   "rot_ci95": ci(other_r - base_r)}
     if {"heldout", "simulator"} <= set(args.sets.split(",")):
         for s in starts:
             h = per_target_score(np.array(records[s]["heldout"]["trans"]))
@@ -284,19 +352,30 @@ def main(argv: list[str] | None = None) -> int:
              f"Command: `{command}` on commit {commit} (1 thread, shared 2-core CPU). GD {args.steps} steps, loss "
              f"{args.loss} {args.loss_options}. APs in % with bootstrap 95 % intervals over targets; translation "
              "thresholds 0.02 / 0.05 / 0.1 on the (tx, ty, s) residual (normalised image units).", "",
-             "| start | set | n | mean AP trans [95 % CI] | AP t0.02 | AP t0.05 | AP t0.1 | AP rot30 | median t err | "
-             "rot < 30: n | rot < 30: mean AP trans [95 % CI] | rot < 30: AP t0.02 / 0.05 / 0.1 |",
-             "|---|---|---:|---|---:|---:|---:|---:|---:|---:|---|---|"]
+             "Mean AP rot: the report's mean over 5/10/15/30/60 deg. Variants (start:variant): `last` = the state "
+             "after the last update (the old return), `moments` = (tx, ty, s) from the target's silhouette moments "
+             "(held-out: the dataset mask; simulator: the foreground), `warmupK` = K translation-only steps first, "
+             "`cosineD` / `stepD` = translation learning-rate decay in the last D steps, `lrtX` = translation "
+             "learning rates times X (`navpose_core.descent.GDConfig`).", "",
+             "| start | set | n | mean AP trans [95 % CI] | mean AP rot [95 % CI] | AP t0.02 | AP t0.05 | AP t0.1 | AP rot30 "
+             "| median t err | rot < 30: n | rot < 30: mean AP trans [95 % CI] | rot < 30: AP t0.02 / 0.05 / 0.1 | "
+             "rot >= 30: mean AP trans [95 % CI] |",
+             "|---|---|---:|---|---|---:|---:|---:|---:|---:|---:|---|---|---|"]
     for s, v in summaries.items():
         for n, h in v.items():
-            rc = h["rot_converged"]
+            rc, rf = h["rot_converged"], h["rot_failed"]
             lines.append(f"| {s} | {n} | {h['n']} | {h['mean_AP_trans']:.1f} [{h['mean_AP_trans_ci95'][0]:.1f}, "
-                         f"{h['mean_AP_trans_ci95'][1]:.1f}] | {h['AP_t0.02']:.1f} | {h['AP_t0.05']:.1f} | {h['AP_t0.1']:.1f} | "
+                         f"{h['mean_AP_trans_ci95'][1]:.1f}] | {h['mean_AP_rot']:.1f} [{h['mean_AP_rot_ci95'][0]:.1f}, "
+                         f"{h['mean_AP_rot_ci95'][1]:.1f}] | {h['AP_t0.02']:.1f} | {h['AP_t0.05']:.1f} | {h['AP_t0.1']:.1f} | "
                          f"{h['AP_rot30']:.1f} | {h['median_trans']:.4f} | {rc['n']} | {rc['mean_AP_trans']:.1f} "
                          f"[{rc['mean_AP_trans_ci95'][0]:.1f}, {rc['mean_AP_trans_ci95'][1]:.1f}] | "
-                         f"{rc['AP_t0.02']:.1f} / {rc['AP_t0.05']:.1f} / {rc['AP_t0.1']:.1f} |")
-    lines += ["", "Differences of mean AP trans (points; paired over the same targets unless marked unpaired):", ""]
-    lines += [f"- {k}: {v['diff']:+.1f} [{v['ci95'][0]:+.1f}, {v['ci95'][1]:+.1f}]" for k, v in paired.items()]
+                         f"{rc['AP_t0.02']:.1f} / {rc['AP_t0.05']:.1f} / {rc['AP_t0.1']:.1f} | {rf['mean_AP_trans']:.1f} "
+                         f"[{rf['mean_AP_trans_ci95'][0]:.1f}, {rf['mean_AP_trans_ci95'][1]:.1f}] (n {rf['n']}) |")
+    lines += ["", "Differences of mean AP trans and mean AP rot (points; paired over the same targets unless marked "
+              "unpaired):", ""]
+    lines += [f"- {k}: trans {v['diff']:+.1f} [{v['ci95'][0]:+.1f}, {v['ci95'][1]:+.1f}]"
+              + (f", rot {v['rot_diff']:+.1f} [{v['rot_ci95'][0]:+.1f}, {v['rot_ci95'][1]:+.1f}]" if "rot_diff" in v else "")
+              for k, v in paired.items()]
     if cent:
         lines += ["", "Silhouette centroid of the generator at the true state minus the render's (normalised units; "
                   "1 px = 2 / (S - 1)):", "", "| what | mean dx [95 % CI] | mean dy [95 % CI] | mean abs dx | mean abs dy | median norm |",

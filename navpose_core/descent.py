@@ -42,6 +42,20 @@ from navpose_core.state import NavState, StatePrior
 from navpose_core.validation import check_image_batch
 
 
+DECAYS = ("none", "cosine", "step")
+
+
+def translation_lr_factor(config: "GDConfig", step: int) -> float:
+    """The factor on the (tx, ty, s) learning rates at ``step`` (0-based) under ``config.translation_decay``."""
+    d = min(config.decay_steps, config.steps)
+    j = step - (config.steps - d)
+    if config.translation_decay == "none" or j < 0:
+        return 1.0
+    if config.translation_decay == "cosine":
+        return 0.5 * (1.0 + math.cos(math.pi * j / d))
+    return 0.1 if j >= d - d // 2 else 0.3
+
+
 @dataclass(frozen=True)
 class GDConfig:
     """Options of :func:`gradient_descent` (see the module convention for units).
@@ -50,7 +64,10 @@ class GDConfig:
     ``loss_options`` go to the loss's constructor (``perceptual`` needs ``weights_path``); ``patch_size`` > 0
     renders only a random square patch of that side per step (GRAF's sampler, scales in [patch_min_scale, 1]);
     ``return_best`` returns each sample's lowest-objective state (see the module's convention), False the state
-    after the last update.
+    after the last update. Schedules (off by default): ``translation_warmup`` k > 0 updates only (tx, ty, s) in
+    the first k steps (rotation and z learning rates 0, their Adam moments still accumulate); ``translation_decay``
+    ``"cosine"`` scales the (tx, ty, s) learning rates by ``0.5 (1 + cos(pi j / D))`` in the last D =
+    ``decay_steps`` steps (j = 0 .. D-1), ``"step"`` by 0.3 in the last D steps and 0.1 in the last D // 2.
     """
 
     steps: int = 50
@@ -68,6 +85,9 @@ class GDConfig:
     patch_size: int = 0
     patch_min_scale: float = 0.5
     return_best: bool = True
+    translation_warmup: int = 0
+    translation_decay: str = "none"
+    decay_steps: int = 20
 
     def __post_init__(self) -> None:
         if self.steps <= 0:
@@ -78,6 +98,12 @@ class GDConfig:
             raise ConfigError(f"unknown GD image loss {self.loss!r}; choose one of {sorted(LOSSES)}")
         if self.latent_reg is not None and not self.latent_reg >= 0:
             raise ConfigError(f"GD latent_reg must be >= 0 (or None for the loss's own weight), got {self.latent_reg}")
+        if self.translation_warmup < 0:
+            raise ConfigError(f"GD translation_warmup must be >= 0, got {self.translation_warmup}")
+        if self.translation_decay not in DECAYS:
+            raise ConfigError(f"GD translation_decay must be one of {DECAYS}, got {self.translation_decay!r}")
+        if self.decay_steps <= 0:
+            raise ConfigError(f"GD decay_steps must be > 0, got {self.decay_steps}")
         if not 0.0 < self.patch_min_scale <= 1.0:
             raise ConfigError(f"GD patch_min_scale must lie in (0, 1], got {self.patch_min_scale}")
         object.__setattr__(self, "betas", tuple(float(b) for b in self.betas))
@@ -181,8 +207,18 @@ def gradient_descent(generator: Generator, target: Tensor, init: NavState, confi
     }
     lrs = {"azimuth": config.lr_azimuth, "elevation": config.lr_elevation, "inplane": config.lr_inplane,
            "txy": config.lr_translation, "scale": config.lr_scale, "latent": config.lr_latent}
-    groups = [{"params": [leaves[k]], "lr": lrs[k]} for k in leaves if leaves[k].requires_grad]
+    names = [k for k in leaves if leaves[k].requires_grad]
+    groups = [{"params": [leaves[k]], "lr": lrs[k]} for k in names]
     optim = torch.optim.Adam(groups, betas=config.betas)
+    scheduled = config.translation_warmup > 0 or config.translation_decay != "none"
+
+    def set_learning_rates(step: int) -> None:
+        factor = translation_lr_factor(config, step)
+        for name, group in zip(names, optim.param_groups):
+            if name in ("txy", "scale"):
+                group["lr"] = lrs[name] * factor
+            else:
+                group["lr"] = 0.0 if step < config.translation_warmup else lrs[name]
     rng = torch.Generator().manual_seed(seed)
     use_points = config.patch_size > 0
 
@@ -247,6 +283,8 @@ def gradient_descent(generator: Generator, target: Tensor, init: NavState, confi
             per_sample = per_sample + latent_weight * (leaves["latent"] ** 2).mean(dim=1)
         per_sample.sum().backward()
         before = {k: v.detach().clone() for k, v in leaves.items()}
+        if scheduled:
+            set_learning_rates(step)
         optim.step()
         with torch.no_grad():
             clamped = prior.clamp(assemble())
@@ -282,6 +320,52 @@ def gradient_descent(generator: Generator, target: Tensor, init: NavState, confi
         with torch.no_grad():
             result.final_image_loss = loss_fn(generator.render(final), target).detach()
     return result
+
+
+def silhouette(images: Tensor, threshold: float = 0.05) -> Tensor:
+    """(B, H, W) foreground of images on a white background: pixels at least ``2 * threshold`` darker than white
+    (the mean over RGB in [-1, 1])."""
+    return (((1.0 - images.mean(1)) / 2.0) > threshold).to(images.dtype)
+
+
+def _moments(weights: Tensor) -> tuple[Tensor, Tensor]:
+    """Centroid (B, 2) (x, y normalised, align_corners=True) and sqrt(area) (B,) in normalised units."""
+    size = weights.shape[-1]
+    g = torch.linspace(-1.0, 1.0, size, device=weights.device, dtype=weights.dtype)
+    total = weights.flatten(1).sum(1)
+    safe = total.clamp_min(1.0)
+    cx = (weights * g[None, None, :]).flatten(1).sum(1) / safe
+    cy = (weights * g[None, :, None]).flatten(1).sum(1) / safe
+    return torch.stack([cx, cy], 1), total.sqrt() * (2.0 / (size - 1))
+
+
+def silhouette_translation(generator: Generator, target: Tensor, base: NavState, prior: StatePrior,
+                           mask: Tensor | None = None, min_pixels: int = 4) -> NavState:
+    """``base`` with (tx, ty, s) set from the target's silhouette moments (an optional GD initialisation).
+
+    The reference is the generator's image of ``base`` at (tx, ty, s) = (0, 0, 1); the target's silhouette is
+    ``mask`` (B, 1, H, W) where one exists (a dataset render's object mask), else :func:`silhouette` of the
+    target. With the warp's convention (the output samples the centred image at ``s (R p + t)``), a centred
+    silhouette of centroid c and size r appears at ``R^T (c / s - t)`` with size r / s, so s = r_ref / r_target
+    (sizes are sqrt(area)) and t = c_ref / s - R c_target (R of base's in-plane angle). Targets with fewer
+    than ``min_pixels`` foreground pixels keep base's translation; the result is clamped into the prior.
+    """
+    with torch.no_grad():
+        centred = NavState(base.rotation, torch.tensor([[0.0, 0.0, 1.0]], dtype=base.translation.dtype,
+                                                       device=base.translation.device).expand_as(base.translation),
+                           base.latent)
+        c_ref, r_ref = _moments(silhouette(generator.render(centred)))
+        w = mask[:, 0].to(target.dtype) if mask is not None else silhouette(target)
+        c_tgt, r_tgt = _moments(w)
+        s = r_ref / r_tgt.clamp_min(1e-6)
+        a = base.rotation[:, 2]
+        cos, sin = torch.cos(a), torch.sin(a)
+        rc = torch.stack([cos * c_tgt[:, 0] - sin * c_tgt[:, 1], sin * c_tgt[:, 0] + cos * c_tgt[:, 1]], 1)
+        t = c_ref / s.unsqueeze(1) - rc
+        est = torch.cat([t, s.unsqueeze(1)], 1)
+        ok = (w.flatten(1).sum(1) >= min_pixels) & (r_ref > 0) & torch.isfinite(est).all(1)
+        translation = torch.where(ok.unsqueeze(1), est, base.translation)
+        return prior.clamp(NavState(base.rotation, translation, base.latent))
 
 
 def vote(states: NavState, losses: Tensor, starts: int, symmetric: bool, topk: int = 5,
@@ -333,4 +417,5 @@ def multi_starts(base: NavState, prior: StatePrior, starts: int, latent_noise: f
     return prior.clamp(NavState(rot, rep.translation, rep.latent + latent_noise * noise))
 
 
-__all__ = ["GDConfig", "DescentResult", "build_loss", "gradient_descent", "vote", "multi_starts"]
+__all__ = ["GDConfig", "DescentResult", "build_loss", "gradient_descent", "vote", "multi_starts", "silhouette",
+           "silhouette_translation", "translation_lr_factor"]
