@@ -269,3 +269,49 @@ def test_the_generator_follows_the_module_once_not_on_every_access(tiny):
     for _ in range(3):
         assert policy.generator is tiny
     assert moved == []
+
+
+# ------------------------------------------------------------------------------ schedules and the moment start
+def test_translation_warmup_holds_rotation_and_z_and_decay_scales_translation(tiny):
+    from navpose_core.descent import translation_lr_factor
+
+    prior = tiny.prior()
+    goal = prior.sample(2, tiny.latent_dim, generator=torch.Generator().manual_seed(21))
+    target = tiny.render(goal)
+    start = prior.initial_state(2, tiny.latent_dim)
+    warm = gradient_descent(tiny, target, start, GDConfig(steps=4, translation_warmup=4, return_best=False), prior)
+    assert torch.equal(warm.state.rotation, prior.clamp(start).rotation) and torch.equal(warm.state.latent, start.latent)
+    assert not torch.equal(warm.state.translation, start.translation)
+    cos = GDConfig(steps=50, translation_decay="cosine", decay_steps=20)
+    assert translation_lr_factor(cos, 29) == 1.0 and translation_lr_factor(cos, 30) == 1.0
+    assert translation_lr_factor(cos, 40) == pytest.approx(0.5) and translation_lr_factor(cos, 49) < 0.01
+    step = cos.replace(translation_decay="step")
+    assert [translation_lr_factor(step, i) for i in (29, 30, 39, 40, 49)] == [1.0, 0.3, 0.3, 0.1, 0.1]
+    assert translation_lr_factor(GDConfig(), 49) == 1.0
+    frozen = gradient_descent(tiny, target, start, GDConfig(steps=3, translation_decay="step", decay_steps=2,
+                                                            lr_azimuth=0.0, lr_elevation=0.0, lr_inplane=0.0,
+                                                            optimise_latent=False, return_best=False), prior)
+    free = gradient_descent(tiny, target, start, GDConfig(steps=3, lr_azimuth=0.0, lr_elevation=0.0, lr_inplane=0.0,
+                                                          optimise_latent=False, return_best=False), prior)
+    assert float((frozen.state.translation - start.translation).abs().sum()) < float(
+        (free.state.translation - start.translation).abs().sum())
+    with pytest.raises(ConfigError, match="translation_decay"):
+        GDConfig(translation_decay="linear")
+
+
+def test_silhouette_moments_recover_translation_and_scale(tiny):
+    from navpose_core.descent import silhouette_translation
+
+    prior = tiny.prior()
+    base = prior.initial_state(16, tiny.latent_dim)
+    g = torch.Generator().manual_seed(4)
+    t = torch.cat([(torch.rand(16, 2, generator=g) - 0.5) * 0.3, 0.95 + 0.2 * torch.rand(16, 1, generator=g)], 1)
+    truth = NavState(base.rotation, t, base.latent)  # same rotation and z as the reference: moments are exact-ish
+    target = tiny.render(truth)
+    est = silhouette_translation(tiny, target, base, prior)
+    err = (est.translation - t).abs()
+    assert float(err[:, :2].max()) < 0.02 and float(err[:, 2].max()) < 0.04, err
+    assert float((base.translation - t).abs().mean()) > 3 * float(err.mean())
+    blank = torch.ones_like(target[:2])  # no foreground: the base translation stays
+    assert torch.equal(silhouette_translation(tiny, blank, base.index(slice(0, 2)), prior).translation,
+                       base.translation[:2])
