@@ -14,7 +14,8 @@ per-target records (the (tx, ty, s) residual, the rotation error, the final imag
 ``last`` (the state after the last update: GD before it returned its best state), ``moments`` / ``momentsfg``
 ((tx, ty, s) initialised from the target's silhouette moments, ``navpose_core.descent.silhouette_translation``),
 ``warmupK`` (K translation-only steps first), ``cosineD`` / ``stepD`` (translation learning-rate decay in the last
-D steps), ``lrtX`` (translation learning rates times X), joined with ``+``.
+D steps), ``lrtX`` (translation learning rates times X), ``polish`` / ``polishmask`` ((tx, ty, s) re-set after GD
+from the silhouette moments at GD's final rotation and z), joined with ``+``.
 
 Reported per start and set: mean AP trans (0.02 / 0.05 / 0.1, normalised (tx, ty, s) units) with a bootstrap 95 %
 interval over targets, each threshold's AP, the same on the targets whose rotation converged (< 30 deg), and
@@ -67,12 +68,13 @@ def per_target_rot_score(rot_deg: np.ndarray) -> np.ndarray:
     return np.mean([(rot_deg <= t) for t in ROTATION_THRESHOLDS_DEG], axis=0) * 100.0
 
 
-def parse_variant(variant: str, config: GDConfig) -> tuple[GDConfig, str]:
+def parse_variant(variant: str, config: GDConfig) -> tuple[GDConfig, str, str]:
     """A variant name (tokens joined by '+': ``default``, ``last``, ``moments`` (silhouette-moment start from the
     target's mask where one exists), ``momentsfg`` (from the target's foreground, as the reference's), ``warmupK``,
-    ``cosineD``, ``stepD``, ``lrtX`` (translation and scale learning rates times X)) -> (GD config, moment start:
-    ``""``, ``"mask"`` or ``"fg"``)."""
-    moments = ""
+    ``cosineD``, ``stepD``, ``lrtX`` (translation and scale learning rates times X), ``polish`` / ``polishmask``
+    ((tx, ty, s) after GD re-set from the silhouette moments of the target against the generator at GD's final
+    rotation and z: foreground / mask)) -> (GD config, moment start, moment polish: ``""``, ``"mask"`` or ``"fg"``)."""
+    moments = polish = ""
     for tok in variant.split("+"):
         if tok == "default":
             continue
@@ -82,6 +84,10 @@ def parse_variant(variant: str, config: GDConfig) -> tuple[GDConfig, str]:
             moments = "mask"
         elif tok == "momentsfg":
             moments = "fg"
+        elif tok == "polish":
+            polish = "fg"
+        elif tok == "polishmask":
+            polish = "mask"
         elif tok.startswith("warmup"):
             config = config.replace(translation_warmup=int(tok[6:]))
         elif tok.startswith("cosine"):
@@ -93,7 +99,7 @@ def parse_variant(variant: str, config: GDConfig) -> tuple[GDConfig, str]:
             config = config.replace(lr_translation=config.lr_translation * f, lr_scale=config.lr_scale * f)
         else:
             raise SystemExit(f"unknown variant token {tok!r} in {variant!r}")
-    return config, moments
+    return config, moments, polish
 
 
 def ci(values: np.ndarray, seed: int = 0) -> list[float]:
@@ -136,10 +142,12 @@ def summary(rec: dict[str, list[float]]) -> dict[str, object]:
 
 
 def run_gd(gen, targets: torch.Tensor, truth: torch.Tensor, start: str, config: GDConfig, prior,
-           z0: str = "zero", masks: torch.Tensor | None = None, moments: str = "") -> dict[str, list[float]]:
+           z0: str = "zero", masks: torch.Tensor | None = None, moments: str = "",
+           polish: str = "") -> dict[str, list[float]]:
     """GD from ``start`` on (B, 3, S, S) targets with true (B, 6) poses; per-target records. ``moments`` ``"mask"``:
     (tx, ty, s) start from the target's silhouette moments (``masks`` where given, else the target's foreground),
-    ``"fg"``: from the foreground always."""
+    ``"fg"``: from the foreground always; ``polish`` the same for the translation after GD (at GD's final
+    rotation and z)."""
     n = targets.shape[0]
     base = prior.initial_state(n, gen.latent_dim)
     if z0 == "encoder":
@@ -164,6 +172,10 @@ def run_gd(gen, targets: torch.Tensor, truth: torch.Tensor, start: str, config: 
         finals.append(res.state)
         losses.append(res.final_image_loss)
     final = NavState.cat(finals)
+    if polish:
+        final = silhouette_translation(gen, targets, final, prior, masks if polish == "mask" else None)
+        with torch.no_grad():
+            losses = [loss_fn(gen.render(final), targets)]
     res_t = final.translation - truth[:, 3:6]
     rot = torch.rad2deg(state_rotation_error(final.rotation, truth[:, :3], prior.symmetric))
     init_t = init.translation - truth[:, 3:6]
@@ -312,12 +324,13 @@ def main(argv: list[str] | None = None) -> int:
     for start in args.starts.split(","):
         if start not in STARTS:
             raise SystemExit(f"unknown start {start!r}; choose from {', '.join(STARTS)}")
-        for variant, (cfg, moments) in variants.items():
+        for variant, (cfg, moments, polish) in variants.items():
             key = start if variant == "default" else f"{start}:{variant}"
             for name in args.sets.split(","):
                 im, tr, mk = sets[name]
                 t0, c0 = time.perf_counter(), time.process_time()
-                records.setdefault(key, {})[name] = run_gd(gen, im, tr, start, cfg, prior, args.z0, mk, moments)
+                records.setdefault(key, {})[name] = run_gd(gen, im, tr, start, cfg, prior, args.z0, mk, moments,
+                                                             polish)
                 seconds[f"{key}/{name}"] = round(time.perf_counter() - t0, 1)
                 seconds[f"{key}/{name} cpu"] = round(time.process_time() - c0, 1)
                 print(key, name, seconds[f"{key}/{name}"], "s", flush=True)
@@ -356,7 +369,8 @@ def main(argv: list[str] | None = None) -> int:
              "after the last update (the old return), `moments` = (tx, ty, s) from the target's silhouette moments "
              "(held-out: the dataset mask; simulator: the foreground), `warmupK` = K translation-only steps first, "
              "`cosineD` / `stepD` = translation learning-rate decay in the last D steps, `lrtX` = translation "
-             "learning rates times X (`navpose_core.descent.GDConfig`).", "",
+             "learning rates times X (`navpose_core.descent.GDConfig`), `polish` = (tx, ty, s) re-set after GD from the "
+             "silhouette moments at GD's final rotation and z (foreground; `polishmask`: the dataset mask).", "",
              "| start | set | n | mean AP trans [95 % CI] | mean AP rot [95 % CI] | AP t0.02 | AP t0.05 | AP t0.1 | AP rot30 "
              "| median t err | rot < 30: n | rot < 30: mean AP trans [95 % CI] | rot < 30: AP t0.02 / 0.05 / 0.1 | "
              "rot >= 30: mean AP trans [95 % CI] |",
