@@ -13,6 +13,7 @@ For each weight w of ``mean(z^2)`` it measures, on the same full-circle simulato
   image loss before / after the refinement, and on how many targets the refinement made the image worse.
 
     OMP_NUM_THREADS=1 python benchmarks/latent_prior.py --checkpoint mug --targets 40 --weights 0,0.001,0.01,0.1,1
+    OMP_NUM_THREADS=1 python benchmarks/latent_prior.py ... --no-return-best --tag last   # GD's old return
 
 Results: ``benchmarks/results/latent_prior.{json,md}``.
 """
@@ -83,6 +84,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--initial-samples", type=int, default=4096)
     p.add_argument("--samples-per-round", type=int, default=1024)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--return-best", action=argparse.BooleanOptionalAction, default=True,
+                   help="GD returns its best state (GDConfig.return_best, the default) or the state after the last update")
+    p.add_argument("--tag", default="", help="results file suffix: latent_prior[_TAG].{json,md}")
     p.add_argument("--out", default="runs/latent_prior")
     p.add_argument("--results", default="benchmarks/results")
     args = p.parse_args(argv)
@@ -99,8 +103,9 @@ def main(argv: list[str] | None = None) -> int:
     rows: dict[str, dict[str, object]] = {}
     for w in weights:
         t0 = time.perf_counter()
-        cfg = GDConfig(steps=args.goal_steps, latent_reg=w)
-        first = gradient_descent(generator, target, goal, cfg.replace(steps=1), prior, final_image_loss=True)
+        cfg = GDConfig(steps=args.goal_steps, latent_reg=w, return_best=args.return_best)
+        first = gradient_descent(generator, target, goal, cfg.replace(steps=1, return_best=False), prior,
+                                 final_image_loss=True)  # the state after Adam's first update, whatever --return-best
         res = gradient_descent(generator, target, goal, cfg, prior, final_image_loss=True)
         with torch.no_grad():
             after = generator.render(res.state)
@@ -112,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
                           "l1_after_mean": float(l1(after, target).mean()),
                           "worse_targets": int((res.final_image_loss > res.start_image_loss + 1e-6).sum()),
                           "z2_before": float((goal.latent ** 2).mean()), "z2_after": float((res.state.latent ** 2).mean())}}
-        gd = GDPolicy(generator, steps=args.gd_steps, latent_reg=w, full_azimuth=True).eval()
+        gd = GDPolicy(generator, steps=args.gd_steps, latent_reg=w, full_azimuth=True,
+                      return_best=args.return_best).eval()
         with torch.no_grad():
             final = gd.navigate(target).final
         row["gd"] = scores(final, goal, prior.symmetric)
@@ -135,7 +141,7 @@ def main(argv: list[str] | None = None) -> int:
             dagger_final = dagger.navigate(target).final
         hybrid["dagger"] = scores(dagger_final, goal, prior.symmetric)
         for w in weights:
-            res = gradient_descent(generator, target, dagger_final, GDConfig(steps=10, latent_reg=w), prior,
+            res = gradient_descent(generator, target, dagger_final, GDConfig(steps=10, latent_reg=w, return_best=args.return_best), prior,
                                    final_image_loss=True)
             entry = scores(res.state, goal, prior.symmetric)
             entry["ssim_l1_before_mean"] = float(res.start_image_loss.mean())
@@ -150,7 +156,8 @@ def main(argv: list[str] | None = None) -> int:
               "settings": vars(args), "weights": rows, "hybrid": hybrid}
     res_dir = Path(args.results)
     res_dir.mkdir(parents=True, exist_ok=True)
-    (res_dir / "latent_prior.json").write_text(json.dumps(result, indent=2))
+    stem = "latent_prior" + (f"_{args.tag}" if args.tag else "")
+    (res_dir / f"{stem}.json").write_text(json.dumps(result, indent=2))
     lines = [f"# GD's z-prior weight next to SSIM+L1 ({args.checkpoint}, {args.targets} full-circle simulator targets)",
              "", f"Command: `{command}`", "", f"Commit: `{result['commit']}` (1 thread, 2-core CPU shared with other jobs: "
              "seconds are indicative).", "",
@@ -159,7 +166,8 @@ def main(argv: list[str] | None = None) -> int:
              "from the mean pose): APs with 95 % intervals (Wilson; bootstrap for the mean translation AP). "
              "'after step 1': the image loss after GD's first step from the goal (Adam's first update moves every "
              "coordinate by up to its learning rate whatever the size of the gradient, here numerical noise at the "
-             "exact goal), so 'targets worse' counts targets whose later steps did not walk all the way back.", "",
+             "exact goal), so 'targets worse' counts targets whose later steps did not walk all the way back "
+             f"(GD returns {'its best state, so none can be worse at weight 0' if args.return_best else 'the state after its last update'}).", "",
              "| weight | ssim_l1 after step 1 | ssim_l1 after (from goal) | L1 after | targets worse | z^2 after "
              "| GD AP10 | GD AP30 | GD mean AP trans |",
              "|---:|---:|---:|---:|---:|---:|---|---|---|"]
@@ -184,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
                          f"{h['AP_rot30']:.1f} [{h['AP_rot30_ci95'][0]:.0f}, {h['AP_rot30_ci95'][1]:.0f}] | "
                          f"{h['mean_AP_trans']:.1f} [{h['mean_AP_trans_ci95'][0]:.0f}, {h['mean_AP_trans_ci95'][1]:.0f}] |")
     lines.append("")
-    (res_dir / "latent_prior.md").write_text("\n".join(lines))
+    (res_dir / f"{stem}.md").write_text("\n".join(lines))
     print("\n".join(lines))
     return 0
 
