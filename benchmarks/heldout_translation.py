@@ -15,7 +15,8 @@ per-target records (the (tx, ty, s) residual, the rotation error, the final imag
 ((tx, ty, s) initialised from the target's silhouette moments, ``navpose_core.descent.silhouette_translation``),
 ``warmupK`` (K translation-only steps first), ``cosineD`` / ``stepD`` (translation learning-rate decay in the last
 D steps), ``lrtX`` (translation learning rates times X), ``polish`` / ``polishmask`` ((tx, ty, s) re-set after GD
-from the silhouette moments at GD's final rotation and z), joined with ``+``.
+from the silhouette moments at GD's final rotation and z), ``startsN`` (GD-N: N starts and Chen et al.'s vote),
+joined with ``+``.
 
 Reported per start and set: mean AP trans (0.02 / 0.05 / 0.1, normalised (tx, ty, s) units) with a bootstrap 95 %
 interval over targets, each threshold's AP, the same on the targets whose rotation converged (< 30 deg), and
@@ -49,7 +50,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _provenance import git_commit  # noqa: E402
 from generator_scale import TRANS_THRESHOLDS, centred_pairs  # noqa: E402
 
-from navpose_core.descent import GDConfig, build_loss, gradient_descent, silhouette_translation  # noqa: E402
+from navpose_core.descent import (GDConfig, build_loss, gradient_descent, multi_starts,  # noqa: E402
+                                  silhouette_translation, vote)
 from navpose_core.metrics.thresholds import ROTATION_THRESHOLDS_DEG  # noqa: E402
 from navpose_core.geometry import state_rotation_error  # noqa: E402
 from navpose_core.state import NavState  # noqa: E402
@@ -68,13 +70,15 @@ def per_target_rot_score(rot_deg: np.ndarray) -> np.ndarray:
     return np.mean([(rot_deg <= t) for t in ROTATION_THRESHOLDS_DEG], axis=0) * 100.0
 
 
-def parse_variant(variant: str, config: GDConfig) -> tuple[GDConfig, str, str]:
+def parse_variant(variant: str, config: GDConfig) -> tuple[GDConfig, str, str, int]:
     """A variant name (tokens joined by '+': ``default``, ``last``, ``moments`` (silhouette-moment start from the
     target's mask where one exists), ``momentsfg`` (from the target's foreground, as the reference's), ``warmupK``,
     ``cosineD``, ``stepD``, ``lrtX`` (translation and scale learning rates times X), ``polish`` / ``polishmask``
     ((tx, ty, s) after GD re-set from the silhouette moments of the target against the generator at GD's final
-    rotation and z: foreground / mask)) -> (GD config, moment start, moment polish: ``""``, ``"mask"`` or ``"fg"``)."""
+    rotation and z: foreground / mask), ``startsN`` (N starts, azimuths spread, Chen et al.'s vote, as GD-N) ->
+    (GD config, moment start, moment polish: ``""``, ``"mask"`` or ``"fg"``, starts)."""
     moments = polish = ""
+    starts = 1
     for tok in variant.split("+"):
         if tok == "default":
             continue
@@ -88,6 +92,8 @@ def parse_variant(variant: str, config: GDConfig) -> tuple[GDConfig, str, str]:
             polish = "fg"
         elif tok == "polishmask":
             polish = "mask"
+        elif tok.startswith("starts"):
+            starts = int(tok[6:])
         elif tok.startswith("warmup"):
             config = config.replace(translation_warmup=int(tok[6:]))
         elif tok.startswith("cosine"):
@@ -99,7 +105,7 @@ def parse_variant(variant: str, config: GDConfig) -> tuple[GDConfig, str, str]:
             config = config.replace(lr_translation=config.lr_translation * f, lr_scale=config.lr_scale * f)
         else:
             raise SystemExit(f"unknown variant token {tok!r} in {variant!r}")
-    return config, moments, polish
+    return config, moments, polish, starts
 
 
 def ci(values: np.ndarray, seed: int = 0) -> list[float]:
@@ -143,11 +149,11 @@ def summary(rec: dict[str, list[float]]) -> dict[str, object]:
 
 def run_gd(gen, targets: torch.Tensor, truth: torch.Tensor, start: str, config: GDConfig, prior,
            z0: str = "zero", masks: torch.Tensor | None = None, moments: str = "",
-           polish: str = "") -> dict[str, list[float]]:
+           polish: str = "", starts: int = 1) -> dict[str, list[float]]:
     """GD from ``start`` on (B, 3, S, S) targets with true (B, 6) poses; per-target records. ``moments`` ``"mask"``:
     (tx, ty, s) start from the target's silhouette moments (``masks`` where given, else the target's foreground),
     ``"fg"``: from the foreground always; ``polish`` the same for the translation after GD (at GD's final
-    rotation and z)."""
+    rotation and z); ``starts`` > 1: multi-start GD with Chen et al.'s vote (GD-N's layout and selection)."""
     n = targets.shape[0]
     base = prior.initial_state(n, gen.latent_dim)
     if z0 == "encoder":
@@ -166,11 +172,21 @@ def run_gd(gen, targets: torch.Tensor, truth: torch.Tensor, start: str, config: 
         cfg = config.replace(lr_azimuth=0.0, lr_elevation=0.0, lr_inplane=0.0)
     finals, losses = [], []
     loss_fn = build_loss(cfg)
-    for i in range(0, n, 24):
-        sl = slice(i, i + 24)
-        res = gradient_descent(gen, targets[sl], init.index(sl), cfg, prior, 0, final_image_loss=True, loss_fn=loss_fn)
-        finals.append(res.state)
-        losses.append(res.final_image_loss)
+    chunk = 24 if starts == 1 else max(1, 48 // starts)
+    for i in range(0, n, chunk):
+        sl = slice(i, i + chunk)
+        if starts == 1:
+            res = gradient_descent(gen, targets[sl], init.index(sl), cfg, prior, 0, final_image_loss=True, loss_fn=loss_fn)
+            finals.append(res.state)
+            losses.append(res.final_image_loss)
+            continue
+        ms = multi_starts(init.index(sl), prior, starts, 0.5, 0)
+        tg = targets[sl].repeat_interleave(starts, 0)
+        res = gradient_descent(gen, tg, ms, cfg, prior, 0, loss_fn=loss_fn)
+        picked = vote(res.state, res.loss, starts, prior.symmetric)
+        finals.append(picked)
+        with torch.no_grad():
+            losses.append(loss_fn(gen.render(picked), targets[sl]))
     final = NavState.cat(finals)
     if polish:
         final = silhouette_translation(gen, targets, final, prior, masks if polish == "mask" else None)
@@ -324,13 +340,13 @@ def main(argv: list[str] | None = None) -> int:
     for start in args.starts.split(","):
         if start not in STARTS:
             raise SystemExit(f"unknown start {start!r}; choose from {', '.join(STARTS)}")
-        for variant, (cfg, moments, polish) in variants.items():
+        for variant, (cfg, moments, polish, nstarts) in variants.items():
             key = start if variant == "default" else f"{start}:{variant}"
             for name in args.sets.split(","):
                 im, tr, mk = sets[name]
                 t0, c0 = time.perf_counter(), time.process_time()
                 records.setdefault(key, {})[name] = run_gd(gen, im, tr, start, cfg, prior, args.z0, mk, moments,
-                                                             polish)
+                                                             polish, nstarts)
                 seconds[f"{key}/{name}"] = round(time.perf_counter() - t0, 1)
                 seconds[f"{key}/{name} cpu"] = round(time.process_time() - c0, 1)
                 print(key, name, seconds[f"{key}/{name}"], "s", flush=True)
@@ -370,7 +386,8 @@ def main(argv: list[str] | None = None) -> int:
              "(held-out: the dataset mask; simulator: the foreground), `warmupK` = K translation-only steps first, "
              "`cosineD` / `stepD` = translation learning-rate decay in the last D steps, `lrtX` = translation "
              "learning rates times X (`navpose_core.descent.GDConfig`), `polish` = (tx, ty, s) re-set after GD from the "
-             "silhouette moments at GD's final rotation and z (foreground; `polishmask`: the dataset mask).", "",
+             "silhouette moments at GD's final rotation and z (foreground; `polishmask`: the dataset mask), `startsN` = "
+             "GD-N (N starts, azimuths spread, Chen et al.'s vote; N times the compute).", "",
              "| start | set | n | mean AP trans [95 % CI] | mean AP rot [95 % CI] | AP t0.02 | AP t0.05 | AP t0.1 | AP rot30 "
              "| median t err | rot < 30: n | rot < 30: mean AP trans [95 % CI] | rot < 30: AP t0.02 / 0.05 / 0.1 | "
              "rot >= 30: mean AP trans [95 % CI] |",
