@@ -36,7 +36,7 @@ from typing import Protocol, runtime_checkable
 
 import torch
 import torch.nn.functional as F
-from kornia.filters import gaussian_blur2d
+from kornia.filters import gaussian_blur2d, get_gaussian_kernel1d
 from kornia.geometry.transform import pyrdown
 from kornia.metrics import ssim as kornia_ssim
 from torch import Tensor, nn
@@ -127,11 +127,54 @@ class MSELoss(nn.Module):
         return masked_mean((rendering - target).pow(2), mask)
 
 
+def _reflect_blur_matrix(n: int, window: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+    """(n, n) matrix M with ``M @ v`` = kornia's 1-D Gaussian (sigma 1.5, ``window`` taps) of v with reflect padding."""
+    kernel = get_gaussian_kernel1d(window, 1.5, dtype=torch.float64).view(-1).tolist()
+    r = window // 2
+    m = torch.zeros(n, n, dtype=torch.float64)
+    for i in range(n):
+        for t, k in enumerate(kernel):
+            j = abs(i + t - r)  # torch's 'reflect' (the edge sample not repeated)
+            m[i, j if j < n else 2 * (n - 1) - j] += k
+    return m.to(device=device, dtype=dtype)
+
+
+_BLUR_MATRICES: dict[tuple, tuple[Tensor, Tensor]] = {}
+
+
+def gaussian_ssim_map(a: Tensor, b: Tensor, window: int, max_val: float = 1.0, eps: float = 1e-12) -> Tensor:
+    """``kornia.metrics.ssim(a, b, window, max_val)`` ('same', reflect padding) with the blur as two matrix products.
+
+    The five moment maps are stacked and blurred at once, each axis a GEMM with the (H, H) / (W, W) matrix of the
+    reflect-padded Gaussian, so the forward and backward are four GEMMs instead of kornia's ten depthwise
+    convolutions and their padding; equal to kornia's map within float rounding (tests: 1e-5). Needs
+    H, W > window // 2 (reflect padding); otherwise kornia's own function runs.
+    """
+    bsz, c, h, w = a.shape
+    if min(h, w) <= window // 2 or not a.is_floating_point():
+        return kornia_ssim(a, b, window, max_val=max_val, eps=eps)
+    key = (h, w, window, a.dtype, a.device)
+    if key not in _BLUR_MATRICES:
+        with torch.inference_mode(False), torch.no_grad():
+            _BLUR_MATRICES[key] = (_reflect_blur_matrix(h, window, a.dtype, a.device),
+                                   _reflect_blur_matrix(w, window, a.dtype, a.device).t().contiguous())
+    mh, mwt = _BLUR_MATRICES[key]
+    moments = torch.stack([a, b, a * a, b * b, a * b])  # (5, B, C, H, W)
+    blurred = torch.matmul(mh, (moments.view(-1, w) @ mwt).view(-1, h, w)).view(5, bsz, c, h, w)
+    mu1, mu2, e11, e22, e12 = blurred.unbind(0)
+    c1, c2 = (0.01 * max_val) ** 2, (0.03 * max_val) ** 2
+    mu1_mu2, mu1_sq, mu2_sq = mu1 * mu2, mu1 * mu1, mu2 * mu2
+    num = (2.0 * mu1_mu2 + c1) * (2.0 * (e12 - mu1_mu2) + c2)
+    den = (mu1_sq + mu2_sq + c1) * ((e11 - mu1_sq) + (e22 - mu2_sq) + c2)
+    return num / (den + eps)
+
+
 class SSIML1Loss(nn.Module):
     """``ssim_weight * (1 - SSIM) / 2 + l1_weight * |x - y| / 2``, the weight-free default.
 
     Both terms are computed on the images mapped to [0, 1] (so each term lies in [0, 1]); SSIM is
-    kornia's Gaussian-window SSIM (sigma 1.5, ``same`` padding) of side ``window`` (odd).
+    kornia's Gaussian-window SSIM (sigma 1.5, ``same`` padding) of side ``window`` (odd), computed by
+    :func:`gaussian_ssim_map` (the same map, fewer kernels).
 
     Convention: see :mod:`navpose_core.losses`.
     """
@@ -156,7 +199,7 @@ class SSIML1Loss(nn.Module):
         b = (target + 1.0) * 0.5
         total = torch.zeros(a.shape[0], dtype=a.dtype, device=a.device)
         if self.ssim_weight > 0:
-            ssim_map = kornia_ssim(a, b, self.window, max_val=1.0)
+            ssim_map = gaussian_ssim_map(a, b, self.window, max_val=1.0)
             total = total + self.ssim_weight * masked_mean((1.0 - ssim_map) * 0.5, mask)
         if self.l1_weight > 0:
             total = total + self.l1_weight * masked_mean((a - b).abs(), mask)

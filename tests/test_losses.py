@@ -209,3 +209,45 @@ def test_pyramid_and_silhouette_losses() -> None:
         SilhouetteSSIML1Loss(silhouette_weight=-1.0)
     with pytest.raises(ConfigError, match="bad options"):
         loss_by_name("ssim_l1_silhouette", sigma=1.0)
+
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("shape,window", [((4, 3, 32, 32), 7), ((2, 1, 9, 13), 7), ((3, 2, 16, 12), 11), ((1, 3, 4, 5), 3)])
+def test_gaussian_ssim_map_is_kornias(shape, window, dtype) -> None:
+    """The GEMM-blurred SSIM map and its gradients equal kornia's ssim (reflect padding, sigma 1.5) within 1e-5.
+
+    On images with flat regions (a white background) float32 SSIM is ill-conditioned (E[x^2] - mu^2 cancels):
+    there kornia's own float32 map is ~5e-4 from the float64 one, so the check is accuracy against float64:
+    no worse than kornia's (with a margin for rounding).
+    """
+    from kornia.metrics import ssim as kornia_ssim
+
+    from navpose_core.losses import gaussian_ssim_map
+
+    g = torch.Generator().manual_seed(1)
+    a = torch.rand(shape, generator=g, dtype=dtype)
+    b = (a + 0.3 * torch.randn(shape, generator=g, dtype=dtype)).clamp(0, 1)
+    w = torch.rand(shape, generator=g, dtype=dtype)
+    a1, b1 = a.clone().requires_grad_(True), b.clone().requires_grad_(True)
+    a2, b2 = a.clone().requires_grad_(True), b.clone().requires_grad_(True)
+    ours, ref = gaussian_ssim_map(a1, b1, window), kornia_ssim(a2, b2, window, max_val=1.0)
+    assert ours.shape == ref.shape
+    assert float((ours - ref).abs().max()) < 1e-5
+    (ours * w).sum().backward()
+    (ref * w).sum().backward()
+    for x, y in ((a1.grad, a2.grad), (b1.grad, b2.grad)):
+        assert float((x - y).abs().max()) < 1e-5 * max(1.0, float(y.abs().max()))
+    with torch.no_grad():  # kornia's no-grad CPU path as well
+        assert float((gaussian_ssim_map(a, b, window) - kornia_ssim(a, b, window)).abs().max()) < 1e-5
+        # flat regions: white background with a smooth blob, the target shifted
+        yy, xx = torch.meshgrid(torch.linspace(-1, 1, shape[2], dtype=dtype), torch.linspace(-1, 1, shape[3], dtype=dtype),
+                                indexing="ij")
+        blob = (1 - 0.8 * torch.exp(-(xx ** 2 + yy ** 2) / 0.2)).expand(shape)
+        other = (1 - 0.8 * torch.exp(-((xx - 0.2) ** 2 + yy ** 2) / 0.2)).expand(shape)
+        truth = kornia_ssim(blob.double(), other.double(), window)
+        err_ours = float((gaussian_ssim_map(blob, other, window) - truth).abs().max())
+        err_kornia = float((kornia_ssim(blob, other, window) - truth).abs().max())
+        assert err_ours <= 1.5 * err_kornia + 1e-6
+    loss = SSIML1Loss(window=window)
+    assert loss(a * 2 - 1, b * 2 - 1).shape == (shape[0],)
