@@ -195,16 +195,23 @@ class AdaINLeaky(torch.autograd.Function):
 _CORNERS = ((0, 0, 0), (0, 0, 1), (0, 1, 0), (0, 1, 1), (1, 0, 0), (1, 0, 1), (1, 1, 0), (1, 1, 1))  # (dz, dy, dx)
 
 
-def _axis(coord: Tensor, size: int) -> tuple[Tensor, Tensor]:
-    """One axis of ``grid_sample(bilinear, border, align_corners=True)``: normalised coord -> (lower index, fraction).
+def _axis(coord: Tensor, size: int) -> tuple[Tensor, Tensor, Tensor]:
+    """One axis of ``grid_sample(bilinear, border, align_corners=True)``: normalised coord -> (lower index, fraction,
+    gradient mask).
 
     Same arithmetic as ATen's CPU kernel (unnormalise ``((x + 1) / 2) * (size - 1)``, clip to [0, size - 1]),
     so floor() picks the same cell; the lower index is at most size - 2 (a point on the last plane is the
-    upper corner's with fraction 1).
+    upper corner's with fraction 1). The mask is ATen's ``clip_coordinates_set_grad``: the coordinate's
+    gradient is 0 on and beyond the border planes (0 < u < size - 1 passes it).
     """
-    c = (((coord + 1) / 2) * (size - 1)).clamp_(0, size - 1)
+    u = ((coord + 1) / 2) * (size - 1)
+    inside = (u > 0) & (u < size - 1)
+    c = u.clamp_(0, size - 1)
     lo = c.floor().clamp_(max=size - 2)
-    return lo.long(), c - lo
+    return lo.long(), c - lo, inside
+
+
+_SIGN = (-1.0, 1.0)  # d(1 - t)/dt, dt/dt
 
 
 class Trilinear(torch.autograd.Function):
@@ -213,37 +220,55 @@ class Trilinear(torch.autograd.Function):
     volume (B, D, H, W, C) contiguous, points (B, P, 3) normalised (x=w, y=h, z=d) -> (B, P, C) contiguous.
     Forward: each output row is ONE weighted sum of its 8 corner rows (``F.embedding_bag`` over contiguous
     C-vectors; ATen's 3D CPU kernel walks strided channels point by point: 0.45 -> 0.26 ms/img at batch 64).
-    Backward: ATen's own ``grid_sampler_3d_backward`` on the same tensors (its border and floor rules,
-    exactly the reference's gradients); a hand-written scatter (8 ``index_add_``) + corner-row gradient
-    measured no faster.
+    Backward (replacing ATen's scalar ``grid_sampler_3d_backward``, 0.67-0.77 ms/img at batch 1-128, by
+    0.26-0.43): the volume gradient is the transposed interpolation, one sparse (COO, 8 entries per point)
+    x dense product; the points' gradient needs each corner row's dot product with the output gradient
+    (``_embedding_bag_per_sample_weights_backward``: 8 dots per point in one kernel), combined with the
+    derivatives of the corner weights, the unnormalisation's (size - 1) / 2 and ATen's border rule
+    (:func:`_axis`). Tests compare both gradients with ATen's, border and voxel planes included.
     """
 
     @staticmethod
     def forward(ctx, volume: Tensor, points: Tensor) -> Tensor:  # type: ignore[override]
         b, d, h, w, c = volume.shape
         p = points.shape[1]
-        (x0, tx), (y0, ty), (z0, tz) = (_axis(points[..., i], n) for i, n in ((0, w), (1, h), (2, d)))
+        (x0, tx, mx), (y0, ty, my), (z0, tz, mz) = (_axis(points[..., i], n) for i, n in ((0, w), (1, h), (2, d)))
         base = (torch.arange(b, device=volume.device).view(b, 1) * (d * h * w) + z0 * (h * w) + y0 * w + x0).view(-1)
         off = torch.tensor([dz * h * w + dy * w + dx for dz, dy, dx in _CORNERS], device=volume.device)
         ax = torch.stack([1 - tx, tx], -1).view(-1, 1, 1, 2)
         ay = torch.stack([1 - ty, ty], -1).view(-1, 1, 2, 1)
         az = torch.stack([1 - tz, tz], -1).view(-1, 2, 1, 1)
         weight = (az * ay * ax).view(-1, 8)  # corner order of _CORNERS
-        out = F.embedding_bag(base.unsqueeze(1) + off, volume.reshape(-1, c), per_sample_weights=weight, mode="sum")
-        ctx.save_for_backward(volume, points)
+        index = base.unsqueeze(1) + off  # (B*P, 8)
+        out = F.embedding_bag(index, volume.reshape(-1, c), per_sample_weights=weight, mode="sum")
+        ctx.save_for_backward(volume, index, weight, ax, ay, az, torch.stack([mx, my, mz], -1).view(-1, 3))
+        ctx.sizes = (w, h, d)
         return out.view(b, p, c)
 
     @staticmethod
     @once_differentiable
     def backward(ctx, g: Tensor):  # type: ignore[override]
-        volume, points = ctx.saved_tensors
+        volume, index, weight, ax, ay, az, inside = ctx.saved_tensors
         b, p, c = g.shape
-        mask = [bool(ctx.needs_input_grad[0]), bool(ctx.needs_input_grad[1])]
-        # the P points as a (P, 1, 1) "output volume": (B, C, P, 1, 1) gradient, (B, P, 1, 1, 3) grid
-        gvol, gpts = torch.ops.aten.grid_sampler_3d_backward(
-            g.transpose(1, 2).view(b, c, p, 1, 1), volume.permute(0, 4, 1, 2, 3), points.view(b, p, 1, 1, 3),
-            0, 1, True, mask)  # bilinear, border, align_corners
-        return (gvol.permute(0, 2, 3, 4, 1) if mask[0] else None), (gpts.view(b, p, 3) if mask[1] else None)
+        n = b * p
+        gf = g.reshape(n, c)
+        gvol = gpts = None
+        if ctx.needs_input_grad[0]:
+            bags = torch.arange(n, device=g.device).repeat_interleave(8)
+            scatter = torch.sparse_coo_tensor(torch.stack([index.view(-1), bags]), weight.view(-1),
+                                              (volume[..., 0].numel(), n), check_invariants=False)
+            gvol = torch.sparse.mm(scatter, gf).view(volume.shape)
+        if ctx.needs_input_grad[1]:
+            offsets = torch.arange(0, 8 * n, 8, device=g.device)
+            bags = torch.arange(n, device=g.device).repeat_interleave(8)
+            dots = torch.ops.aten._embedding_bag_per_sample_weights_backward(
+                gf, volume.reshape(-1, c), index.view(-1), offsets, bags, 0, -1).view(n, 8, 1)  # mode sum
+            sign = torch.tensor(_SIGN, dtype=g.dtype, device=g.device)
+            dw = torch.stack([(az * ay * sign.view(1, 1, 1, 2)).view(n, 8), (az * sign.view(1, 1, 2, 1) * ax).view(n, 8),
+                              (sign.view(1, 2, 1, 1) * ay * ax).view(n, 8)], 1)  # d weight / d (tx, ty, tz)
+            scale = torch.tensor([(s - 1) / 2 for s in ctx.sizes], dtype=g.dtype, device=g.device)
+            gpts = (torch.bmm(dw, dots).view(n, 3) * scale * inside).view(b, p, 3)
+        return gvol, gpts
 
 
 def adain_leaky(h: Tensor, style: Tensor, slope: float = 0.2, eps: float = 1e-5) -> Tensor:
