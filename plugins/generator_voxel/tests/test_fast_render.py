@@ -287,3 +287,22 @@ def test_last_layer_fold_is_the_transposed_conv() -> None:
     ours = torch.nn.functional.fold(cols, (6, 5), 3, padding=1)
     ref = torch.nn.functional.conv_transpose2d(h.permute(0, 3, 1, 2), last.weight.double(), None, 1, 1)
     torch.testing.assert_close(ours, ref, atol=1e-12, rtol=0)
+
+
+def test_last_conv_gradients_are_the_transposed_convs() -> None:
+    """LastConv (GEMM + fold forward, oneDNN conv input gradient, im2col kernel gradient) = ConvTranspose2d(k3, s1, p1)."""
+    g = torch.Generator().manual_seed(3)
+    weight = (0.1 * torch.randn(6, 3, 3, 3, generator=g, dtype=torch.float64)).requires_grad_(True)
+    h = torch.randn(2, 7, 5, 6, generator=g, dtype=torch.float64, requires_grad=True)
+    out = fast_render.LastConv.apply(h, weight.view(6, 27))
+    ref = torch.nn.functional.conv_transpose2d(h.permute(0, 3, 1, 2), weight, None, 1, 1)
+    torch.testing.assert_close(out, ref, atol=1e-12, rtol=0)
+    w_out = torch.randn(out.shape, generator=g, dtype=torch.float64)
+    ours = torch.autograd.grad((out * w_out).sum(), (h, weight))
+    theirs = torch.autograd.grad((ref * w_out).sum(), (h, weight))
+    for a, r in zip(ours, theirs):
+        torch.testing.assert_close(a, r, atol=1e-12, rtol=0)
+    h32, w32 = h.detach().float().requires_grad_(True), weight.detach().float().view(6, 27)
+    gh = torch.autograd.grad((fast_render.LastConv.apply(h32, w32) * w_out.float()).sum(), h32)[0]
+    torch.testing.assert_close(gh, theirs[0].float(), atol=1e-5, rtol=0)
+    assert torch.autograd.gradcheck(fast_render.LastConv.apply, (h[:1, :4, :3], weight.view(6, 27)))
