@@ -306,3 +306,28 @@ def test_last_conv_gradients_are_the_transposed_convs() -> None:
     gh = torch.autograd.grad((fast_render.LastConv.apply(h32, w32) * w_out.float()).sum(), h32)[0]
     torch.testing.assert_close(gh, theirs[0].float(), atol=1e-5, rtol=0)
     assert torch.autograd.gradcheck(fast_render.LastConv.apply, (h[:1, :4, :3], weight.view(6, 27)))
+
+
+def test_chunked_large_batches_equal_the_reference(pair: tuple[VoxelGenerator, VoxelGenerator],
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """Batches of >= 2 * RENDER_CHUNK render in chunks: images and gradients as the reference, the cache still whole."""
+    import navpose_voxel.generator as generator_module
+
+    fast, ref = pair
+    monkeypatch.setattr(generator_module, "RENDER_CHUNK", 2)
+    st = fixed_states(fast, 5, seed=4)  # chunks 2, 2, 1
+    fast.clear_cache()
+    with torch.no_grad():
+        torch.testing.assert_close(fast.render(st), ref.render(st), atol=1e-4, rtol=0)
+        assert fast._volume_cache is not None and fast._volume_cache.volume.shape[0] == 5
+        moved = NavState(st.rotation + 0.1, st.translation, st.latent)
+        torch.testing.assert_close(fast.render(moved), ref.render(moved), atol=1e-4, rtol=0)  # a cache hit
+    img_f, g_f = grads(fast, st)
+    img_r, g_r = grads(ref, st)
+    torch.testing.assert_close(img_f, img_r, atol=1e-4, rtol=0)
+    assert len(g_f) == len(g_r) == 3
+    for a, b in zip(g_f, g_r):
+        close(a, b)
+    monkeypatch.setattr(generator_module, "RENDER_CHUNK", None)
+    img_u, g_u = grads(fast, st)
+    torch.testing.assert_close(img_f, img_u, atol=1e-6, rtol=0)

@@ -34,6 +34,12 @@ from navpose_voxel.networks import VoxelEncoder, VoxelGeneratorNet
 from navpose_voxel.priors import category_prior
 
 
+#: Batches of at least twice this size render in chunks of this size (None: never). Measured on one thread
+#: (render+backward ms/img, shipped mug, same run): b32 5.03, b64 5.09, b128 5.58; forward b32 2.28, b64 2.32, b128 2.45;
+#: b128 render+backward in chunks of 64: 5.70 -> 5.49, b256 5.64 -> 5.41, forward b128 2.85 -> 2.74.
+RENDER_CHUNK: int | None = 64
+
+
 @dataclass(frozen=True)
 class VolumeCache:
     """The decoded volume of one z (no autograd history) and what it is valid for.
@@ -157,7 +163,17 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
         if torch.is_grad_enabled() and any(p.requires_grad for p in params):
             key = None  # weights being trained: nothing derived from them may be kept
         weights = self._fast_weights(key)
-        return fast_decode(self.net_g, weights, self._volume(weights, z, key), z, angle)
+        n = z.shape[0]
+        if RENDER_CHUNK is None or n < 2 * RENDER_CHUNK:
+            return fast_decode(self.net_g, weights, self._volume(weights, z, key), z, angle)
+        # large batches in chunks: each chunk's activations (and their backward) stay in the core's cache
+        parts = [slice(i, min(i + RENDER_CHUNK, n)) for i in range(0, n, RENDER_CHUNK)]
+        if key is None or (torch.is_grad_enabled() and z.requires_grad):
+            vols = [fast_volume(self.net_g, weights, z[p]) for p in parts]
+        else:
+            volume = self._volume(weights, z, key)  # the whole batch's, cached
+            vols = [volume[p] for p in parts]
+        return torch.cat([fast_decode(self.net_g, weights, v, z[p], angle[p]) for v, p in zip(vols, parts)])
 
     # ---------------------------------------------------------------------------------------------
     def prior(self) -> StatePrior:
