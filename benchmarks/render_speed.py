@@ -11,7 +11,8 @@ time AND of process CPU time (``time.process_time``: less sensitive to other pro
 with 2 threads it sums both threads). It also times the forward's stages (3D decoder, rotation
 resampling, projection, 2D decoder, 2D warp) on both paths, prints the top operators of torch.profiler
 for render+backward, the seconds per image of policies (``policy.navigate`` on the same simulator
-targets, the work ``navpose test`` times) with the before and the after generator, and profiles the
+targets, the work ``navpose test`` times) with the before and the after generator (the before policies with
+kornia's SSIM in their SSIM+L1 loss, the after ones with ``losses.gaussian_ssim_map``), and profiles the
 shipped GRAF car's render (ms per image and top operators; GRAF itself is not changed here).
 
     python benchmarks/render_speed.py --checkpoint mug --batches 1 64 --threads 1 --reps 15 \\
@@ -21,12 +22,13 @@ shipped GRAF car's render (ms per image and top operators; GRAF itself is not ch
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import platform
 import statistics
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import torch
@@ -178,6 +180,22 @@ def graf_profile(batches: list[int], reps: int, seed: int) -> dict:
     return out
 
 
+@contextlib.contextmanager
+def before_loss(active: bool) -> Iterator[None]:
+    """While active, SSIM+L1 computes its SSIM map with kornia's ``ssim`` (the code before issue 21's
+    ``losses.gaussian_ssim_map``, the same map within float rounding), so the "before" policies time the old loss."""
+    import navpose_core.losses as losses
+    from kornia.metrics import ssim as kornia_ssim
+
+    fast = losses.gaussian_ssim_map
+    if active:
+        losses.gaussian_ssim_map = kornia_ssim  # type: ignore[assignment]
+    try:
+        yield
+    finally:
+        losses.gaussian_ssim_map = fast
+
+
 def policy_seconds(names: list[str], before: VoxelGenerator, after: VoxelGenerator, targets: int,
                    reps: int, seed: int) -> dict[str, dict[str, float]]:
     """Seconds per image of each policy's ``navigate`` on the same simulator targets, before vs after."""
@@ -207,7 +225,7 @@ def policy_seconds(names: list[str], before: VoxelGenerator, after: VoxelGenerat
         def run(key: str) -> Callable[[], object]:
             def f() -> object:
                 after.clear_volume_cache()
-                with torch.no_grad():
+                with torch.no_grad(), before_loss(key == "before"):
                     finals[key] = pols[key].navigate(target, goal=goal).final.as_vector()
                 return finals[key]
             return f
@@ -313,7 +331,8 @@ def markdown(r: dict) -> str:
                      f"{s['ms_per_image_cpu']:.3f} |")
     if r.get("policies"):
         lines += ["", f"## Policies: seconds per image of `navigate` ({r['policy_targets']} simulator targets, "
-                  f"{r['policy_threads']} thread(s); DAgger's network untrained: its cost does not depend on the weights)",
+                  f"{r['policy_threads']} thread(s); DAgger's network untrained: its cost does not depend on the weights; "
+                  "before = reference forward + kornia's SSIM in the SSIM+L1 loss, after = fast path + `gaussian_ssim_map`)",
                   "", "| policy | before s/img (wall / cpu) | after s/img (wall / cpu) | speed-up (wall / cpu) | max |final state difference| |",
                   "|---|---|---|---|---|"]
         for name, v in r["policies"].items():
