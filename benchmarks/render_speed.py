@@ -180,6 +180,48 @@ def graf_profile(batches: list[int], reps: int, seed: int) -> dict:
     return out
 
 
+ALLOCATOR_CHILD = '''
+import sys, time, torch
+torch.set_num_threads(1)
+from navpose_core.state import NavState
+from navpose_voxel.generator import VoxelGenerator
+g = VoxelGenerator(sys.argv[1])
+batch, calls = int(sys.argv[2]), int(sys.argv[3])
+st = g.prior().sample(batch, g.latent_dim, generator=torch.Generator().manual_seed(0))
+weight = torch.linspace(-1.0, 1.0, batch * 3 * g.image_size ** 2).view(batch, 3, g.image_size, g.image_size)
+def f():
+    s = NavState(st.rotation.clone().requires_grad_(True), st.translation.clone().requires_grad_(True),
+                 st.latent.clone().requires_grad_(True))
+    (g.render(s) * weight).sum().backward()
+times = []
+for i in range(calls + 2):
+    c = time.process_time(); f(); times.append(time.process_time() - c)
+times = sorted(times[2:])
+print(1e3 * times[len(times) // 2] / batch)
+'''
+
+
+def allocator_ab(checkpoint: str, batches: list[int], rounds: int) -> list[dict]:
+    """The fast path's render+backward with and without ``fast_render.keep_freed_memory`` (child processes,
+    alternating; ``NAVPOSE_KEEP_FREED_MEMORY=0`` leaves glibc's defaults): ms/img CPU, median per child."""
+    import os
+    import subprocess
+
+    rows = []
+    for batch in batches:
+        got: dict[str, list[float]] = {"glibc defaults": [], "keep_freed_memory": []}
+        for _ in range(rounds):
+            for name, flag in (("glibc defaults", "0"), ("keep_freed_memory", "1")):
+                env = {**os.environ, "NAVPOSE_KEEP_FREED_MEMORY": flag, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+                out = subprocess.run([sys.executable, "-c", ALLOCATOR_CHILD, checkpoint, str(batch),
+                                      str(16 if batch == 1 else 6)], env=env, capture_output=True, text=True, check=True)
+                got[name].append(float(out.stdout.strip().splitlines()[-1]))
+        for name, v in got.items():
+            rows.append({"batch": batch, "allocator": name, "ms_per_image_cpu": statistics.median(v), "children": v})
+            print("allocator", rows[-1], flush=True)
+    return rows
+
+
 @contextlib.contextmanager
 def before_loss(active: bool) -> Iterator[None]:
     """While active, SSIM+L1 computes its SSIM map with kornia's ``ssim`` (the code before issue 21's
@@ -255,6 +297,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--graf-batches", type=int, nargs="*", default=[1, 64],
                    help="profile the shipped GRAF car at these batch sizes (none: skip)")
     p.add_argument("--graf-reps", type=int, default=3)
+    p.add_argument("--allocator-rounds", type=int, default=3,
+                   help="child-process pairs per batch timing keep_freed_memory's own effect (0: skip)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="benchmarks/results/render_speed")
     args = p.parse_args(argv)
@@ -295,6 +339,8 @@ def main(argv: list[str] | None = None) -> int:
         result["policy_targets"] = args.policy_targets
         result["policies"] = policy_seconds(args.policies, before, after, args.policy_targets, args.policy_reps,
                                             args.seed)
+    if args.allocator_rounds:
+        result["allocator"] = allocator_ab(args.checkpoint, args.batches, args.allocator_rounds)
     if args.graf_batches:
         torch.set_num_threads(args.threads[0])
         result["graf"] = graf_profile(args.graf_batches, args.graf_reps, args.seed)
@@ -341,6 +387,15 @@ def markdown(r: dict) -> str:
                          f"{v['before_wall_s_per_image'] / v['after_wall_s_per_image']:.2f}x / "
                          f"{v['before_cpu_s_per_image'] / v['after_cpu_s_per_image']:.2f}x | "
                          f"{v['max_abs_final_state_difference']:.2e} |")
+    if r.get("allocator"):
+        lines += ["", "## The allocator setting alone (`fast_render.keep_freed_memory`, process-wide)", "",
+                  "Both paths above run under it (it is set when the fast generator is built), so their ratio leaves it "
+                  "out; here the fast path's render+backward in child processes with and without it (ms/img CPU, "
+                  "median of children).", "", "| batch | glibc defaults | keep_freed_memory | speed-up |", "|---|---|---|---|"]
+        by = {(x["batch"], x["allocator"]): x["ms_per_image_cpu"] for x in r["allocator"]}
+        for b in sorted({x["batch"] for x in r["allocator"]}):
+            d, k = by[(b, "glibc defaults")], by[(b, "keep_freed_memory")]
+            lines.append(f"| {b} | {d:.3f} | {k:.3f} | {d / k:.2f}x |")
     if r.get("graf"):
         g = r["graf"]
         lines += ["", f"## GRAF car (shipped `car`, {g['image_size']} px, {g['n_samples']} samples per ray): profile only, "

@@ -331,3 +331,13 @@ def test_chunked_large_batches_equal_the_reference(pair: tuple[VoxelGenerator, V
     monkeypatch.setattr(generator_module, "RENDER_CHUNK", None)
     img_u, g_u = grads(fast, st)
     torch.testing.assert_close(img_f, img_u, atol=1e-6, rtol=0)
+
+
+def test_keep_freed_memory_on_glibc() -> None:
+    """The allocator setting takes effect on glibc (Linux) and is idempotent; elsewhere it reports False."""
+    import platform
+
+    ok = fast_render.keep_freed_memory()
+    if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":
+        assert ok is True
+    assert fast_render.keep_freed_memory() is ok

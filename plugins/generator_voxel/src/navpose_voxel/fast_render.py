@@ -27,6 +27,7 @@ channels-last, axes (d, h, w, c); 2D activations are (B, H, W, C). Gradients rea
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import torch
@@ -35,6 +36,37 @@ from torch import Tensor
 from torch.autograd.function import once_differentiable
 
 from navpose_voxel.networks import VoxelGeneratorNet
+
+_MALLOC_SET = False
+
+
+def keep_freed_memory(mmap_threshold: int = 32 << 20, trim_threshold: int = 512 << 20) -> bool:
+    """Let glibc serve tensors up to ``mmap_threshold`` bytes from the heap and keep freed heap memory.
+
+    With glibc's defaults every large activation of a batch-64 render is a fresh ``mmap`` (or heap memory
+    given back and taken again), whose first touch costs a page fault per 4 KiB: ~30,000 minor faults and
+    ~40 ms of kernel time per batch-64 render+backward here (12 % of it; 1 thread: 5.49 -> 4.80 ms/img).
+    Process-wide and once (later calls are no-ops); memory use is bounded by the peak a render needs plus
+    ``trim_threshold``. Returns whether the setting took effect (False off glibc, or with the environment
+    variable ``NAVPOSE_KEEP_FREED_MEMORY=0``, which leaves glibc's defaults).
+    """
+    global _MALLOC_SET
+    if _MALLOC_SET:
+        return True
+    if os.environ.get("NAVPOSE_KEEP_FREED_MEMORY", "1") == "0":
+        return False
+    try:
+        import ctypes
+        import ctypes.util
+
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        return False
+    m_trim_threshold, m_mmap_threshold = -1, -3  # glibc's malloc.h
+    _MALLOC_SET = bool(mallopt(m_mmap_threshold, int(mmap_threshold))) and bool(mallopt(m_trim_threshold, int(trim_threshold)))
+    return _MALLOC_SET
+
 
 PHASE_MAX_OUTPUTS = 512  # batch x output voxels up to which the phase GEMM beats oneDNN (measured, 1 thread)
 _TAPS = ((3, 1), (2, 0))  # phase p, padded offset a -> kernel tap of a stride-2, pad-1, size-4 transposed conv

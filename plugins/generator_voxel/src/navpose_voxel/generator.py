@@ -27,7 +27,7 @@ from navpose_core.state import NavState, StatePrior
 from navpose_core.warp import similarity_warp
 from navpose_voxel.checkpoint import VoxelCheckpoint, check_expectations, load_into, read_checkpoint
 from navpose_voxel.config import VoxelConfig
-from navpose_voxel.fast_render import FastWeights, fast_decode, fast_volume, fast_weights
+from navpose_voxel.fast_render import FastWeights, fast_decode, fast_volume, fast_weights, keep_freed_memory
 from navpose_voxel.mapping import (ChannelOrder, OriginalInputs, check_channel_order, from_generator_colours, state_to_original,
                                    to_generator_colours)
 from navpose_voxel.networks import VoxelEncoder, VoxelGeneratorNet
@@ -77,6 +77,8 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
         check_expectations(ckpt, source, config=config, category=category, latent_dim=latent_dim)
         self._setup(ckpt, check_channel_order(channel_order), category, source)
         self.fast_render = bool(fast_render)
+        if self.fast_render:
+            keep_freed_memory()  # process-wide: no page faults for every large activation
 
     @classmethod
     def untrained(cls, config: VoxelConfig | None = None, category: str = "mug", channel_order: str = "rgb",
@@ -91,6 +93,7 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
         nn.Module.__init__(self)
         self._setup(ckpt, check_channel_order(channel_order), category, "untrained voxel generator")
         self.fast_render = True
+        keep_freed_memory()
         return self
 
     def _setup(self, ckpt: VoxelCheckpoint, channel_order: ChannelOrder, category: str | None, source: str) -> None:
