@@ -287,3 +287,57 @@ def test_last_layer_fold_is_the_transposed_conv() -> None:
     ours = torch.nn.functional.fold(cols, (6, 5), 3, padding=1)
     ref = torch.nn.functional.conv_transpose2d(h.permute(0, 3, 1, 2), last.weight.double(), None, 1, 1)
     torch.testing.assert_close(ours, ref, atol=1e-12, rtol=0)
+
+
+def test_last_conv_gradients_are_the_transposed_convs() -> None:
+    """LastConv (GEMM + fold forward, oneDNN conv input gradient, im2col kernel gradient) = ConvTranspose2d(k3, s1, p1)."""
+    g = torch.Generator().manual_seed(3)
+    weight = (0.1 * torch.randn(6, 3, 3, 3, generator=g, dtype=torch.float64)).requires_grad_(True)
+    h = torch.randn(2, 7, 5, 6, generator=g, dtype=torch.float64, requires_grad=True)
+    out = fast_render.LastConv.apply(h, weight.view(6, 27))
+    ref = torch.nn.functional.conv_transpose2d(h.permute(0, 3, 1, 2), weight, None, 1, 1)
+    torch.testing.assert_close(out, ref, atol=1e-12, rtol=0)
+    w_out = torch.randn(out.shape, generator=g, dtype=torch.float64)
+    ours = torch.autograd.grad((out * w_out).sum(), (h, weight))
+    theirs = torch.autograd.grad((ref * w_out).sum(), (h, weight))
+    for a, r in zip(ours, theirs):
+        torch.testing.assert_close(a, r, atol=1e-12, rtol=0)
+    h32, w32 = h.detach().float().requires_grad_(True), weight.detach().float().view(6, 27)
+    gh = torch.autograd.grad((fast_render.LastConv.apply(h32, w32) * w_out.float()).sum(), h32)[0]
+    torch.testing.assert_close(gh, theirs[0].float(), atol=1e-5, rtol=0)
+    assert torch.autograd.gradcheck(fast_render.LastConv.apply, (h[:1, :4, :3], weight.view(6, 27)))
+
+
+def test_chunked_large_batches_equal_the_reference(pair: tuple[VoxelGenerator, VoxelGenerator],
+                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+    """Batches of >= 2 * RENDER_CHUNK render in chunks: images and gradients as the reference, the cache still whole."""
+    import navpose_voxel.generator as generator_module
+
+    fast, ref = pair
+    monkeypatch.setattr(generator_module, "RENDER_CHUNK", 2)
+    st = fixed_states(fast, 5, seed=4)  # chunks 2, 2, 1
+    fast.clear_cache()
+    with torch.no_grad():
+        torch.testing.assert_close(fast.render(st), ref.render(st), atol=1e-4, rtol=0)
+        assert fast._volume_cache is not None and fast._volume_cache.volume.shape[0] == 5
+        moved = NavState(st.rotation + 0.1, st.translation, st.latent)
+        torch.testing.assert_close(fast.render(moved), ref.render(moved), atol=1e-4, rtol=0)  # a cache hit
+    img_f, g_f = grads(fast, st)
+    img_r, g_r = grads(ref, st)
+    torch.testing.assert_close(img_f, img_r, atol=1e-4, rtol=0)
+    assert len(g_f) == len(g_r) == 3
+    for a, b in zip(g_f, g_r):
+        close(a, b)
+    monkeypatch.setattr(generator_module, "RENDER_CHUNK", None)
+    img_u, g_u = grads(fast, st)
+    torch.testing.assert_close(img_f, img_u, atol=1e-6, rtol=0)
+
+
+def test_keep_freed_memory_on_glibc() -> None:
+    """The allocator setting takes effect on glibc (Linux) and is idempotent; elsewhere it reports False."""
+    import platform
+
+    ok = fast_render.keep_freed_memory()
+    if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":
+        assert ok is True
+    assert fast_render.keep_freed_memory() is ok
