@@ -71,6 +71,9 @@ AUGMENT_STRENGTH = 0.5
 # the mug, 12000 steps: AP30 73 % vs 66 %, within 1.3 standard errors); relabelling and demonstrations on
 SAC_KWARGS: dict[str, Any] = {"num_envs": 16, "updates_per_step": 4, "horizon": 5, "gamma": 0.5}
 SAC_STEPS = 10  # navigation steps at inference, as DAgger's
+POLICY_WEIGHTS = ("trained", "shipped")
+# the experiment variants a shipped file replaces with --policy-weights shipped (variant -> shipped policy name)
+SHIPPED_VARIANTS = {"dagger": "dagger", "bc": "bc"}
 # training sizes shared by every experiment's presets (so the cached policies are shared too)
 TRAIN_QUICK = {"rounds": 4, "samples_per_round": 1024, "initial_samples": 4096, "passes": 3, "full_azimuth": False,
                "sac_env_steps": 24000}
@@ -101,6 +104,11 @@ def add_common_args(p: argparse.ArgumentParser) -> None:
                    help="environment steps of the SAC plugin's training (RL columns; 0: no SAC)")
     p.add_argument("--full-azimuth", action=argparse.BooleanOptionalAction, default=None,
                    help="targets and navigation over the full azimuth circle (default: the experiment's preset)")
+    p.add_argument("--policy-weights", default="trained", choices=POLICY_WEIGHTS,
+                   help="trained: BC / DAgger / SAC trained with the preset (cached); shipped: the shipped policies "
+                        "of the generator's checkpoint name (navpose_core/policies/checkpoints/{bc,dagger}_<name>.ckpt, "
+                        "the SAC plugin's sac_<name>.ckpt; their own recipe, recorded in the results); the other "
+                        "variants (regression, bc_noz, dagger_aug) are trained either way")
 
 
 def resolve(args: argparse.Namespace, quick: dict[str, Any], full: dict[str, Any]) -> argparse.Namespace:
@@ -264,13 +272,91 @@ def _load_or_train(args: argparse.Namespace, policy: NavPolicyModule, stem: Path
     return meta
 
 
+def shipped_weights(args: argparse.Namespace) -> bool:
+    return getattr(args, "policy_weights", "trained") == "shipped"
+
+
+def shipped_policy(args: argparse.Namespace, generator: Any, policy_name: str, refine_steps: int | None = None,
+                   log: bool = True) -> tuple[NavPolicyModule, dict[str, Any]]:
+    """The shipped ``policy_name`` (``dagger``, ``bc``, ``sac``) policy of the generator's checkpoint name, loaded
+    with ``torch.load(weights_only=True)`` into the class and hyper-parameters the file records (``refine_steps``:
+    the hybrid on the same weights). Its record holds the file, its sha256 and the provenance of its training
+    (recipe, command, commit, recorded wall time as ``train_seconds``)."""
+    from navpose_core.commands.common import shipped_policy_class
+    from navpose_core.policies.base import generator_identity
+    from navpose_core.policies.shipped import shipped_files
+
+    cls = shipped_policy_class(policy_name)
+    name = Path(str(getattr(args, "checkpoint", None) or "")).stem
+    files = shipped_files(policy_name, cls) if cls is not None else {}
+    if getattr(args, "generator", "voxel") != "voxel" or name not in files:
+        raise SystemExit(f"--policy-weights shipped: no shipped {policy_name} policy for --generator "
+                         f"{args.generator} --checkpoint {args.checkpoint} (shipped: {', '.join(sorted(files)) or 'none'})")
+    path = files[name]
+    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    identity = generator_identity(generator)
+    if checkpoint["navpose"]["generator"] != identity:
+        raise SystemExit(f"shipped {path} was trained for {checkpoint['navpose']['generator']}, not {identity}")
+    hparams = {k: v for k, v in dict(checkpoint["hyper_parameters"]).items() if k != "_class_path"}
+    if refine_steps is not None:
+        hparams["refine_steps"] = refine_steps
+    policy = cls(generator, **hparams)
+    policy.load_state_dict(checkpoint["state_dict"])
+    policy.eval()
+    provenance = json.loads(path.with_suffix(".json").read_text())
+    try:
+        shown = str(path.resolve().relative_to(Path(__file__).resolve().parents[1]))
+    except ValueError:
+        shown = str(path)
+    meta = {"variant": policy_name, "source": "shipped", "file": shown,
+            "file_sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "recipe": provenance.get("recipe"),
+            "train_seconds": float(provenance.get("wall_time_s", float("nan"))),
+            "train_seconds_note": "wall time recorded in the shipped file's provenance (another machine load)",
+            "train_cpu_seconds": provenance.get("cpu_time_s"),
+            "train_command": provenance.get("command"), "train_commit": provenance.get("commit"),
+            "labelled_samples": provenance.get("labelled_samples"), "env_steps": provenance.get("env_steps"),
+            "updates": provenance.get("updates"), "cached": True}
+    if log:
+        print(f"[exp] {policy_name}: shipped {shown} ({provenance.get('command')})")
+    return policy, meta
+
+
+def shipped_recipe_text(training: dict[str, Any]) -> str:
+    """One sentence on the shipped policies an experiment used (``training``: variant -> record)."""
+    parts = []
+    for variant, meta in training.items():
+        if meta.get("source") != "shipped":
+            continue
+        r = meta.get("recipe") or {}
+        if variant == "sac":
+            size = f"{r.get('env_steps', meta.get('env_steps'))} environment steps, {meta.get('updates')} updates"
+        else:
+            size = (f"{r.get('initial_samples')} + {r.get('rounds')} x {r.get('samples_per_round')} samples, "
+                    f"{r.get('passes_per_round')} passes")
+        parts.append(f"{variant} `{meta['file']}` ({size}; `{meta['train_command']}`)")
+    return "; ".join(parts)
+
+
+def shipped_recipe_args(args: argparse.Namespace, meta: dict[str, Any]) -> argparse.Namespace:
+    """``args`` with the training sizes of a shipped imitation policy's recipe (``meta``: its record), so that a
+    variant trained here (the aug-trained DAgger) differs from the shipped one in its variant's options only."""
+    r = meta["recipe"]
+    return argparse.Namespace(**{**vars(args), "rounds": r["rounds"], "samples_per_round": r["samples_per_round"],
+                                 "initial_samples": r["initial_samples"], "passes": r["passes_per_round"]})
+
+
 def trained_policy(args: argparse.Namespace, generator: Any, variant: str, seed: int | None = None,
                    log: bool = True) -> tuple[ImitationPolicy, dict[str, Any]]:
-    """A trained BC/DAgger variant: from the cache when the same setting was trained before, else trained now.
+    """A trained BC/DAgger variant: from the cache when the same setting was trained before, else trained now;
+    with ``--policy-weights shipped`` the shipped file for ``dagger`` and ``bc`` (seed 0 only: what ships).
 
     Returns the policy (eval mode) and its record ``{"variant", "train_seconds", "rounds", ...}``.
     """
     seed = args.seed if seed is None else seed
+    if shipped_weights(args) and variant in SHIPPED_VARIANTS:
+        if seed != 0:
+            raise SystemExit(f"--policy-weights shipped: the shipped {variant} policy is training seed 0, not {seed}")
+        return shipped_policy(args, generator, SHIPPED_VARIANTS[variant], log=log)  # type: ignore[return-value]
     kwargs = imitation_kwargs(args, variant, seed)
     torch.manual_seed(init_seed(variant, seed))  # the network's initial weights: independent of what ran before
     policy = build_policy(generator, variant, kwargs)
@@ -299,6 +385,10 @@ def trained_sac(args: argparse.Namespace, generator: Any, seed: int | None = Non
     """
     if not getattr(args, "sac_env_steps", 0):
         return None
+    if shipped_weights(args):
+        if (args.seed if seed is None else seed) != 0:
+            raise SystemExit("--policy-weights shipped: the shipped SAC policy is training seed 0")
+        return shipped_policy(args, generator, "sac", refine_steps=refine_steps)
     from navpose_core.errors import PluginError
     from navpose_core.registry import load_plugin
 
@@ -651,9 +741,15 @@ def honest_notes(args: argparse.Namespace, generator: Any) -> list[str]:
                      f"({generator.image_size} px, z = {generator.latent_dim}) trained on procedural synthetic "
                      f"{getattr(generator, 'category', 'mug')} instances, not Chen et "
                      "al.'s 64 px GPU model on ShapeNet/NOCS renders")
+    if shipped_weights(args):
+        training = (f"the policies are navpose's shipped BC / DAgger / SAC files (`--policy-weights shipped`, one "
+                    "training seed, trained for minutes on a shared 2-core CPU with their own recipe, named below; the "
+                    f"other variants trained here with {args.rounds} rounds x {args.samples_per_round} samples)")
+    else:
+        training = (f"the policies are trained for minutes on a shared 2-core CPU ({args.rounds} rounds x "
+                    f"{args.samples_per_round} samples, {seed_text})")
     return [
-        f"Differences from the paper (all experiments): the simulator is {simulator}; the policies are trained for minutes on a shared 2-core "
-        f"CPU ({args.rounds} rounds x {args.samples_per_round} samples, {seed_text}) instead of hours on a "
+        f"Differences from the paper (all experiments): the simulator is {simulator}; {training} instead of hours on a "
         "GPU with 10 seeds; a few dozen targets per condition instead of thousands, so every AP carries its 95 % "
         "interval (Wilson; bootstrap over targets for means) and every finding the paired-bootstrap 95 % "
         "interval of its difference on matched targets (\"held\" only when the interval excludes the "

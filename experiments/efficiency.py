@@ -91,10 +91,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     for name, meta in training.items():
         sec = float(meta["train_seconds"])
         paper_h = PAPER_TRAINING_H[name]
+        recipe = meta.get("recipe") or meta
         size = (f"{meta['env_steps']} env steps" if name == "rl"
-                else f"{meta['rounds']} x {meta['samples_per_round']}")
+                else f"{recipe['rounds']} x {recipe['samples_per_round']}")
+        source = "shipped file" if meta.get("source") == "shipped" else ("yes" if meta.get("cached") else "no")
         rows_tr.append([name, f"{sec:.0f}", f"{sec / 3600:.3f}", f"{paper_h:g}", f"1/{paper_h * 3600 / sec:.0f}",
-                        size, "yes" if meta.get("cached") else "no"])
+                        size, source])
     if "rl" not in training:
         rows_tr.append(["rl (sac)", "not run", "–", "25", "–", "–", "–"])
     tr_ratio = float(m_da["train_seconds"]) / float(m_bc["train_seconds"])
@@ -139,9 +141,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"{training['rl']['env_steps']} environment steps, T = 10 at inference (the paper: 25 GPU hours)."
             if "rl" in training else "- RL (SAC, plugin `policy_sac`) was not trained in this run (`--sac-env-steps 0`); "
             "the paper's figures are listed for reference."),
-           "- Training times are the wall time of the shared BC/DAgger runs (`experiments/train_policies.py`), "
-           "measured when they were trained on the same shared machine (column 'from cache'); the paper trained to "
-           "convergence for hours, here for minutes, so only the DAgger/BC ratio is comparable."]
+           ("- Training times are the wall times recorded in the shipped files' provenance (`--policy-weights "
+            f"shipped`: {common.shipped_recipe_text(training)}), measured when they were trained on the shared "
+            "machine at its load then; the paper trained to convergence for hours, here for minutes, so only the "
+            "DAgger/BC ratio is comparable." if common.shipped_weights(args) else
+            "- Training times are the wall time of the shared BC/DAgger runs (`experiments/train_policies.py`), "
+            "measured when they were trained on the same shared machine (column 'from cache'); the paper trained to "
+            "convergence for hours, here for minutes, so only the DAgger/BC ratio is comparable.")]
 
     plt = common.pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
@@ -166,7 +172,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     fig.suptitle(f"Efficiency ({generator.category}); training: bc {m_bc['train_seconds']:.0f} s, "
                  f"dagger {m_da['train_seconds']:.0f} s")
     result = {"command": command, "settings": vars(args), "inference": inference, "paper_inference_s": PAPER_INFERENCE_S,
-              "training": training, "paper_training_h": PAPER_TRAINING_H, "findings": findings,
+              "training": training, "policy_weights": args.policy_weights, "paper_training_h": PAPER_TRAINING_H,
+              "findings": findings,
               "load_average": {"before": load_before, "after": load_after}}
     common.write_outputs(args, common.result_name(args, generator, "efficiency"), result, md, fig)
     print("\n".join(findings))

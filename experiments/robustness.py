@@ -53,16 +53,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     generator = common.load_generator(args)
     strengths = [float(s) for s in args.strengths.split(",")]
     dagger, m_d = common.trained_policy(args, generator, "dagger")
-    dagger_aug, m_a = common.trained_policy(args, generator, "dagger_aug")
+    # the aug-trained DAgger is trained with the DAgger it is compared with's sizes (the shipped recipe with
+    # --policy-weights shipped), so the two differ in the augmentation only
+    aug_args = common.shipped_recipe_args(args, m_d) if m_d.get("source") == "shipped" else args
+    dagger_aug, m_a = common.trained_policy(aug_args, generator, "dagger_aug")
     policies: dict[str, Any] = {
         "gd": common.gd_policy(generator, steps=args.gd_steps, full_azimuth=args.full_azimuth),
         "dagger": dagger,
         "dagger+gd": common.with_steps(dagger, refine_steps=10),
         "dagger (aug-trained)": common.with_steps(dagger_aug),
     }
+    training: dict[str, Any] = {"dagger": m_d, "dagger_aug": m_a}
     sac = common.trained_sac(args, generator)
     if sac is not None:  # the paper's RL, trained without augmentation like DAgger
-        policies["rl (sac)"] = sac[0]
+        policies["rl (sac)"], training["sac"] = sac
     goals = common.simulator_goals(generator, args.targets, args.seed, args.full_azimuth)
     clean = common.render(generator, goals)
     conditions: list[tuple[str, float]] = [("clean", 0.0)] + [(k, s) for k in KINDS for s in strengths]
@@ -159,7 +163,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     md = [f"# Robustness to perturbed targets (paper Fig. 3c): {generator.category}", "", f"Command: `{command}`", "",
           f"{args.targets} simulator targets of `{common.generator_tag(args, generator)}` (azimuth "
           f"{'full circle' if args.full_azimuth else '+-90 deg'}, seed {args.seed}), perturbed with `navpose_core.data.augment.make_augmentation(<kind>=s, seed=...)`. "
-          f"Policies trained {args.rounds} rounds x {args.samples_per_round} samples; the aug-trained DAgger saw "
+          + (f"DAgger and SAC: the shipped policies (`--policy-weights shipped`: {common.shipped_recipe_text(training)}); "
+             f"the aug-trained DAgger trained here with the shipped DAgger's recipe ({aug_args.initial_samples} + "
+             f"{aug_args.rounds} x {aug_args.samples_per_round} samples, {aug_args.passes} passes, seed {args.seed})"
+             if common.shipped_weights(args) else
+             f"Policies trained {args.rounds} rounds x {args.samples_per_round} samples")
+          + "; the aug-trained DAgger saw "
           f"brightness + occlusion + shift at strength {common.AUGMENT_STRENGTH} on every training target. "
           f"Evaluation {eval_s:.0f} s.", "", "Rotation AP30 [95 % Wilson interval] (AP10), %:", ""]
     md += common.md_table(["condition"] + list(policies), rows)
@@ -170,7 +179,7 @@ def main(argv: Sequence[str] | None = None) -> int:
            "no augmentation; "
            "the aug-trained column is the experiment the paper proposes but did not run."]
     result = {"command": command, "settings": vars(args), "table": table, "findings": findings,
-              "training": {"dagger": m_d, "dagger_aug": m_a}, "eval_seconds": eval_s}
+              "training": training, "policy_weights": args.policy_weights, "eval_seconds": eval_s}
     common.write_outputs(args, common.result_name(args, generator, "robustness"), result, md, fig)
     print("\n".join(findings))
     return 0

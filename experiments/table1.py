@@ -115,8 +115,13 @@ def main(argv: Sequence[str] | None = None) -> int:
                ("AP_trans0.05", "AP t0.05"), ("AP_trans0.1", "AP t0.1")]
     md = [f"# Table 1 shape: {generator.category}", "", f"Command: `{command}`", "",
           f"Commit: `{common.git_commit()}`.", "",
-          f"Generator `{common.generator_tag(args, generator)}`; BC / DAgger trained {args.rounds} rounds x "
-          f"{args.samples_per_round} samples (azimuth {'full circle' if args.full_azimuth else '+-90 deg'}). Test sets: {args.targets} simulator targets (seed "
+          f"Generator `{common.generator_tag(args, generator)}`; "
+          + (f"BC / DAgger / SAC: the shipped policies (`--policy-weights shipped`; their recipe, not the quick "
+             f"preset's: {common.shipped_recipe_text(training)}); regression trained {args.rounds} rounds x "
+             f"{args.samples_per_round} samples (+ {args.initial_samples} at round 0)"
+             if common.shipped_weights(args) else
+             f"BC / DAgger trained {args.rounds} rounds x {args.samples_per_round} samples")
+          + f" (azimuth {'full circle' if args.full_azimuth else '+-90 deg'}). Test sets: {args.targets} simulator targets (seed "
           f"{args.seed}) and {int(h_images.shape[0])} renders of {args.heldout_instances} held-out {generator.category} instances "
           f"(`{h_info['command']}`). "
           + (f"GD-32 runs on the first {args.gd32_targets} targets of "
@@ -177,7 +182,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             findings.append(f"[{set_name}] " + claim(
                 "IL_DA performs similar to (within 2 points) or better than RL at less training time (paper: IL_DA "
                 f"6 h vs RL 25 h; here DAgger {training['dagger']['train_seconds']:.0f} s, SAC "
-                f"{training['sac']['train_seconds']:.0f} s)", "dagger", "sac", set_name, margin=2.0))
+                f"{training['sac']['train_seconds']:.0f} s"
+                + (", the shipped files' recorded wall times" if common.shipped_weights(args) else "") + ")",
+                "dagger", "sac", set_name, margin=2.0))
             findings.append(f"[{set_name}] " + claim("GD refinement helps RL too (paper Cars SAC 42.4 -> 62.9 AP10)",
                                                      "sac+gd10", "sac", set_name, "AP_rot10"))
     held = "held-out renders"
@@ -217,9 +224,12 @@ def main(argv: Sequence[str] | None = None) -> int:
            "pybullet, with ground truth from the renderer; the generator only approximates them (z starts at 0, "
            "the shape is never matched exactly), so absolute APs are lower than on simulator targets.",
            "- SAC / SAC+GD: " + (f"the SAC plugin (privileged state critic, hindsight relabelling, 2 of 16 episodes "
-                                  f"driven by the expert) trained from scratch for {args.sac_env_steps} environment steps "
+                                  f"driven by the expert) trained from scratch for "
+                                  f"{training['sac'].get('env_steps') or args.sac_env_steps} environment steps "
                                   f"({training['sac']['train_seconds']:.0f} s, {training['sac'].get('updates', '?')} "
-                                  "updates), T = 10 at inference; the paper trains it for 25 GPU hours."
+                                  "updates"
+                                  + ("; the shipped file, its recorded wall time" if common.shipped_weights(args) else "")
+                                  + "), T = 10 at inference; the paper trains it for 25 GPU hours."
                                   if sac else "not run (`--sac-env-steps 0`).")]
     plt = common.pyplot()
     fig, axes = plt.subplots(1, len(sets), figsize=(6 * len(sets), 3.8), sharey=True)
@@ -242,7 +252,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                              for name, r in raw[set_name].items()} for set_name in sets}
     result = {"command": command, "commit": common.git_commit(), "settings": vars(args), "ap_unit": "percent",
               "table": table, "table_matched": matched, "matched_targets": k_of, "per_target": per_target,
-              "heldout": h_info, "training": training,
+              "heldout": h_info, "training": training, "policy_weights": args.policy_weights,
               "findings": findings, "paper_cars": PAPER_CARS, "eval_seconds": eval_s}
     common.write_outputs(args, common.result_name(args, generator, "table1"), result, md, fig)
     print("\n".join(findings))

@@ -225,3 +225,35 @@ def test_every_results_markdown_names_its_commit_after_its_command() -> None:
     lines = common.with_commit_line(["# t", "", "Command: `python x.py`", "", "body"], "abc123")
     assert lines[:5] == ["# t", "", "Command: `python x.py`", "", "Commit: `abc123`."] and lines[-1] == "body"
     assert common.with_commit_line(lines, "other") == lines
+
+
+def test_shipped_policy_weights_load_the_shipped_files_with_their_recipe() -> None:
+    """`--policy-weights shipped`: DAgger / BC / SAC are the shipped files of the generator's checkpoint name (the
+    weights of the file, bit for bit; the record names the file and its recipe); the hybrids share those weights;
+    a generator without shipped policies is refused."""
+    from navpose_core.policies.shipped import CHECKPOINTS
+
+    from experiments import common
+
+    args = common.resolve(table1.build_parser().parse_args(["--quick", "--policy-weights", "shipped"]),
+                          table1.QUICK, table1.FULL)
+    generator = common.load_generator(args)
+    dagger, meta = common.trained_policy(args, generator, "dagger", log=False)
+    saved = torch.load(CHECKPOINTS / "dagger_mug.ckpt", map_location="cpu", weights_only=True)["state_dict"]
+    for key, value in dagger.state_dict().items():
+        assert torch.equal(value, saved[key]), key
+    assert meta["source"] == "shipped" and meta["file"].endswith("dagger_mug.ckpt")
+    assert meta["recipe"]["rounds"] == 6 and meta["train_seconds"] > 0
+    hybrid = common.with_steps(dagger, refine_steps=10)
+    assert hybrid.hparams.refine_steps == 10 and torch.equal(hybrid.network.conv1.weight, dagger.network.conv1.weight)
+    sac = common.trained_sac(args, generator, refine_steps=10)
+    if sac is not None:  # the SAC plugin is installed
+        policy, sac_meta = sac
+        assert policy.hparams.refine_steps == 10 and sac_meta["file"].endswith("sac_mug.ckpt")
+        assert sac_meta["env_steps"] > 0
+    assert "dagger_mug.ckpt" in common.shipped_recipe_text({"dagger": meta}) and "6 x 1024" in common.shipped_recipe_text(
+        {"dagger": meta})
+    tiny = common.resolve(table1.build_parser().parse_args(["--generator", "tiny", "--quick", "--policy-weights",
+                                                            "shipped"]), table1.QUICK, table1.FULL)
+    with pytest.raises(SystemExit, match="no shipped dagger policy"):
+        common.trained_policy(tiny, common.load_generator(tiny), "dagger", log=False)
