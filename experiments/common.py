@@ -487,28 +487,29 @@ def heldout_dataset(args: argparse.Namespace, generator: Any, instances: int, vi
 # ---------------------------------------------------------------------------------------------- navigation
 def navigate_batches(policy: NavPolicyModule, images: Tensor, truth: Tensor, starts: NavState | None = None,
                      batch: int = 25) -> dict[str, Any]:
-    """Navigate every target image; returns errors and the wall time per image.
+    """Navigate every target image; returns errors and the wall and CPU (this process's) time per image.
 
     ``truth`` (N, 6): ground-truth (az, el, ip, tx, ty, s); ``starts`` (N) optional start states.
     """
     policy.eval()
     symmetric = policy.prior.symmetric
     rot_err, trans_err, finals = [], [], []
-    seconds = 0.0
+    seconds = cpu = 0.0
     for i in range(0, images.shape[0], batch):
         sl = slice(i, i + batch)
         start = starts.index(sl) if starts is not None else None
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         with torch.no_grad():
             final = policy.navigate(images[sl], start=start).final
         seconds += time.perf_counter() - t0
+        cpu += time.process_time() - c0
         gt = truth[sl]
         finals.append(final.pose.detach().cpu())
         rot_err.append(torch.rad2deg(state_rotation_error(final.rotation, gt[:, :3], symmetric)))
         trans_err.append((final.translation - gt[:, 3:6]).norm(dim=1))
     rot, trans = torch.cat(rot_err).double(), torch.cat(trans_err).double()
-    return {"rot": rot, "trans": trans, "seconds_per_image": seconds / max(1, images.shape[0]), "n": int(rot.numel()),
-            "final": torch.cat(finals)}
+    return {"rot": rot, "trans": trans, "seconds_per_image": seconds / max(1, images.shape[0]),
+            "cpu_seconds_per_image": cpu / max(1, images.shape[0]), "n": int(rot.numel()), "final": torch.cat(finals)}
 
 
 def head(result: dict[str, Any], k: int) -> dict[str, Any]:

@@ -71,8 +71,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         t0 = time.perf_counter()
         r = common.navigate_batches(policy, images[:n], goals.pose[:n], None, batch=1)
         wall = time.perf_counter() - t0
-        inference[name] = {"seconds_per_image": r["seconds_per_image"], "images": n, "wall_s": wall}
-        print(f"[efficiency] {name}: {r['seconds_per_image']:.4f} s / image ({n} images)")
+        # CPU time of this process (one thread): on the shared machine the wall time mostly measures the other jobs
+        inference[name] = {"seconds_per_image": r["cpu_seconds_per_image"],
+                           "wall_seconds_per_image": r["seconds_per_image"], "images": n, "wall_s": wall}
+        print(f"[efficiency] {name}: {r['cpu_seconds_per_image']:.4f} CPU s / image, {r['seconds_per_image']:.4f} wall "
+              f"({n} images)")
     load_after = os.getloadavg()
     gd_s = inference["gd"]["seconds_per_image"]
     rows_inf = []
@@ -83,10 +86,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         v["ratio_to_paper"] = s / paper if paper else None
         v["ratio_to_gd"] = s / gd_s
         v["paper_ratio_to_gd"] = paper / PAPER_INFERENCE_S["gd"] if paper else None
-        rows_inf.append([name, f"{s:.4f}", f"{paper:g}" if paper else "–", f"{s / paper:.2g}x" if paper else "–",
-                         f"{s / gd_s:.3f}", f"{paper / PAPER_INFERENCE_S['gd']:.3f}" if paper else "–", v["images"]])
+        rows_inf.append([name, f"{s:.4f}", f"{v['wall_seconds_per_image']:.4f}", f"{paper:g}" if paper else "–",
+                         f"{s / paper:.2g}x" if paper else "–", f"{s / gd_s:.3f}",
+                         f"{paper / PAPER_INFERENCE_S['gd']:.3f}" if paper else "–", v["images"]])
     if "rl" not in inference:
-        rows_inf.append(["rl (sac)", "not run", "0.007", "–", "–", f"{0.007 / 0.16:.3f}", 0])
+        rows_inf.append(["rl (sac)", "not run", "–", "0.007", "–", "–", f"{0.007 / 0.16:.3f}", 0])
     rows_tr = []
     for name, meta in training.items():
         sec = float(meta["train_seconds"])
@@ -127,10 +131,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                         f"{inference['dagger']['seconds_per_image']:.4f} s.")
     md = [f"# Efficiency (paper Fig. 3b): {generator.category}", "", f"Command: `{command}`", "",
           f"CPU, {args.threads} thread(s), `{common.generator_tag(args, generator)}`; batch 1, one warm-up image per "
-          f"policy; load average {load_before[0]:.1f} before / {load_after[0]:.1f} after (the 2 cores are shared, so "
-          "timings carry tens of percent of noise). Paper: RTX 3090, 64 px voxel generator.", "",
+          f"policy; load average {load_before[0]:.1f} before / {load_after[0]:.1f} after. Inference times are this "
+          "process's CPU time per image (`time.process_time`, one thread; every ratio uses it): the 2 cores are "
+          "shared, so the wall time (its own column) mostly measures the other jobs. Paper: RTX 3090, 64 px voxel "
+          "generator.", "",
           "## Inference", ""]
-    md += common.md_table(["policy", "s / image (here)", "paper s", "here / paper", "ratio to GD (here)",
+    md += common.md_table(["policy", "CPU s / image (here)", "wall s / image", "paper s", "here / paper", "ratio to GD (here)",
                            "ratio to GD (paper)", "images"], rows_inf)
     md += ["", "## Training", ""]
     md += common.md_table(["policy", "seconds (here)", "hours (here)", "paper hours", "here / paper", "rounds x samples",

@@ -59,6 +59,9 @@ def _cell(entry: dict | None) -> str:
 def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--results", type=Path, default=Path("benchmarks/results"))
+    p.add_argument("--mean-of", default="mug,laptop,bottle",
+                   help="comma list of the categories averaged in the 'mean of' rows (default: the voxel categories; "
+                        "the GRAF car runs another generator over the full circle with columns left out)")
     args = p.parse_args(argv)
     files = sorted(args.results.glob("exp_table1*.json"))
     if not files:
@@ -72,19 +75,24 @@ def main(argv: Sequence[str] | None = None) -> int:
                                                    "s/img GD-32"]
     md += ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] * 2 + ["---:"] * (len(header) - 2)) + "|"]
     commands = []
+    mean_of = {c.strip() for c in args.mean_of.split(",") if c.strip()}
+    averaged: list[str] = []
     per_set: dict[str, dict[str, list[float]]] = {}
     hits: dict[str, dict[str, list[np.ndarray]]] = {}  # per set and column: each category's per-target Table 1 mean
     for path in files:
         data = json.loads(path.read_text())
         category = data["heldout"]["category"]
         commands.append(f"- {category}: `{data['command']}` ({path.name})")
+        in_mean = category in mean_of
+        if in_mean:
+            averaged.append(category)
         matched_tables = data.get("table_matched")
         for set_name, table in data["table"].items():
             cells = []
             for name in COLUMNS:
                 entry = _column(table, name)
                 cells.append(_cell(entry))
-                if entry is not None:
+                if entry is not None and in_mean:
                     per_set.setdefault(set_name, {}).setdefault(name, []).append(_mean(entry))
                     record = _column(data.get("per_target", {}).get(set_name, {}), name)
                     if record is not None:
@@ -102,24 +110,25 @@ def main(argv: Sequence[str] | None = None) -> int:
                 f"{n['n'] if n else '–'} ({gd32['n'] if gd32 else '–'})",
                 f"{hybrid['seconds_per_image']:.2f}" if hybrid else "–",
                 f"{gd32['seconds_per_image']:.1f}" if gd32 else "–"]) + " |")
-    if len(files) > 1:
+    if len(averaged) > 1:
         for set_name, columns in per_set.items():
             cells = []
             for name in COLUMNS:
                 v, groups = columns.get(name, []), hits.get(set_name, {}).get(name, [])
-                if len(v) != len(files):
+                if len(v) != len(averaged):
                     cells.append("–")
                     continue
                 cell = f"{sum(v) / len(v):.1f}"
-                if len(groups) == len(files):  # every file keeps per-target records: the interval of the mean
+                if len(groups) == len(averaged):  # every file keeps per-target records: the interval of the mean
                     lo, hi = stratified_bootstrap_interval(groups)
                     cell += f" [{100 * lo:.1f}, {100 * hi:.1f}]"
                 cells.append(cell)
-            md.append("| " + " | ".join([f"**mean of {len(files)}**", set_name] + cells + ["", "", "", ""]) + " |")
+            md.append("| " + " | ".join([f"**mean of {len(averaged)}**", set_name] + cells + ["", "", "", ""]) + " |")
     md.append("| " + " | ".join(["paper (Table 1 mean)", "REAL275, Cars, Faces"] +
                                 [f"{PAPER_MEAN_ROT[n]}" if n in PAPER_MEAN_ROT else "–" for n in COLUMNS] +
                                 [f"{PAPER_MEAN_ROT['gd32']} / {PAPER_MEAN_ROT['dagger+gd10']}", "", "0.033", "4.68"]) + " |")
-    md += ["", "The mean of the categories' APs carries a stratified bootstrap interval (targets resampled within each "
+    md += ["", f"The 'mean of' rows average {', '.join(averaged) or 'no category'} (`--mean-of {args.mean_of}`). "
+           "The mean of the categories' APs carries a stratified bootstrap interval (targets resampled within each "
            "category) where every file keeps per-target records.", "",
            "The paper's regression column is its VGG baseline, its gd32 column Chen et al.; its times are for one "
            "RTX 3090 and its 64 px generators.", "", "Runs:"] + commands

@@ -96,6 +96,14 @@ def test_experiment_runs(dirs: tuple[Path, Path], module, name: str, extra: list
         (mean_row,) = [line for line in (two / "exp_summary.md").read_text().splitlines()
                        if line.startswith("| **mean of 2** | held-out renders |")]
         assert f"{held:.1f} [" in mean_row
+        # a category outside --mean-of (default: the voxel mug, laptop, bottle; the GRAF car is not) gets its rows
+        # but stays out of the mean
+        car = json.loads((dirs[1] / "exp_table1.json").read_text())
+        car["heldout"]["category"] = "car"
+        (two / "exp_table1_car.json").write_text(json.dumps(car))
+        assert summary.main(["--results", str(two)]) == 0
+        text = (two / "exp_summary.md").read_text()
+        assert "| **mean of 2** | held-out renders |" in text and "| car | held-out renders |" in text
     if name == "robustness":
         assert "rl (sac)" in data["table"]
     if name == "efficiency":
