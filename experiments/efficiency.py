@@ -71,8 +71,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         t0 = time.perf_counter()
         r = common.navigate_batches(policy, images[:n], goals.pose[:n], None, batch=1)
         wall = time.perf_counter() - t0
-        inference[name] = {"seconds_per_image": r["seconds_per_image"], "images": n, "wall_s": wall}
-        print(f"[efficiency] {name}: {r['seconds_per_image']:.4f} s / image ({n} images)")
+        # CPU time of this process (one thread): on the shared machine the wall time mostly measures the other jobs
+        inference[name] = {"seconds_per_image": r["cpu_seconds_per_image"],
+                           "wall_seconds_per_image": r["seconds_per_image"], "images": n, "wall_s": wall}
+        print(f"[efficiency] {name}: {r['cpu_seconds_per_image']:.4f} CPU s / image, {r['seconds_per_image']:.4f} wall "
+              f"({n} images)")
     load_after = os.getloadavg()
     gd_s = inference["gd"]["seconds_per_image"]
     rows_inf = []
@@ -83,18 +86,21 @@ def main(argv: Sequence[str] | None = None) -> int:
         v["ratio_to_paper"] = s / paper if paper else None
         v["ratio_to_gd"] = s / gd_s
         v["paper_ratio_to_gd"] = paper / PAPER_INFERENCE_S["gd"] if paper else None
-        rows_inf.append([name, f"{s:.4f}", f"{paper:g}" if paper else "–", f"{s / paper:.2g}x" if paper else "–",
-                         f"{s / gd_s:.3f}", f"{paper / PAPER_INFERENCE_S['gd']:.3f}" if paper else "–", v["images"]])
+        rows_inf.append([name, f"{s:.4f}", f"{v['wall_seconds_per_image']:.4f}", f"{paper:g}" if paper else "–",
+                         f"{s / paper:.2g}x" if paper else "–", f"{s / gd_s:.3f}",
+                         f"{paper / PAPER_INFERENCE_S['gd']:.3f}" if paper else "–", v["images"]])
     if "rl" not in inference:
-        rows_inf.append(["rl (sac)", "not run", "0.007", "–", "–", f"{0.007 / 0.16:.3f}", 0])
+        rows_inf.append(["rl (sac)", "not run", "–", "0.007", "–", "–", f"{0.007 / 0.16:.3f}", 0])
     rows_tr = []
     for name, meta in training.items():
         sec = float(meta["train_seconds"])
         paper_h = PAPER_TRAINING_H[name]
+        recipe = meta.get("recipe") or meta
         size = (f"{meta['env_steps']} env steps" if name == "rl"
-                else f"{meta['rounds']} x {meta['samples_per_round']}")
+                else f"{recipe['rounds']} x {recipe['samples_per_round']}")
+        source = "shipped file" if meta.get("source") == "shipped" else ("yes" if meta.get("cached") else "no")
         rows_tr.append([name, f"{sec:.0f}", f"{sec / 3600:.3f}", f"{paper_h:g}", f"1/{paper_h * 3600 / sec:.0f}",
-                        size, "yes" if meta.get("cached") else "no"])
+                        size, source])
     if "rl" not in training:
         rows_tr.append(["rl (sac)", "not run", "–", "25", "–", "–", "–"])
     tr_ratio = float(m_da["train_seconds"]) / float(m_bc["train_seconds"])
@@ -125,10 +131,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                         f"{inference['dagger']['seconds_per_image']:.4f} s.")
     md = [f"# Efficiency (paper Fig. 3b): {generator.category}", "", f"Command: `{command}`", "",
           f"CPU, {args.threads} thread(s), `{common.generator_tag(args, generator)}`; batch 1, one warm-up image per "
-          f"policy; load average {load_before[0]:.1f} before / {load_after[0]:.1f} after (the 2 cores are shared, so "
-          "timings carry tens of percent of noise). Paper: RTX 3090, 64 px voxel generator.", "",
+          f"policy; load average {load_before[0]:.1f} before / {load_after[0]:.1f} after. Inference times are this "
+          "process's CPU time per image (`time.process_time`, one thread; every ratio uses it): the 2 cores are "
+          "shared, so the wall time (its own column) mostly measures the other jobs. Paper: RTX 3090, 64 px voxel "
+          "generator.", "",
           "## Inference", ""]
-    md += common.md_table(["policy", "s / image (here)", "paper s", "here / paper", "ratio to GD (here)",
+    md += common.md_table(["policy", "CPU s / image (here)", "wall s / image", "paper s", "here / paper", "ratio to GD (here)",
                            "ratio to GD (paper)", "images"], rows_inf)
     md += ["", "## Training", ""]
     md += common.md_table(["policy", "seconds (here)", "hours (here)", "paper hours", "here / paper", "rounds x samples",
@@ -139,9 +147,13 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"{training['rl']['env_steps']} environment steps, T = 10 at inference (the paper: 25 GPU hours)."
             if "rl" in training else "- RL (SAC, plugin `policy_sac`) was not trained in this run (`--sac-env-steps 0`); "
             "the paper's figures are listed for reference."),
-           "- Training times are the wall time of the shared BC/DAgger runs (`experiments/train_policies.py`), "
-           "measured when they were trained on the same shared machine (column 'from cache'); the paper trained to "
-           "convergence for hours, here for minutes, so only the DAgger/BC ratio is comparable."]
+           ("- Training times are the wall times recorded in the shipped files' provenance (`--policy-weights "
+            f"shipped`: {common.shipped_recipe_text(training)}), measured when they were trained on the shared "
+            "machine at its load then; the paper trained to convergence for hours, here for minutes, so only the "
+            "DAgger/BC ratio is comparable." if common.shipped_weights(args) else
+            "- Training times are the wall time of the shared BC/DAgger runs (`experiments/train_policies.py`), "
+            "measured when they were trained on the same shared machine (column 'from cache'); the paper trained to "
+            "convergence for hours, here for minutes, so only the DAgger/BC ratio is comparable.")]
 
     plt = common.pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
@@ -166,7 +178,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     fig.suptitle(f"Efficiency ({generator.category}); training: bc {m_bc['train_seconds']:.0f} s, "
                  f"dagger {m_da['train_seconds']:.0f} s")
     result = {"command": command, "settings": vars(args), "inference": inference, "paper_inference_s": PAPER_INFERENCE_S,
-              "training": training, "paper_training_h": PAPER_TRAINING_H, "findings": findings,
+              "training": training, "policy_weights": args.policy_weights, "paper_training_h": PAPER_TRAINING_H,
+              "findings": findings,
               "load_average": {"before": load_before, "after": load_after}}
     common.write_outputs(args, common.result_name(args, generator, "efficiency"), result, md, fig)
     print("\n".join(findings))
