@@ -307,6 +307,10 @@ def main(argv: list[str] | None = None) -> int:
                    help="comma-separated GD variants run per start on the same targets (see parse_variant), e.g. "
                         "default,last,moments,warmup10,cosine20,moments+cosine20; paired against the first")
     p.add_argument("--no-centroid", action="store_true")
+    p.add_argument("--baseline", default=None,
+                   help="an earlier results JSON of the same checkpoint and sets: its records of --baseline-key come "
+                        "first (the paired baseline) instead of being re-run (GD is deterministic on these targets)")
+    p.add_argument("--baseline-key", default="mean")
     p.add_argument("--cache", default="runs/generator_scale")
     p.add_argument("--tag", default="")
     p.add_argument("--results", default="benchmarks/results")
@@ -350,6 +354,12 @@ def main(argv: list[str] | None = None) -> int:
                 seconds[f"{key}/{name}"] = round(time.perf_counter() - t0, 1)
                 seconds[f"{key}/{name} cpu"] = round(time.process_time() - c0, 1)
                 print(key, name, seconds[f"{key}/{name}"], "s", flush=True)
+    baseline_note = ""
+    if args.baseline:
+        old = json.loads(Path(args.baseline).read_text())
+        records = {args.baseline_key: old["records"][args.baseline_key], **records}
+        baseline_note = (f" The first row's records ({args.baseline_key}) come from `{args.baseline}` (`{old['command']}` "
+                         f"on {old['commit']}), the same targets.")
     summaries = {s: {n: summary(r) for n, r in v.items()} for s, v in records.items()}
     paired: dict[str, object] = {}
     starts = list(records)
@@ -380,7 +390,7 @@ def main(argv: list[str] | None = None) -> int:
     lines = [f"# Held-out translation diagnosis: {args.checkpoint}", "",
              f"Command: `{command}` on commit {commit} (1 thread, shared 2-core CPU). GD {args.steps} steps, loss "
              f"{args.loss} {args.loss_options}. APs in % with bootstrap 95 % intervals over targets; translation "
-             "thresholds 0.02 / 0.05 / 0.1 on the (tx, ty, s) residual (normalised image units).", "",
+             "thresholds 0.02 / 0.05 / 0.1 on the (tx, ty, s) residual (normalised image units)." + baseline_note, "",
              "Mean AP rot: the report's mean over 5/10/15/30/60 deg. Variants (start:variant): `last` = the state "
              "after the last update (the old return), `moments` = (tx, ty, s) from the target's silhouette moments "
              "(held-out: the dataset mask; simulator: the foreground), `warmupK` = K translation-only steps first, "
