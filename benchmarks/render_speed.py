@@ -185,39 +185,50 @@ import sys, time, torch
 torch.set_num_threads(1)
 from navpose_core.state import NavState
 from navpose_voxel.generator import VoxelGenerator
-g = VoxelGenerator(sys.argv[1])
+g = VoxelGenerator(sys.argv[1], fast_render=sys.argv[4] == "fast")
 batch, calls = int(sys.argv[2]), int(sys.argv[3])
 st = g.prior().sample(batch, g.latent_dim, generator=torch.Generator().manual_seed(0))
 weight = torch.linspace(-1.0, 1.0, batch * 3 * g.image_size ** 2).view(batch, 3, g.image_size, g.image_size)
-def f():
+def fwd():
+    g.clear_volume_cache()
+    with torch.no_grad():
+        g.render(st)
+def fb():
     s = NavState(st.rotation.clone().requires_grad_(True), st.translation.clone().requires_grad_(True),
                  st.latent.clone().requires_grad_(True))
     (g.render(s) * weight).sum().backward()
-times = []
-for i in range(calls + 2):
-    c = time.process_time(); f(); times.append(time.process_time() - c)
-times = sorted(times[2:])
-print(1e3 * times[len(times) // 2] / batch)
+for f in (fwd, fb):
+    times = []
+    for i in range(calls + 2):
+        c = time.process_time(); f(); times.append(time.process_time() - c)
+    times = sorted(times[2:])
+    print(1e3 * times[len(times) // 2] / batch)
 '''
+ALLOCATOR_VARIANTS = (("reference, glibc defaults", "reference", "0"), ("fast, glibc defaults", "fast", "0"),
+                      ("fast, keep_freed_memory", "fast", "1"))
 
 
 def allocator_ab(checkpoint: str, batches: list[int], rounds: int) -> list[dict]:
-    """The fast path's render+backward with and without ``fast_render.keep_freed_memory`` (child processes,
-    alternating; ``NAVPOSE_KEEP_FREED_MEMORY=0`` leaves glibc's defaults): ms/img CPU, median per child."""
+    """Render and render+backward in child processes, alternating: the reference forward under glibc's allocator
+    defaults (the code before issue 21 as it ran), the fast path without and with ``fast_render.keep_freed_memory``
+    (``NAVPOSE_KEEP_FREED_MEMORY=0`` leaves glibc's defaults): ms/img CPU, median over the children's medians."""
     import os
     import subprocess
 
     rows = []
     for batch in batches:
-        got: dict[str, list[float]] = {"glibc defaults": [], "keep_freed_memory": []}
+        got: dict[tuple[str, str], list[float]] = {}
         for _ in range(rounds):
-            for name, flag in (("glibc defaults", "0"), ("keep_freed_memory", "1")):
+            for name, path, flag in ALLOCATOR_VARIANTS:
                 env = {**os.environ, "NAVPOSE_KEEP_FREED_MEMORY": flag, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
                 out = subprocess.run([sys.executable, "-c", ALLOCATOR_CHILD, checkpoint, str(batch),
-                                      str(16 if batch == 1 else 6)], env=env, capture_output=True, text=True, check=True)
-                got[name].append(float(out.stdout.strip().splitlines()[-1]))
-        for name, v in got.items():
-            rows.append({"batch": batch, "allocator": name, "ms_per_image_cpu": statistics.median(v), "children": v})
+                                      str(16 if batch == 1 else 6), path], env=env, capture_output=True, text=True,
+                                     check=True)
+                for mode, value in zip(("render", "render+backward"), out.stdout.strip().splitlines()[-2:]):
+                    got.setdefault((name, mode), []).append(float(value))
+        for (name, mode), v in got.items():
+            rows.append({"batch": batch, "mode": mode, "variant": name, "ms_per_image_cpu": statistics.median(v),
+                         "children": v})
             print("allocator", rows[-1], flush=True)
     return rows
 
@@ -298,7 +309,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="profile the shipped GRAF car at these batch sizes (none: skip)")
     p.add_argument("--graf-reps", type=int, default=3)
     p.add_argument("--allocator-rounds", type=int, default=3,
-                   help="child-process pairs per batch timing keep_freed_memory's own effect (0: skip)")
+                   help="rounds of child processes per batch (reference / fast without / with keep_freed_memory; 0: skip)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="benchmarks/results/render_speed")
     args = p.parse_args(argv)
@@ -340,6 +351,7 @@ def main(argv: list[str] | None = None) -> int:
         result["policies"] = policy_seconds(args.policies, before, after, args.policy_targets, args.policy_reps,
                                             args.seed)
     if args.allocator_rounds:
+        result["allocator_rounds"] = args.allocator_rounds
         result["allocator"] = allocator_ab(args.checkpoint, args.batches, args.allocator_rounds)
     if args.graf_batches:
         torch.set_num_threads(args.threads[0])
@@ -388,14 +400,17 @@ def markdown(r: dict) -> str:
                          f"{v['before_cpu_s_per_image'] / v['after_cpu_s_per_image']:.2f}x | "
                          f"{v['max_abs_final_state_difference']:.2e} |")
     if r.get("allocator"):
-        lines += ["", "## The allocator setting alone (`fast_render.keep_freed_memory`, process-wide)", "",
-                  "Both paths above run under it (it is set when the fast generator is built), so their ratio leaves it "
-                  "out; here the fast path's render+backward in child processes with and without it (ms/img CPU, "
-                  "median of children).", "", "| batch | glibc defaults | keep_freed_memory | speed-up |", "|---|---|---|---|"]
-        by = {(x["batch"], x["allocator"]): x["ms_per_image_cpu"] for x in r["allocator"]}
-        for b in sorted({x["batch"] for x in r["allocator"]}):
-            d, k = by[(b, "glibc defaults")], by[(b, "keep_freed_memory")]
-            lines.append(f"| {b} | {d:.3f} | {k:.3f} | {d / k:.2f}x |")
+        lines += ["", "## Child processes: the allocator setting (`fast_render.keep_freed_memory`, process-wide)", "",
+                  "The same-process tables above run both paths under it (it is set when the fast generator is built), "
+                  "so their ratio leaves it out. Here each variant runs in its own child process, alternating "
+                  f"({r.get('allocator_rounds', '?')} rounds): the reference forward under glibc's defaults is the code "
+                  "before issue 21 as it ran; ms/img CPU, median of the children's medians.", "",
+                  "| batch | mode | reference, glibc defaults | fast, glibc defaults | fast, keep_freed_memory | "
+                  "as shipped: before / after | allocator alone |", "|---|---|---|---|---|---|---|"]
+        by = {(x["batch"], x["mode"], x["variant"]): x["ms_per_image_cpu"] for x in r["allocator"]}
+        for b, m in dict.fromkeys((x["batch"], x["mode"]) for x in r["allocator"]):
+            ref, fd, fk = (by[(b, m, v[0])] for v in ALLOCATOR_VARIANTS)
+            lines.append(f"| {b} | {m} | {ref:.3f} | {fd:.3f} | {fk:.3f} | {ref / fk:.2f}x | {fd / fk:.2f}x |")
     if r.get("graf"):
         g = r["graf"]
         lines += ["", f"## GRAF car (shipped `car`, {g['image_size']} px, {g['n_samples']} samples per ray): profile only, "
