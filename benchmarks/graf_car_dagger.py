@@ -397,8 +397,10 @@ def evaluate(args: argparse.Namespace) -> None:
         if theirs in t1 and isinstance(t1[theirs], dict) and "rot_err_deg" in t1[theirs]:
             a = torch.tensor(t1[theirs]["rot_err_deg"], dtype=torch.float64)[: args.targets]
             repro[ours] = float((a - results[ours]["rot"][: a.numel()]).abs().max())
+    quick_record = ROOT / f"{QUICK_CACHE}.json"  # the experiments cache's record of the quick policy's training
+    quick_seconds = float(json.loads(quick_record.read_text())["train_seconds"]) if quick_record.is_file() else None
     result = {"command": " ".join(["python", "benchmarks/graf_car_dagger.py", *sys.argv[1:]]), "commit": common.git_commit(),
-              "targets": args.targets, "training": {"quick": {**QUICK, "train_seconds": 1509.1, "source": QUICK_CACHE},
+              "targets": args.targets, "training": {"quick": {**QUICK, "train_seconds": quick_seconds, "source": QUICK_CACHE},
                                                       "long": rec},
               "table": table, "paired": diffs, "round_curve": curve, "flips_over_150deg": flips,
               "near_far_start_offset_90deg": near_far, "n_far": int(far.sum()), "per_target": per_target,
@@ -412,7 +414,8 @@ def evaluate(args: argparse.Namespace) -> None:
              f"`{rec['command']}` (commit {rec['commit']}).", "",
              f"Targets: exp_table1_car's {args.targets} simulator targets (seed 0, full azimuth circle; "
              f"{int(far.sum())} of them more than 90 deg from the start). quick = exp_table1_car's cached DAgger "
-             f"(4 rounds x 1024, round 0 4096, 3 passes; 1509 s); long = {rec['rounds']} rounds x "
+             "(4 rounds x 1024, round 0 4096, 3 passes"
+             + (f"; trained in {quick_seconds:.0f} s" if quick_seconds is not None else "") + f"); long = {rec['rounds']} rounds x "
              f"{rec['kwargs']['samples_per_round']}, round 0 {rec['kwargs']['initial_samples']}, "
              f"{rec['kwargs']['passes_per_round']} passes ({rec['aggregate_size']} samples trained on"
              + (f"; stopped after {rec['rounds']} of {rec['planned_rounds']} planned rounds for the deadline"
@@ -449,9 +452,7 @@ def evaluate(args: argparse.Namespace) -> None:
                 f"{c[k]:.1f} [{c[k + '_ci95'][0]:.1f}, {c[k + '_ci95'][1]:.1f}]" for k in ("AP_rot10", "AP_rot30", "AP_rot60")) + " |")
     if reused:
         lines += ["", "Columns " + ", ".join(reused) + ": exp_table1_car's own per-target errors (the same 20 targets and "
-                  "cached policy; not re-run here, for CPU time; its s / image is that run's). A re-run of quick dagger on "
-                  "the first 4 targets with this commit's renderer gave the same errors to 0.1 deg (172.6, 112.9, 74.3, "
-                  "178.1), and a full re-run started here gave AP30 20.0 again before it was stopped."]
+                  "cached policy; not re-run here, for CPU time; its s / image is that run's)."]
     if repro and not reused:
         lines += ["", "Reproduction of exp_table1_car's quick columns on these targets (max |rotation error "
                   "difference|, deg): " + ", ".join(f"{k} {v:.3g}" for k, v in repro.items()) + "."]
