@@ -397,6 +397,14 @@ def evaluate(args: argparse.Namespace) -> None:
         if theirs in t1 and isinstance(t1[theirs], dict) and "rot_err_deg" in t1[theirs]:
             a = torch.tensor(t1[theirs]["rot_err_deg"], dtype=torch.float64)[: args.targets]
             repro[ours] = float((a - results[ours]["rot"][: a.numel()]).abs().max())
+    more: list[dict[str, Any]] = []
+    for seed in [int(x) for x in args.more_seeds.split(",") if x.strip()]:
+        more_goals = common.simulator_goals(gen, args.more_targets, seed, True)
+        more_images = common.render(gen, more_goals)
+        for name in ("long dagger", "long dagger+gd10"):
+            r = common.navigate_batches(policies[name], more_images, more_goals.pose, None, 20)
+            more.append({"seed": seed, "policy": name, "n": args.more_targets, **common.summary(r)})
+            print("[eval] more targets seed", seed, name, more[-1]["AP_rot30"], flush=True)
     quick_record = ROOT / f"{QUICK_CACHE}.json"  # the experiments cache's record of the quick policy's training
     quick_seconds = float(json.loads(quick_record.read_text())["train_seconds"]) if quick_record.is_file() else None
     result = {"command": " ".join(["python", "benchmarks/graf_car_dagger.py", *sys.argv[1:]]), "commit": common.git_commit(),
@@ -406,7 +414,7 @@ def evaluate(args: argparse.Namespace) -> None:
               "near_far_start_offset_90deg": near_far, "n_far": int(far.sum()), "per_target": per_target,
               "goal_start_offset_deg": offs.tolist(), "goal_elevation_deg": torch.rad2deg(goals.rotation[:, 1]).tolist(),
               "goal_inplane_deg": torch.rad2deg(goals.rotation[:, 2]).tolist(), "table1_reproduction_max_abs_rot_err_diff_deg": repro,
-              "eval_seconds": eval_s, "reused_from_exp_table1_car": reused, "machine": "shared 2-core CPU, 1 torch thread", "load_at_end": os.getloadavg()}
+              "eval_seconds": eval_s, "more_targets": more, "reused_from_exp_table1_car": reused, "machine": "shared 2-core CPU, 1 torch thread", "load_at_end": os.getloadavg()}
     (args.results / "graf_car_dagger.json").write_text(json.dumps(result, indent=1, default=float))
     names = list(table)
     lines = ["# A longer car DAgger vs exp_table1_car's quick one, on the same 20 simulator targets", "",
@@ -453,6 +461,13 @@ def evaluate(args: argparse.Namespace) -> None:
     if reused:
         lines += ["", "Columns " + ", ".join(reused) + ": exp_table1_car's own per-target errors (the same 20 targets and "
                   "cached policy; not re-run here, for CPU time; its s / image is that run's)."]
+    if more:
+        lines += ["", "## The long policy on fresh simulator targets (same prior, other target seeds)", "",
+                  "| target seed | policy | targets | AP 10° | AP 30° | AP 60° | mean AP rot (10/30/60) |",
+                  "|---:|---|---:|---:|---:|---:|---:|"]
+        for m in more:
+            lines.append(f"| {m['seed']} | {m['policy']} | {m['n']} | " + " | ".join(
+                common.fmt_ap(m, k) for k in ("AP_rot10", "AP_rot30", "AP_rot60", "table1_mean_AP_rot")) + " |")
     if repro and not reused:
         lines += ["", "Reproduction of exp_table1_car's quick columns on these targets (max |rotation error "
                   "difference|, deg): " + ", ".join(f"{k} {v:.3g}" for k, v in repro.items()) + "."]
@@ -487,6 +502,9 @@ def main() -> None:
             p.add_argument("--no-two-start", action="store_true")
             p.add_argument("--no-curve", action="store_true")
             p.add_argument("--no-two-start-gd", action="store_true", help="two starts without the GD-10 variants")
+            p.add_argument("--more-seeds", default="", help="comma list of target seeds: the long policy again on "
+                           "--more-targets fresh simulator targets per seed (is the 20-target figure typical?)")
+            p.add_argument("--more-targets", type=int, default=40)
             p.add_argument("--quick-from-table1", action="store_true",
                            help="take the quick policies' per-target errors from exp_table1_car.json (the same "
                                 "targets and policy; saves their CPU time) instead of re-running them")
