@@ -20,10 +20,10 @@ QUIET = ["--trainer.enable_progress_bar", "false", "--trainer.enable_model_summa
 
 
 @pytest.mark.parametrize("policy", ["dagger", "bc"])
-def test_the_voxel_generators_have_shipped_dagger_and_bc_policies(policy):
+def test_the_shipped_generators_have_shipped_dagger_and_bc_policies(policy):
     names = shipped_names(policy)
     assert names, f"no {policy}_*.ckpt under {CHECKPOINTS}"
-    assert set(names) <= {"mug", "laptop", "bottle"}
+    assert {"mug", "laptop", "bottle"} <= set(names) <= {"mug", "laptop", "bottle", "car"}  # car: GRAF, DAgger only
 
 
 @pytest.mark.parametrize(("policy", "name"), SHIPPED)
@@ -40,10 +40,12 @@ def test_shipped_file_loads_safely_is_small_and_has_provenance(policy, name):
     provenance = json.loads(path.with_suffix(".json").read_text())
     for key in ("command", "labelled_samples", "wall_time_s", "seed", "commit", "generator"):
         assert key in provenance, key
-    assert provenance["labelled_samples"] == 4096 + 6 * 1024
+    plugin = provenance["generator"]["plugin"]
+    if plugin == "voxel":  # the quick-start recipe; the GRAF car's DAgger records its own (quick + continuation)
+        assert provenance["labelled_samples"] == 4096 + 6 * 1024
     assert provenance["policy"] == policy and provenance["seed"] == 0
     assert checkpoint["hyper_parameters"]["steps"] == (10 if policy == "dagger" else 1)
-    generator = build_plugin("generator", "voxel", [f"checkpoint={name}"])
+    generator = build_plugin("generator", plugin, [f"checkpoint={name}"])
     identity = generator_identity(generator)
     assert checkpoint["navpose"]["generator"] == identity
     assert {k: provenance["generator"][k] for k in identity} == identity
@@ -74,8 +76,13 @@ def test_a_learned_policy_without_weights_refuses_and_lists_the_shipped_names(tm
     assert f"--policy.checkpoint NAME (a shipped bc policy: {', '.join(shipped_names('bc'))})" in err
 
 
+def _plugin(kind: str, name: str) -> str:
+    """The generator plugin a shipped policy was trained with (its provenance)."""
+    return json.loads((CHECKPOINTS / f"{kind}_{name}.json").read_text())["generator"]["plugin"]
+
+
 def _test_argv(name: str, out, policy: list[str], kind: str = "dagger", targets: int = 6) -> list[str]:
-    return ["test", "--generator", "voxel", "--generator.checkpoint", name, "--policy", kind, *policy,
+    return ["test", "--generator", _plugin(kind, name), "--generator.checkpoint", name, "--policy", kind, *policy,
             "--data.num_targets", str(targets), "--data.batch_size", str(targets), *QUIET,
             "--trainer.default_root_dir", str(out / "run"), "--policy.report_dir", str(out)]
 
