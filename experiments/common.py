@@ -743,9 +743,9 @@ def honest_notes(args: argparse.Namespace, generator: Any) -> list[str]:
                      f"{getattr(generator, 'category', 'mug')} instances, not Chen et "
                      "al.'s 64 px GPU model on ShapeNet/NOCS renders")
     if shipped_weights(args):
-        training = (f"the policies are navpose's shipped BC / DAgger / SAC files (`--policy-weights shipped`, one "
-                    "training seed, trained for minutes on a shared 2-core CPU with their own recipe, named below; the "
-                    f"other variants trained here with {args.rounds} rounds x {args.samples_per_round} samples)")
+        training = ("the policies are navpose's shipped BC / DAgger / SAC files (`--policy-weights shipped`, one "
+                    "training seed, trained for minutes on a shared 2-core CPU with their own recipe; the other "
+                    "variants trained here, with the sizes named above)")
     else:
         training = (f"the policies are trained for minutes on a shared 2-core CPU ({args.rounds} rounds x "
                     f"{args.samples_per_round} samples, {seed_text})")
