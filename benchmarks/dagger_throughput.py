@@ -160,8 +160,42 @@ def write_markdown(result: dict, path: Path) -> None:
                   f"{row['render_cpu_s']:.1f} / {worker} | {row['load_before']:.1f} / {row['load_after']:.1f} | "
                   f"{ap} | {row.get('vs_before', '–')} | {row.get('weights_max_abs_diff_vs_before', float('nan')):.2g} |")
     md += ["", *result.get("notes", [])]
+    md += idle_section(path.parent)
     path.write_text("\n".join(md) + "\n")
     print("\n".join(md))
+
+
+def idle_section(results: Path) -> list[str]:
+    """The "idle machine" section of ``dagger_throughput.md``: the rows of ``dagger_throughput_idle.json`` (a run
+    of this script with ``--variants after,after+worker --out DIR`` on an otherwise idle machine, copied verbatim),
+    speed-ups relative to its own ``after`` row, then ``dagger_throughput_idle_notes.md``. Nothing if absent."""
+    source = results / "dagger_throughput_idle.json"
+    if not source.is_file():
+        return []
+    idle = json.loads(source.read_text())
+    rows = {row["variant"]: row for row in idle["rows"]}
+    ref = rows.get("after")
+    md = ["", "## Idle machine", "",
+          f"Command: `{idle['command']}` on commit `{idle['commit']}` ({idle.get('cpu_count', '?')} cores), the "
+          "same recipe as above; results copied verbatim into `dagger_throughput_idle.json`. Speed-ups are "
+          "relative to this run's own `after` row (no `before` in this run). 'training_step CPU s': forward, expert "
+          "label and loss (backward and Adam are in the rest).", "",
+          "| variant | samples | wall s | CPU s (training process + worker) | CPU ms / sample | samples / s (wall) "
+          "| wall speed-up vs after | render CPU s (training process / worker) | training_step CPU s | images rendered "
+          "in the training process | load before / after |",
+          "|---|---:|---:|---|---:|---:|---:|---|---:|---:|---|"]
+    for name, row in rows.items():
+        cpu = row["cpu_s"] + row["worker_cpu_s"]
+        speed = f"x{ref['wall_s'] / row['wall_s']:.2f}" if ref else "–"
+        worker = f"{row['worker_cpu_s']:.1f}" if row["worker_cpu_s"] else "–"
+        md.append(f"| {name} | {row['samples']} | {row['wall_s']:.1f} | {row['cpu_s']:.1f} + {row['worker_cpu_s']:.1f} "
+                  f"= {cpu:.1f} | {1000 * cpu / row['samples']:.2f} | {row['samples'] / row['wall_s']:.1f} | {speed} | "
+                  f"{row['render_cpu_s']:.1f} / {worker} | {row['optimiser_cpu_s']:.1f} | {row['images']} | "
+                  f"{row['load_before']:.1f} / {row['load_after']:.1f} |")
+    notes = results / "dagger_throughput_idle_notes.md"
+    if notes.is_file():
+        md += ["", notes.read_text().rstrip()]
+    return md
 
 
 def main(argv: list[str] | None = None) -> int:
