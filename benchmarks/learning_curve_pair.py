@@ -1,0 +1,111 @@
+"""Benchmark: two learning-curve checkpoints on the same fixed simulator targets, with their paired difference.
+
+The curves of ``benchmarks/learning_curve.py`` give each point an interval but keep no per-target records, so two
+curves (e.g. DAgger and BC at the same labelled samples) are compared there only by their intervals. This script
+loads two of their checkpoints (``runs/learning_curve/<policy>_<checkpoint>_s<seed>/last.ckpt`` or a path), lets
+each navigate the curve's fixed targets (the first policy's prior, target seed 1234; each policy with its own T),
+and reports every AP with its interval and the paired difference A - B (bootstrap over the matched targets).
+
+    OMP_NUM_THREADS=1 python benchmarks/learning_curve_pair.py --a dagger --b bc --checkpoint mug --seed 0
+
+Writes ``benchmarks/results/learning_curve_pair_<a>_<b>_<checkpoint>_s<seed>.{json,md}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from _provenance import git_commit  # noqa: E402
+from learning_curve import KEYS, RECIPE, RESULTS, STEPS, FixedTargets  # noqa: E402
+
+from experiments.common import navigate_batches, paired, summary  # noqa: E402
+
+
+def load(policy_name: str, checkpoint: str, path: Path) -> Any:
+    from navpose_core.policies.imitation import BCPolicy, DAggerPolicy
+    from navpose_core.registry import build_plugin
+
+    generator = build_plugin("generator", "voxel", [f"checkpoint={checkpoint}"])
+    cls = DAggerPolicy if policy_name == "dagger" else BCPolicy
+    policy = cls(generator, steps=STEPS[policy_name], seed=0, **RECIPE)
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    policy.load_state_dict(state["state_dict"])
+    policy.on_load_checkpoint(state)
+    return policy.eval()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--a", choices=("dagger", "bc"), default="dagger")
+    p.add_argument("--b", choices=("dagger", "bc"), default="bc")
+    p.add_argument("--checkpoint", default="mug")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--ckpt-a", type=Path, default=None)
+    p.add_argument("--ckpt-b", type=Path, default=None)
+    p.add_argument("--eval-targets", type=int, default=200)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", type=Path, default=RESULTS)
+    args = p.parse_args(argv)
+    commit = git_commit()
+    torch.set_num_threads(args.threads)
+    runs = ROOT / "runs" / "learning_curve"
+    paths = {"a": args.ckpt_a or runs / f"{args.a}_{args.checkpoint}_s{args.seed}" / "last.ckpt",
+             "b": args.ckpt_b or runs / f"{args.b}_{args.checkpoint}_s{args.seed}" / "last.ckpt"}
+    policies = {"a": load(args.a, args.checkpoint, paths["a"]), "b": load(args.b, args.checkpoint, paths["b"])}
+    targets = FixedTargets(policies["a"], args.eval_targets)
+    results, out = {}, {
+        "command": "OMP_NUM_THREADS=1 python benchmarks/learning_curve_pair.py "
+                   + " ".join(sys.argv[1:] if argv is None else argv),
+        "commit": commit, "generator": args.checkpoint, "seed": args.seed, "target_seed": 1234,
+        "load1": round(os.getloadavg()[0], 2), "policies": {}}
+    for side, name in (("a", args.a), ("b", args.b)):
+        policy = policies[side]
+        results[side] = navigate_batches(policy, targets.images, targets.truth, batch=50)
+        s = {k: v for k, v in summary(results[side]).items() if k.startswith(KEYS) or k in ("rot_err_median_deg", "n")}
+        out["policies"][side] = {"policy": name, "checkpoint_file": str(paths[side].relative_to(ROOT))
+                                 if paths[side].is_relative_to(ROOT) else str(paths[side]),
+                                 "rounds": int(policy.aggregate.round), "aggregate_samples": len(policy.aggregate),
+                                 "steps": int(policy.steps), **s}
+    out["a_minus_b"] = {}
+    for key in ("table1_mean_AP_rot", "report_mean_AP_rot", "AP_rot10", "AP_rot30"):
+        d = paired(results["a"], results["b"], key)
+        out["a_minus_b"][key] = {"points": round(100 * d.difference, 2),
+                                 "ci95": [round(100 * d.low, 2), round(100 * d.high, 2)], "n": d.n}
+    name = f"learning_curve_pair_{args.a}_{args.b}_{args.checkpoint}_s{args.seed}"
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / f"{name}.json").write_text(json.dumps(out, indent=2) + "\n")
+    pa, pb = out["policies"]["a"], out["policies"]["b"]
+
+    def f(s: dict[str, Any], k: str) -> str:
+        return f"{s[k]:.1f} [{s[k + '_ci95'][0]:.1f}, {s[k + '_ci95'][1]:.1f}]"
+
+    md = [f"# {args.a} vs {args.b} on the voxel {args.checkpoint}, paired (seed {args.seed})", "",
+          f"Command: `{out['command']}`; commit `{commit}`. Both checkpoints navigate the learning curve's "
+          f"{args.eval_targets} fixed simulator targets (target seed 1234), each with its own T; AP % [95 %]; "
+          "A - B paired on the same targets (bootstrap).", "",
+          "| | policy | checkpoint | rounds | samples in aggregate | T | Table 1 mean AP_rot | report mean | AP10 | AP30 |",
+          "|---|---|---|---:|---:|---:|---|---|---|---|"]
+    for side, s in (("A", pa), ("B", pb)):
+        md.append(f"| {side} | {s['policy']} | `{s['checkpoint_file']}` | {s['rounds']} | {s['aggregate_samples']} | "
+                  f"{s['steps']} | {f(s, 'table1_mean_AP_rot')} | {f(s, 'report_mean_AP_rot')} | {f(s, 'AP_rot10')} | "
+                  f"{f(s, 'AP_rot30')} |")
+    d = out["a_minus_b"]
+    md.append("| A - B | | | | | | " + " | ".join(
+        f"{d[k]['points']:+.1f} [{d[k]['ci95'][0]:+.1f}, {d[k]['ci95'][1]:+.1f}]"
+        for k in ("table1_mean_AP_rot", "report_mean_AP_rot", "AP_rot10", "AP_rot30")) + " |")
+    (args.out / f"{name}.md").write_text("\n".join(md) + "\n")
+    print("\n".join(md))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
