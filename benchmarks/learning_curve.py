@@ -322,7 +322,9 @@ def _fmt(p: dict[str, Any], key: str) -> str:
 def write_report(checkpoint: str, out: Path) -> None:
     runs = []
     for path in sorted(out.glob(f"learning_curve_*_{checkpoint}_s*.json")):
-        runs.append(json.loads(path.read_text()))
+        run = json.loads(path.read_text())
+        if isinstance(run, dict) and "points" in run and "policy" in run:  # a curve (not another script's json)
+            runs.append(run)
     if not runs:
         return
     md = [f"# Learning curves on the shipped voxel {checkpoint}", "",

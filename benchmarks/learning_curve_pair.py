@@ -8,7 +8,7 @@ and reports every AP with its interval and the paired difference A - B (bootstra
 
     OMP_NUM_THREADS=1 python benchmarks/learning_curve_pair.py --a dagger --b bc --checkpoint mug --seed 0
 
-Writes ``benchmarks/results/learning_curve_pair_<a>_<b>_<checkpoint>_s<seed>.{json,md}``.
+Writes ``benchmarks/results/pair_learning_curve_<a>_<b>_<checkpoint>_s<seed>.{json,md}``.
 """
 
 from __future__ import annotations
@@ -80,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
         d = paired(results["a"], results["b"], key)
         out["a_minus_b"][key] = {"points": round(100 * d.difference, 2),
                                  "ci95": [round(100 * d.low, 2), round(100 * d.high, 2)], "n": d.n}
-    name = f"learning_curve_pair_{args.a}_{args.b}_{args.checkpoint}_s{args.seed}"
+    name = f"pair_learning_curve_{args.a}_{args.b}_{args.checkpoint}_s{args.seed}"
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{name}.json").write_text(json.dumps(out, indent=2) + "\n")
     pa, pb = out["policies"]["a"], out["policies"]["b"]

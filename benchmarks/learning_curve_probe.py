@@ -20,7 +20,7 @@ Every arm: the Table 1 mean AP_rot (10/30/60 deg), AP10, AP30 with 95 % interval
     OMP_NUM_THREADS=1 python benchmarks/learning_curve_probe.py --policy dagger --checkpoint mug --seed 0 \\
         --passes 3 --lrs 1e-3,1e-4 --threads 1
 
-Writes ``benchmarks/results/learning_curve_probe_<policy>_<checkpoint>_s<seed>.{json,md}``.
+Writes ``benchmarks/results/probe_learning_curve_<policy>_<checkpoint>_s<seed>.{json,md}``.
 """
 
 from __future__ import annotations
@@ -168,7 +168,7 @@ def main(argv: list[str] | None = None) -> int:
                                                             "ci95": [round(100 * d.low, 2), round(100 * d.high, 2)],
                                                             "text": diff_text(d)}
     out["load1_end"] = round(os.getloadavg()[0], 2)
-    name = f"learning_curve_probe_{args.policy}_{args.checkpoint}_s{args.seed}{args.tag}"
+    name = f"probe_learning_curve_{args.policy}_{args.checkpoint}_s{args.seed}{args.tag}"
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{name}.json").write_text(json.dumps(out, indent=2) + "\n")
     md = [f"# What limits {args.policy} on the voxel {args.checkpoint} at round {rounds} (seed {args.seed})", "",
