@@ -3,7 +3,7 @@
 The curves of ``benchmarks/learning_curve.py`` give each point an interval but keep no per-target records, so two
 curves (e.g. DAgger and BC at the same labelled samples) are compared there only by their intervals. This script
 loads two of their checkpoints (``runs/learning_curve/<policy>_<checkpoint>_s<seed>/last.ckpt`` or a path), lets
-each navigate the curve's fixed targets (the first policy's prior, target seed 1234; each policy with its own T),
+each navigate the curve's fixed targets (the first policy's prior, target seed 1234; each policy with its own T unless ``--steps-a``/``--steps-b`` set it),
 and reports every AP with its interval and the paired difference A - B (bootstrap over the matched targets).
 
     OMP_NUM_THREADS=1 python benchmarks/learning_curve_pair.py --a dagger --b bc --checkpoint mug --seed 0
@@ -51,6 +51,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--ckpt-a", type=Path, default=None)
     p.add_argument("--ckpt-b", type=Path, default=None)
+    p.add_argument("--steps-a", type=int, default=None, help="navigation steps T of A (default: its curve's T)")
+    p.add_argument("--steps-b", type=int, default=None, help="navigation steps T of B (default: its curve's T)")
+    p.add_argument("--tag", default="", help="suffix of the results files")
     p.add_argument("--eval-targets", type=int, default=200)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", type=Path, default=RESULTS)
@@ -61,6 +64,9 @@ def main(argv: list[str] | None = None) -> int:
     paths = {"a": args.ckpt_a or runs / f"{args.a}_{args.checkpoint}_s{args.seed}" / "last.ckpt",
              "b": args.ckpt_b or runs / f"{args.b}_{args.checkpoint}_s{args.seed}" / "last.ckpt"}
     policies = {"a": load(args.a, args.checkpoint, paths["a"]), "b": load(args.b, args.checkpoint, paths["b"])}
+    for side, steps in (("a", args.steps_a), ("b", args.steps_b)):
+        if steps is not None:
+            policies[side].steps = int(steps)
     targets = FixedTargets(policies["a"], args.eval_targets)
     results, out = {}, {
         "command": "OMP_NUM_THREADS=1 python benchmarks/learning_curve_pair.py "
@@ -80,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         d = paired(results["a"], results["b"], key)
         out["a_minus_b"][key] = {"points": round(100 * d.difference, 2),
                                  "ci95": [round(100 * d.low, 2), round(100 * d.high, 2)], "n": d.n}
-    name = f"pair_learning_curve_{args.a}_{args.b}_{args.checkpoint}_s{args.seed}"
+    name = f"pair_learning_curve_{args.a}_{args.b}_{args.checkpoint}_s{args.seed}{args.tag}"
     args.out.mkdir(parents=True, exist_ok=True)
     (args.out / f"{name}.json").write_text(json.dumps(out, indent=2) + "\n")
     pa, pb = out["policies"]["a"], out["policies"]["b"]
