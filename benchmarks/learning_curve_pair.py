@@ -43,6 +43,18 @@ def load(policy_name: str, checkpoint: str, path: Path) -> Any:
     return policy.eval()
 
 
+def aggregate_stats(policy: Any) -> dict[str, Any]:
+    """Where the checkpoint's training states lie: the share at the episode start (the state every evaluation
+    starts from: the aggregate's most frequent pose) and the distance of the states' rotation coordinates
+    (az, el, in-plane) to their goals' (median and quartiles, in the state vector's units)."""
+    states, goals = policy.aggregate.states, policy.aggregate.goals
+    _, counts = torch.unique(states[:, :6], dim=0, return_counts=True)
+    dist = (states[:, :3] - goals[:, :3]).norm(dim=1)
+    q = torch.quantile(dist, torch.tensor([0.25, 0.5, 0.75])).tolist()
+    return {"start_state_samples": int(counts.max()), "start_state_pct": round(100.0 * int(counts.max()) / len(dist), 1),
+            "state_goal_rot_dist_quartiles": [round(v, 3) for v in q]}
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--a", choices=("dagger", "bc"), default="dagger")
@@ -80,7 +92,7 @@ def main(argv: list[str] | None = None) -> int:
         out["policies"][side] = {"policy": name, "checkpoint_file": str(paths[side].relative_to(ROOT))
                                  if paths[side].is_relative_to(ROOT) else str(paths[side]),
                                  "rounds": int(policy.aggregate.round), "aggregate_samples": len(policy.aggregate),
-                                 "steps": int(policy.steps), **s}
+                                 "steps": int(policy.steps), **aggregate_stats(policy), **s}
     out["a_minus_b"] = {}
     for key in ("table1_mean_AP_rot", "report_mean_AP_rot", "AP_rot10", "AP_rot30"):
         d = paired(results["a"], results["b"], key)
@@ -98,14 +110,15 @@ def main(argv: list[str] | None = None) -> int:
           f"Command: `{out['command']}`; commit `{commit}`. Both checkpoints navigate the learning curve's "
           f"{args.eval_targets} fixed simulator targets (target seed 1234), each with its own T; AP % [95 %]; "
           "A - B paired on the same targets (bootstrap).", "",
-          "| | policy | checkpoint | rounds | samples in aggregate | T | Table 1 mean AP_rot | report mean | AP10 | AP30 |",
-          "|---|---|---|---:|---:|---:|---|---|---|---|"]
+          "| | policy | checkpoint | rounds | samples in aggregate | states at the episode start | state-goal rotation "
+          "distance (quartiles) | T | Table 1 mean AP_rot | report mean | AP10 | AP30 |",
+          "|---|---|---|---:|---:|---:|---|---:|---|---|---|---|"]
     for side, s in (("A", pa), ("B", pb)):
         md.append(f"| {side} | {s['policy']} | `{s['checkpoint_file']}` | {s['rounds']} | {s['aggregate_samples']} | "
-                  f"{s['steps']} | {f(s, 'table1_mean_AP_rot')} | {f(s, 'report_mean_AP_rot')} | {f(s, 'AP_rot10')} | "
+                  f"{s['start_state_pct']:.1f} % | {s['state_goal_rot_dist_quartiles']} | {s['steps']} | {f(s, 'table1_mean_AP_rot')} | {f(s, 'report_mean_AP_rot')} | {f(s, 'AP_rot10')} | "
                   f"{f(s, 'AP_rot30')} |")
     d = out["a_minus_b"]
-    md.append("| A - B | | | | | | " + " | ".join(
+    md.append("| A - B | | | | | | | | " + " | ".join(
         f"{d[k]['points']:+.1f} [{d[k]['ci95'][0]:+.1f}, {d[k]['ci95'][1]:+.1f}]"
         for k in ("table1_mean_AP_rot", "report_mean_AP_rot", "AP_rot10", "AP_rot30")) + " |")
     (args.out / f"{name}.md").write_text("\n".join(md) + "\n")
