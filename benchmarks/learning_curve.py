@@ -439,7 +439,8 @@ def main(argv: list[str] | None = None) -> int:
                 else {**SAC_KWARGS, "steps": SAC_STEPS})
     name = f"learning_curve_{args.policy}_{args.checkpoint}_s{args.seed}"
     started = json.loads((args.out / f"{name}.json").read_text()) if (args.out / f"{name}.json").is_file() else {}
-    commits = [c for c in started.get("commits", []) if c != commit] + [commit]
+    resumed = (run_dir / "last.ckpt").is_file()  # a fresh run does not inherit an old json's commits
+    commits = [c for c in started.get("commits", []) if c != commit and (resumed or args.diagnose)] + [commit]
 
     def record(points: list[dict[str, Any]], extra: dict[str, Any]) -> None:
         data = {"policy": args.policy, "checkpoint": args.checkpoint, "seed": args.seed, "command": command,
