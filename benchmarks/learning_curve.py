@@ -322,7 +322,9 @@ def _fmt(p: dict[str, Any], key: str) -> str:
 def write_report(checkpoint: str, out: Path) -> None:
     runs = []
     for path in sorted(out.glob(f"learning_curve_*_{checkpoint}_s*.json")):
-        runs.append(json.loads(path.read_text()))
+        run = json.loads(path.read_text())
+        if isinstance(run, dict) and "points" in run and "policy" in run:  # a curve (not another script's json)
+            runs.append(run)
     if not runs:
         return
     md = [f"# Learning curves on the shipped voxel {checkpoint}", "",
@@ -437,7 +439,8 @@ def main(argv: list[str] | None = None) -> int:
                 else {**SAC_KWARGS, "steps": SAC_STEPS})
     name = f"learning_curve_{args.policy}_{args.checkpoint}_s{args.seed}"
     started = json.loads((args.out / f"{name}.json").read_text()) if (args.out / f"{name}.json").is_file() else {}
-    commits = [c for c in started.get("commits", []) if c != commit] + [commit]
+    resumed = (run_dir / "last.ckpt").is_file()  # a fresh run does not inherit an old json's commits
+    commits = [c for c in started.get("commits", []) if c != commit and (resumed or args.diagnose)] + [commit]
 
     def record(points: list[dict[str, Any]], extra: dict[str, Any]) -> None:
         data = {"policy": args.policy, "checkpoint": args.checkpoint, "seed": args.seed, "command": command,
