@@ -110,6 +110,21 @@ def atomic_text(path: Path, text: str) -> None:
 
 
 # ------------------------------------------------------------------------------------------------ imitation
+def load_imitation_checkpoint(policy_name: str, checkpoint: str, path: Path, seed: int = 0) -> tuple[Any, dict[str, Any]]:
+    """(policy in eval mode, the raw checkpoint dict) of an imitation curve's Lightning checkpoint, on the shipped
+    voxel generator ``checkpoint`` with the curve's recipe (aggregate and round counter restored)."""
+    from navpose_core.policies.imitation import BCPolicy, DAggerPolicy
+    from navpose_core.registry import build_plugin
+
+    generator = build_plugin("generator", "voxel", [f"checkpoint={checkpoint}"])
+    cls = DAggerPolicy if policy_name == "dagger" else BCPolicy
+    policy = cls(generator, steps=STEPS[policy_name], seed=seed, **RECIPE)
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    policy.load_state_dict(state["state_dict"])
+    policy.on_load_checkpoint(state)
+    return policy.eval(), state
+
+
 def run_imitation(args: argparse.Namespace, run_dir: Path, record: Any) -> None:
     import lightning as L
     from lightning.pytorch.callbacks import Checkpoint
@@ -268,21 +283,13 @@ def diagnose(args: argparse.Namespace, run_dir: Path) -> dict[str, Any]:
     """
     import numpy as np
 
-    from navpose_core.policies.imitation import BCPolicy, DAggerPolicy
-    from navpose_core.registry import build_plugin
 
     if args.policy == "sac":
         raise SystemExit("--diagnose is for the imitation runs (dagger, bc)")
     last = run_dir / "last.ckpt"
     if not last.is_file():
         raise SystemExit(f"--diagnose needs {last}: run the curve first")
-    generator = build_plugin("generator", "voxel", [f"checkpoint={args.checkpoint}"])
-    cls = DAggerPolicy if args.policy == "dagger" else BCPolicy
-    policy = cls(generator, steps=STEPS[args.policy], seed=args.seed, **RECIPE)
-    state = torch.load(last, map_location="cpu", weights_only=True)
-    policy.load_state_dict(state["state_dict"])
-    policy.on_load_checkpoint(state)
-    policy.eval()
+    policy, _ = load_imitation_checkpoint(args.policy, args.checkpoint, last, args.seed)
     targets = FixedTargets(policy, args.eval_targets)
     out: dict[str, Any] = {"rounds": int(policy.aggregate.round), "checkpoint": str(last.relative_to(ROOT))
                            if last.is_relative_to(ROOT) else str(last)}
@@ -299,7 +306,7 @@ def diagnose(args: argparse.Namespace, run_dir: Path) -> dict[str, Any]:
     from navpose_core.state import NavState
 
     goals = NavState.from_vector(train_goals)
-    images = render(generator, goals)
+    images = render(policy.generator, goals)
     trained = navigate_batches(policy, images, train_goals[:, :6], batch=50)
     out["training_goals"] = {k: v for k, v in summary(trained).items() if k.startswith(KEYS) or k == "n"}
     policy.steps = 2 * STEPS[args.policy]

@@ -25,22 +25,13 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from _provenance import git_commit  # noqa: E402
-from learning_curve import KEYS, RECIPE, RESULTS, STEPS, FixedTargets  # noqa: E402
+from learning_curve import KEYS, RESULTS, FixedTargets, load_imitation_checkpoint  # noqa: E402
 
 from experiments.common import navigate_batches, paired, summary  # noqa: E402
 
 
 def load(policy_name: str, checkpoint: str, path: Path) -> Any:
-    from navpose_core.policies.imitation import BCPolicy, DAggerPolicy
-    from navpose_core.registry import build_plugin
-
-    generator = build_plugin("generator", "voxel", [f"checkpoint={checkpoint}"])
-    cls = DAggerPolicy if policy_name == "dagger" else BCPolicy
-    policy = cls(generator, steps=STEPS[policy_name], seed=0, **RECIPE)
-    state = torch.load(path, map_location="cpu", weights_only=True)
-    policy.load_state_dict(state["state_dict"])
-    policy.on_load_checkpoint(state)
-    return policy.eval()
+    return load_imitation_checkpoint(policy_name, checkpoint, path)[0]
 
 
 def aggregate_stats(policy: Any) -> dict[str, Any]:

@@ -40,7 +40,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from _provenance import git_commit  # noqa: E402
-from learning_curve import KEYS, RECIPE, RESULTS, STEPS, FixedTargets  # noqa: E402
+from learning_curve import KEYS, RESULTS, FixedTargets, load_imitation_checkpoint  # noqa: E402
 
 from experiments.common import diff_text, navigate_batches, paired, summary  # noqa: E402
 
@@ -110,17 +110,9 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(args.threads)
     warnings.filterwarnings("ignore", message=".*self.log.*")
 
-    from navpose_core.policies.imitation import BCPolicy, DAggerPolicy
-    from navpose_core.registry import build_plugin
 
     ckpt = args.ckpt or ROOT / "runs" / "learning_curve" / f"{args.policy}_{args.checkpoint}_s{args.seed}" / "last.ckpt"
-    generator = build_plugin("generator", "voxel", [f"checkpoint={args.checkpoint}"])
-    cls = DAggerPolicy if args.policy == "dagger" else BCPolicy
-    policy = cls(generator, steps=STEPS[args.policy], seed=args.seed, **RECIPE)
-    state = torch.load(ckpt, map_location="cpu", weights_only=True)
-    policy.load_state_dict(state["state_dict"])
-    policy.on_load_checkpoint(state)
-    policy.eval()
+    policy, state = load_imitation_checkpoint(args.policy, args.checkpoint, ckpt, args.seed)
     rounds = int(policy.aggregate.round)
     lrs = [float(x) for x in args.lrs.split(",")]
     saved_lr = float(state["optimizer_states"][0]["param_groups"][0]["lr"])
