@@ -124,7 +124,9 @@ def main(argv: list[str] | None = None) -> int:
             s = common.summary(r)
             entry = {key: s[key], f"{key}_ci95": s[f"{key}_ci95"], "AP_rot10": s["AP_rot10"],
                      "AP_rot30": s["AP_rot30"], "AP_rot60": s["AP_rot60"],
-                     "rot_err_median_deg": s["rot_err_median_deg"], "n": s["n"]}
+                     "rot_err_median_deg": s["rot_err_median_deg"], "n": s["n"],
+                     # per target, in the test set's order: what benchmarks/dagger_unseen_pooled.py pairs over seeds
+                     "rot_err_deg": [round(float(v), 4) for v in r["rot"]]}
             if name != "paper" and "paper" in results:
                 diff = common.paired(r, results["paper"][test_set], key)
                 entry["vs_paper"] = common.diff_text(diff)
@@ -173,7 +175,8 @@ def main(argv: list[str] | None = None) -> int:
            "renders of seed-1000 instances: no test instance, view or image enters training. Same renderer, lighting "
            "variation and pose range for both (`--purpose navigation`).",
            "- One training seed per variant and the quick preset: the intervals are over test targets, not over "
-           "training seeds; a second training seed for `paper` and `mix+colour` is in `dagger_unseen_seed1.md` (`--seed 1`).",
+           "training seeds; a second training seed is in `dagger_unseen_seed1.md` (`--seed 1`), both seeds paired per "
+           "target in `dagger_unseen_pooled.md` (`benchmarks/dagger_unseen_pooled.py`).",
            "- Cached trained networks are reused when the command is repeated (their training commit is in the JSON, "
            "`results.<variant>.training.commit`)."]
     (args.out / f"{stem}.md").write_text("\n".join(md).replace(str(ROOT) + "/", "") + "\n")

@@ -69,8 +69,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     collapses: list[str] = []
     t0 = time.perf_counter()  # training of the variants not in the cache included
     for seed in seeds:
+        bases: dict[str, Any] = {}
         for label, variant, steps in CONFIGS:
-            base, meta = common.trained_policy(args, generator, variant, seed=seed)
+            # with --policy-weights shipped, 'BC w/o z loss' is trained with the shipped BC's recipe, so the two
+            # differ in the z loss only (as robustness trains its aug-DAgger with the shipped DAgger's)
+            bc_meta = training.get(f"bc_s{seed}", {})
+            v_args = (common.shipped_recipe_args(args, bc_meta)
+                      if variant == "bc_noz" and bc_meta.get("source") == "shipped" else args)
+            if variant not in bases:
+                bases[variant] = common.trained_policy(v_args, generator, variant, seed=seed, log=True)
+            base, meta = bases[variant]
             training[f"{variant}_s{seed}"] = meta
             policy = common.with_steps(base, steps=steps)
             for set_name, (images, truth) in sets.items():
@@ -155,7 +163,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             row.append(txt)
         rows.append(row)
     md = [f"# Ablations (paper Fig. 4): {generator.category}", "", f"Command: `{command}`", "",
-          f"Trained policies: {args.rounds} rounds x {args.samples_per_round} samples, azimuth {'full circle' if args.full_azimuth else 'the generator prior (+-90 deg)'}, training "
+          (f"BC and DAgger: the shipped policies (`--policy-weights shipped`: {common.shipped_recipe_text(training)}); "
+           "'BC w/o z loss' trained here with the shipped BC's recipe" if common.shipped_weights(args) else
+           f"Trained policies: {args.rounds} rounds x {args.samples_per_round} samples")
+          + f", azimuth {'full circle' if args.full_azimuth else 'the generator prior (+-90 deg)'}, training "
           f"seed(s) {seeds}. Test sets: {n_sim} simulator targets of `{common.generator_tag(args, generator)}` "
           f"(seed {args.seed}) and {n_held} renders of {args.heldout_instances} held-out procedural {generator.category} instances "
           f"(`{h_info['command']}`). Each row uses the same trained network as its T=1/T=10 twin; 'BC w/o z loss' "
