@@ -202,7 +202,9 @@ def main(argv: Sequence[str] | None = None) -> int:
            "DAgger's T = 10 damped steps (0.6^k) reach 90 x (1 - 0.6^10) / 0.4 = 225 deg at most.", "",
            "## Honest differences", ""] + [f"- {n}" for n in common.honest_notes(args, generator)]
     result = {"command": command, "settings": vars(args), "angles_deg": angles, "curves": curves, "stats": stats,
-              "findings": findings, "final_rotation_spread_deg": spread, "training": training, "eval_seconds": eval_s}
+              "findings": findings, "final_rotation_spread_deg": spread, "training": training, "eval_seconds": eval_s,
+              # per policy, threshold and angle: each target's hit (0/1), the same targets at every angle
+              "per_target_hits": {n: {k: [[int(x) for x in v] for v in h[k]] for k in h} for n, h in hits.items()}}
     common.write_outputs(args, common.result_name(args, generator, "convergence"), result, md, fig)
     print("\n".join(findings))
     return 0
