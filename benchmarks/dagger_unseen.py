@@ -63,6 +63,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     import common
 
+    common.git_commit()  # read (and cached) at the start: the commit of the code this run imported
     from navpose_core.data import synth as synth_mod
     from navpose_core.io import atomic_torch_save
 
