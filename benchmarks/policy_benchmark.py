@@ -62,6 +62,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--targets", type=int, default=200)
     p.add_argument("--gd32-targets", type=int, default=40)
     p.add_argument("--full-azimuth", action=argparse.BooleanOptionalAction, default=True)
+    p.add_argument("--batchnorm-samples", type=int, default=4096,
+                   help="aggregate samples each round's BatchNorm recalibration uses (0: the training's running "
+                        "average, under which BC's eval-mode azimuth sign came out wrong in session 7)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", default="runs/policy_benchmark")
@@ -75,7 +78,8 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out)
     common = dict(samples_per_round=args.samples_per_round, full_azimuth=args.full_azimuth, seed=args.seed,
                   initial_samples=args.initial_samples, passes_per_round=args.passes,
-                  start_fraction=args.start_fraction, step_decay=args.step_decay)
+                  start_fraction=args.start_fraction, step_decay=args.step_decay,
+                  batchnorm_samples=args.batchnorm_samples)
     bc = BCPolicy(generator, steps=1, **common)
     dagger = DAggerPolicy(generator, steps=10, **common)
     train_s = {"bc": train(bc, args.bc_rounds or args.rounds, out, "bc"),
@@ -131,7 +135,9 @@ def main(argv: list[str] | None = None) -> int:
              f"Training: bc {train_s['bc']:.0f} s ({args.bc_rounds or args.rounds} rounds), dagger "
              f"{train_s['dagger']:.0f} s ({args.rounds} rounds); round 0 {args.initial_samples} samples, then "
              f"{args.samples_per_round} per round, {args.passes} passes per round, start fraction "
-             f"{args.start_fraction}, step decay {args.step_decay}; {args.threads} CPU threads.", "",
+             f"{args.start_fraction}, step decay {args.step_decay}, BatchNorm statistics recalibrated on "
+             f"{args.batchnorm_samples} aggregate samples at the end of every round (0: none); {args.threads} CPU "
+             "threads.", "",
              f"Commit: `{result['commit']}`. APs in %, [95 % Wilson interval]; paired differences in percentage "
              "points, [paired-bootstrap 95 % interval].", ""]
 

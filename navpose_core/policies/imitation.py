@@ -62,6 +62,10 @@ increments give the same rotation, so the loss is unambiguous; larger residuals 
 (the official environment likewise applied only half of each angle action)."""
 
 
+BATCHNORM_BATCH = 256
+"""Batch size of :meth:`ImitationPolicy.recalibrate_batchnorm` (its statistics are averaged over batches)."""
+
+
 class AggregationCallback(L.Callback):
     """Grows the policy's training set at the end of every training epoch (before checkpoints are written)."""
 
@@ -74,6 +78,7 @@ class AggregationCallback(L.Callback):
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         assert isinstance(pl_module, ImitationPolicy)
+        pl_module.recalibrate_batchnorm()  # before DAgger's rollouts act in eval mode and before checkpoints
         pl_module.aggregate_round()
 
 
@@ -124,6 +129,12 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
             recipe, the generator's images only.
         colour_augment: strength in [0, 1] of the colour and lighting augmentation of every training target
             (:class:`navpose_core.data.augment.RandomColour`; the pose, hence the label, is unchanged). 0: none.
+        batchnorm_samples: at the end of every round, re-estimate the BatchNorm running statistics that eval mode
+            (inference, DAgger's rollouts) uses from this many aggregate samples with the round's final weights
+            (:meth:`recalibrate_batchnorm`). 0: keep the momentum-0.1 running average of the last training batches,
+            a noisy estimate under weights that were still moving, which the policy benchmark's BC (mug, full
+            circle, session 7) was sensitive to: eval-mode azimuth sign right on 18 % of its own start-state training
+            samples, 90 % with recalibrated statistics and the same weights (``benchmarks/results/policies_mug.md``).
     """
 
     policy_name = "imitation"
@@ -140,7 +151,7 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
                  initial_samples: int | None = None, step_decay: float = 0.6, select_best: bool = False,
                  allow_untrained: bool = False, refine: GDConfig | None = None, render_workers: int = 0,
                  rendered_targets: str | None = None, rendered_fraction: float = 0.5,
-                 colour_augment: float = 0.0) -> None:
+                 colour_augment: float = 0.0, batchnorm_samples: int = 4096) -> None:
         super().__init__(generator, steps=steps, refine_steps=refine_steps, refine_loss=refine_loss,
                          use_encoder=use_encoder, full_azimuth=full_azimuth, report_dir=report_dir,
                          grid_samples=grid_samples, step_decay=step_decay, select_best=select_best,
@@ -161,6 +172,9 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
             raise ConfigError(f"rendered_fraction must lie in [0, 1], got {rendered_fraction}")
         if not 0.0 <= colour_augment <= 1.0:
             raise ConfigError(f"colour_augment must lie in [0, 1] (0 = none), got {colour_augment}")
+        if batchnorm_samples < 0:
+            raise ConfigError(f"batchnorm_samples must be >= 0 (0: no recalibration), got {batchnorm_samples}")
+        self.batchnorm_samples = int(batchnorm_samples)
         self.rendered_targets_path = rendered_targets
         self.rendered_fraction = float(rendered_fraction) if rendered_targets else 0.0
         self.colour_augment = float(colour_augment)
@@ -315,6 +329,43 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
         return [AggregationCallback()]
 
     # ---------------------------------------------------------------------------------- training
+    @torch.no_grad()
+    def recalibrate_batchnorm(self) -> None:
+        """Re-estimate every BatchNorm's running statistics with the current weights (``batchnorm_samples``).
+
+        Up to ``batchnorm_samples`` aggregate samples (a seeded draw per round), in batches of
+        ``BATCHNORM_BATCH``, pass through the network in train mode exactly as ``training_step`` feeds it (each
+        encoder sees the target batch, then the rendering batch; training augmentations applied); the running
+        statistics become the plain average over those batches (``momentum=None``), then the module's momentum
+        and mode are restored. Nothing else changes: no weight, no optimiser state.
+        """
+        n = min(self.batchnorm_samples, len(self.aggregate))
+        norms = [m for m in self.network.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+        if not n or not norms:
+            return
+        index = torch.randperm(len(self.aggregate), generator=self._rng(1_000 + self.aggregate.round))[:n]
+        if self.aggregate.cache_renderings:
+            targets, renderings = self.aggregate.rendered()
+            targets, renderings = targets[index], renderings[index]
+        else:
+            targets = self._render_vectors(self.aggregate.goals[index]).cpu()
+            renderings = self._render_vectors(self.aggregate.states[index]).cpu()
+        momenta = [m.momentum for m in norms]
+        was_training = self.network.training
+        for m in norms:
+            m.reset_running_stats()
+            m.momentum = None  # cumulative average
+        self.network.train()
+        try:
+            for start in range(0, n, BATCHNORM_BATCH):
+                part = slice(start, start + BATCHNORM_BATCH)
+                target = self._colour_augment(self._augment(targets[part].to(self.device).float()))
+                self.network.raw_action(target, renderings[part].to(self.device).float(), deterministic=True)
+        finally:
+            for m, momentum in zip(norms, momenta):
+                m.momentum = momentum
+            self.network.train(was_training)
+
     def _augment(self, images: Tensor) -> Tensor:
         if not self.augment:
             return images
