@@ -257,6 +257,12 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
             self._render_pool.close()
             self._render_pool = None
 
+    def on_train_epoch_start(self) -> None:
+        """Train in train mode (BatchNorm on batch statistics) even when the module was in eval mode before ``fit``:
+        Lightning (2.6) keeps the mode it finds, so a policy evaluated before training trained with frozen BatchNorm
+        statistics; with the end-of-round recalibration those would also jump every round."""
+        self.train()
+
     def on_fit_end(self) -> None:
         self.close_render_workers()
 

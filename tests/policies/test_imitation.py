@@ -95,3 +95,11 @@ def test_recalibration_changes_nothing_but_the_statistics(tiny):
     assert all(int(m.num_batches_tracked) == 2 for m in _norms(policy.network))
     with pytest.raises(ConfigError, match="batchnorm_samples"):
         BCPolicy(tiny, batchnorm_samples=-1)
+
+
+def test_a_policy_left_in_eval_mode_still_trains_in_train_mode(tiny, tmp_path):
+    """Lightning keeps the mode fit finds: a policy evaluated before training must not train with frozen BatchNorm."""
+    policy = BCPolicy(tiny, samples_per_round=32, batch_size=16, hidden_dim=16, batchnorm_samples=0)
+    policy.eval()
+    _fit(policy, 1, tmp_path)
+    assert all(int(m.num_batches_tracked) == 2 * 2 for m in _norms(policy.network))  # 2 batches x 2 streams
