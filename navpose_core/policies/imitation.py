@@ -135,6 +135,7 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
             a noisy estimate under weights that were still moving, which the policy benchmark's BC (mug, full
             circle, session 7) was sensitive to: eval-mode azimuth sign right on 18 % of its own start-state training
             samples, 90 % with recalibrated statistics and the same weights (``benchmarks/results/policies_mug.md``).
+            Checkpoints written before the option load with 0 (how they were trained).
     """
 
     policy_name = "imitation"
@@ -433,6 +434,10 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
 
     def on_load_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         super().on_load_checkpoint(checkpoint)
+        if "batchnorm_samples" not in checkpoint.get("hyper_parameters", {"batchnorm_samples": None}):
+            # trained before the round recalibration existed: it resumes (and reports) as it was trained
+            self.batchnorm_samples = 0
+            self.hparams["batchnorm_samples"] = 0
         data = checkpoint.get("imitation")
         if data is None:
             raise CheckpointError("this checkpoint has no imitation data (round counter and aggregate); "

@@ -103,3 +103,17 @@ def test_a_policy_left_in_eval_mode_still_trains_in_train_mode(tiny, tmp_path):
     policy.eval()
     _fit(policy, 1, tmp_path)
     assert all(int(m.num_batches_tracked) == 2 * 2 for m in _norms(policy.network))  # 2 batches x 2 streams
+
+
+def test_checkpoint_from_before_the_recalibration_resumes_without_it(tiny):
+    policy = BCPolicy(tiny, hidden_dim=16, samples_per_round=16)
+    policy.aggregate.append(*policy._new_samples(16, salt=0, on_policy=False))
+    checkpoint: dict = {}
+    policy.on_save_checkpoint(checkpoint)  # the navpose and imitation sections a trainer writes
+    checkpoint["hyper_parameters"] = {k: v for k, v in policy.hparams.items() if k != "batchnorm_samples"}
+    old = BCPolicy(tiny, hidden_dim=16, samples_per_round=16)
+    old.on_load_checkpoint(checkpoint)
+    assert old.batchnorm_samples == 0 and old.hparams["batchnorm_samples"] == 0
+    new = BCPolicy(tiny, hidden_dim=16, samples_per_round=16)
+    new.on_load_checkpoint({**checkpoint, "hyper_parameters": dict(policy.hparams)})
+    assert new.batchnorm_samples == 4096
