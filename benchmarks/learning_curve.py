@@ -104,7 +104,7 @@ def atomic_save(obj: Any, path: Path) -> None:
 
 
 def atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
+    tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")  # per process: two runs may write the same report
     tmp.write_text(text)
     os.replace(tmp, path)
 
@@ -405,7 +405,7 @@ def write_report(checkpoint: str, out: Path) -> None:
         ax.legend(fontsize=8)
     fig.suptitle(f"Learning curves on the voxel {checkpoint} (fixed simulator targets)")
     fig.tight_layout()
-    tmp = out / f"learning_curve_{checkpoint}.png.tmp.png"
+    tmp = out / f"learning_curve_{checkpoint}.png.{os.getpid()}.tmp.png"
     fig.savefig(tmp, dpi=110)
     os.replace(tmp, out / f"learning_curve_{checkpoint}.png")
     plt.close(fig)
