@@ -73,7 +73,10 @@ class FixedTargets:
         finally:
             policy.train(was_training)
         s = summary(result)
-        return {k: v for k, v in s.items() if k.startswith(KEYS) or k in ("rot_err_median_deg", "n")}
+        out = {k: v for k, v in s.items() if k.startswith(KEYS) or k in ("rot_err_median_deg", "n")}
+        # per-target final rotation errors (deg, target order): paired differences between points and seeds
+        out["rot_err_deg"] = [round(float(v), 3) for v in result["rot"]]
+        return out
 
 
 class Clock:
