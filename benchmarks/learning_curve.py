@@ -323,10 +323,178 @@ def diagnose(args: argparse.Namespace, run_dir: Path) -> dict[str, Any]:
     return out
 
 
+def backfill_errors(args: argparse.Namespace, run_dir: Path, started: dict[str, Any], commit: str) -> dict[str, Any]:
+    """The per-target rotation errors of an imitation run's last point, re-measured on its ``last.ckpt`` (for
+    runs recorded before the points held them): the checkpoint is evaluated on the curve's fixed targets and the
+    errors are added to the last point only if that evaluation reproduces the point's recorded APs and median."""
+    if args.policy == "sac":
+        raise SystemExit("--backfill-errors is for the imitation runs (dagger, bc)")
+    last = run_dir / "last.ckpt"
+    if not last.is_file():
+        raise SystemExit(f"--backfill-errors needs {last}")
+    policy, _ = load_imitation_checkpoint(args.policy, args.checkpoint, last, args.seed)
+    point = started["points"][-1]
+    if int(policy.aggregate.round) != int(point["rounds"]):
+        raise SystemExit(f"{last} is at round {int(policy.aggregate.round)}, the json's last point at {point['rounds']}")
+    values = FixedTargets(policy, int(point["n"])).evaluate(policy)
+    keys = ("table1_mean_AP_rot", "report_mean_AP_rot", "AP_rot10", "AP_rot30", "rot_err_median_deg")
+    off = {k: (point[k], values[k]) for k in keys if abs(point[k] - values[k]) > 1e-6}
+    if off:
+        raise SystemExit(f"re-evaluation does not reproduce round {point['rounds']} (recorded, now): {off}")
+    point["rot_err_deg"] = values["rot_err_deg"]
+    point["rot_err_deg_source"] = (f"re-evaluated from {last.name} at {commit} (--backfill-errors); the point's "
+                                   f"{', '.join(keys)} reproduced exactly")
+    return started
+
+
 # --------------------------------------------------------------------------------------------------- report
 def _fmt(p: dict[str, Any], key: str) -> str:
     lo, hi = p[f"{key}_ci95"]
     return f"{p[key]:.1f} [{lo:.1f}, {hi:.1f}]"
+
+
+T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}  # t(0.975, df)
+PLATEAU_ROUNDS = 9  # "where it plateaus": the gain over this many rounds before a point
+
+
+def table1_hits(errors: list[float]) -> Any:
+    """(N, 3) per-target hits at 10/30/60 deg (mean = the Table 1 mean AP_rot) of per-target rotation errors."""
+    import numpy as np
+
+    from experiments.common import per_target
+
+    rot = torch.tensor(errors, dtype=torch.float64)
+    return np.asarray(per_target({"rot": rot, "trans": torch.zeros_like(rot)}, "table1_mean_AP_rot"))
+
+
+def point_at(run: dict[str, Any], rounds: int) -> dict[str, Any] | None:
+    return next((p for p in run["points"] if p.get("rounds") == rounds), None)
+
+
+def point_gain(new: dict[str, Any], old: dict[str, Any]) -> dict[str, Any]:
+    """``new - old`` Table 1 mean AP_rot (points) of two points of one curve (the same fixed targets).
+
+    Paired bootstrap over targets when both points hold per-target errors (``rot_err_deg``); otherwise an
+    approximate unpaired interval (the two bootstrap half-widths added in quadrature: wider than the paired one,
+    since both points are measured on the same targets and their errors are positively correlated)."""
+    from navpose_core.metrics.intervals import paired_difference
+
+    if "rot_err_deg" in new and "rot_err_deg" in old:
+        d = paired_difference(table1_hits(new["rot_err_deg"]), table1_hits(old["rot_err_deg"]))
+        return {"gain": 100 * d.difference, "ci95": [100 * d.low, 100 * d.high], "paired": True, "n": d.n}
+    half = [(p["table1_mean_AP_rot_ci95"][1] - p["table1_mean_AP_rot_ci95"][0]) / 2 for p in (new, old)]
+    g = new["table1_mean_AP_rot"] - old["table1_mean_AP_rot"]
+    w = (half[0] ** 2 + half[1] ** 2) ** 0.5
+    return {"gain": g, "ci95": [g - w, g + w], "paired": False, "n": int(new["n"])}
+
+
+def seed_summary(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Several seeds of one policy on one checkpoint (the same fixed targets): the Table 1 mean AP_rot at every
+    round all seeds reached (mean over seeds, sample SD, range, Student-t 95 % interval of the seed mean: that
+    interval is over seeds, conditional on these targets), each seed's gain over the last ``PLATEAU_ROUNDS``
+    rounds of its curve (and of the matched rounds), and the paired seed differences at equal rounds where both
+    points hold per-target errors."""
+    import itertools
+    import statistics
+
+    from navpose_core.metrics.intervals import paired_difference
+
+    runs = sorted(runs, key=lambda r: r["seed"])
+    common = sorted(set.intersection(*({p["rounds"] for p in r["points"]} for r in runs)))
+    rows = []
+    for rd in common:
+        pts = [point_at(r, rd) for r in runs]
+        vals = [p["table1_mean_AP_rot"] for p in pts]
+        k = len(vals)
+        mean = statistics.fmean(vals)
+        sd = statistics.stdev(vals) if k > 1 else 0.0
+        t = T975.get(k - 1, 1.96) * sd / k ** 0.5
+        rows.append({"rounds": rd, "labelled_samples": [p["labelled_samples"] for p in pts],
+                     "cpu_s": [p["cpu_s"] for p in pts], "values": vals,
+                     "ci95": [p["table1_mean_AP_rot_ci95"] for p in pts], "mean": mean, "sd": sd,
+                     "min": min(vals), "max": max(vals), "seed_mean_ci95": [mean - t, mean + t]})
+    plateau = []
+    for r in runs:
+        last = r["points"][-1]
+        old = point_at(r, last["rounds"] - PLATEAU_ROUNDS)
+        entry: dict[str, Any] = {"seed": r["seed"], "last_rounds": last["rounds"],
+                                 "last": last["table1_mean_AP_rot"], "last_ci95": last["table1_mean_AP_rot_ci95"]}
+        if old is not None:
+            entry["gain_last"] = {"from_rounds": old["rounds"], **point_gain(last, old)}
+        if common and common[-1] != last["rounds"]:
+            a, b = point_at(r, common[-1]), point_at(r, common[-1] - PLATEAU_ROUNDS)
+            if a is not None and b is not None:
+                entry["gain_matched"] = {"rounds": common[-1], "from_rounds": b["rounds"], **point_gain(a, b)}
+        plateau.append(entry)
+    pairs = []
+    for a, b in itertools.combinations(runs, 2):
+        for rd in common:
+            pa, pb = point_at(a, rd), point_at(b, rd)
+            if "rot_err_deg" in pa and "rot_err_deg" in pb:
+                d = paired_difference(table1_hits(pa["rot_err_deg"]), table1_hits(pb["rot_err_deg"]))
+                pairs.append({"a": a["seed"], "b": b["seed"], "rounds": rd, "difference": 100 * d.difference,
+                              "ci95": [100 * d.low, 100 * d.high], "n": d.n})
+    gains = []  # each seed's gain over the PLATEAU_ROUNDS rounds before every point (the plot's plateau panel)
+    for r in runs:
+        for p in r["points"]:
+            old = point_at(r, p["rounds"] - PLATEAU_ROUNDS)
+            if p["rounds"] >= PLATEAU_ROUNDS and old is not None:
+                gains.append({"seed": r["seed"], "rounds": p["rounds"], **point_gain(p, old)})
+    return {"policy": runs[0]["policy"], "seeds": [r["seed"] for r in runs],
+            "commits": {r["seed"]: r["commit"] for r in runs}, "rows": rows, "plateau": plateau,
+            "pairs": pairs, "gains": gains}
+
+
+def _ci(v: float, ci: list[float], sign: bool = False) -> str:
+    f = "+.1f" if sign else ".1f"
+    return f"{v:{f}} [{ci[0]:{f}}, {ci[1]:{f}}]"
+
+
+def seeds_markdown(sm: dict[str, Any]) -> list[str]:
+    seeds = sm["seeds"]
+    md = [f"## {sm['policy']}: seeds {', '.join(map(str, seeds))} together", "",
+          "Commits: " + "; ".join(f"seed {s} `{c[:7]}`" for s, c in sm["commits"].items()) + ". Table 1 mean "
+          "AP_rot at every round all seeds reached; 'seed mean' with its Student-t 95 % interval over the seeds "
+          "(conditional on the 200 fixed targets, which all seeds share), SD = the seed-to-seed sample standard "
+          "deviation.", ""]
+    head = " | ".join(f"seed {s}" for s in seeds)
+    md += [f"| rounds | samples | CPU s (per seed) | {head} | seed mean [t 95 %] | SD | min-max |",
+           "|---:|---:|---|" + "---|" * len(seeds) + "---|---:|---|"]
+    for row in sm["rows"]:
+        samples = row["labelled_samples"]
+        sam = str(samples[0]) if len(set(samples)) == 1 else "/".join(map(str, samples))
+        vals = " | ".join(_ci(v, ci) for v, ci in zip(row["values"], row["ci95"]))
+        md.append(f"| {row['rounds']} | {sam} | {' / '.join(f'{c:.0f}' for c in row['cpu_s'])} | {vals} | "
+                  f"{_ci(row['mean'], row['seed_mean_ci95'])} | {row['sd']:.1f} | {row['min']:.1f}-{row['max']:.1f} |")
+    md += ["", f"Where each seed flattens: the gain in Table 1 mean AP_rot over the last {PLATEAU_ROUNDS} rounds "
+           "before its last point (and before the last round all seeds reached), with its 95 % interval: paired "
+           "bootstrap over the 200 targets where both points hold per-target errors, otherwise (marked *) the "
+           "approximate unpaired interval (half-widths in quadrature; wider than the paired one). 'held' = the "
+           "interval excludes 0 (still rising); 'not resolved' = flat within the interval.", ""]
+    for e in sm["plateau"]:
+        line = f"- seed {e['seed']}: round {e['last_rounds']} {_ci(e['last'], e['last_ci95'])}"
+        for key, label in (("gain_last", "last"), ("gain_matched", "matched")):
+            g = e.get(key)
+            if g:
+                upto = g.get("rounds", e["last_rounds"])
+                verdict = "held" if g["ci95"][0] > 0 else ("not held" if g["ci95"][1] < 0 else "not resolved")
+                line += (f"; gain rounds {g['from_rounds']} -> {upto}: {_ci(g['gain'], g['ci95'], True)}"
+                         f"{'' if g['paired'] else '*'} ({verdict})")
+        md.append(line)
+    if sm["pairs"]:
+        md += ["", "Seeds compared at equal rounds (paired on the 200 targets; only points that hold per-target "
+               "errors): difference in Table 1 mean AP_rot, points [95 % interval].", "",
+               "| rounds | " + " | ".join(sorted({f"s{p['a']} - s{p['b']}" for p in sm["pairs"]})) + " |"]
+        cols = sorted({f"s{p['a']} - s{p['b']}" for p in sm["pairs"]})
+        md.append("|---:|" + "---|" * len(cols))
+        for rd in sorted({p["rounds"] for p in sm["pairs"]}):
+            cells = []
+            for c in cols:
+                hit = [p for p in sm["pairs"] if p["rounds"] == rd and f"s{p['a']} - s{p['b']}" == c]
+                cells.append(_ci(hit[0]["difference"], hit[0]["ci95"], True) if hit else "")
+            md.append(f"| {rd} | " + " | ".join(cells) + " |")
+    md.append("")
+    return md
 
 
 def write_report(checkpoint: str, out: Path) -> None:
@@ -370,17 +538,30 @@ def write_report(checkpoint: str, out: Path) -> None:
                    f"held-out errors over 60 deg: {d['errors']['over_60_deg_pct']} %, over 90 deg: "
                    f"{d['errors']['over_90_deg_pct']} %, median of those under 30 deg: "
                    f"{d['errors']['median_of_under_30_deg']} deg.", ""]
+    groups: dict[str, list[dict[str, Any]]] = {}
+    for run in runs:
+        groups.setdefault(run["policy"], []).append(run)
+    summaries = [seed_summary(rs) for rs in groups.values() if len(rs) >= 2]
+    for sm in summaries:
+        md += seeds_markdown(sm)
     md += [f"![curves](learning_curve_{checkpoint}.png)", ""]
     notes = out / f"learning_curve_{checkpoint}_notes.md"
     if notes.is_file():
         md += [notes.read_text().rstrip(), ""]
     atomic_text(out / f"learning_curve_{checkpoint}.md", "\n".join(md))
+    if summaries:
+        atomic_text(out / f"learning_curve_{checkpoint}_seeds.json",
+                    json.dumps({"checkpoint": checkpoint, "summaries": summaries,
+                                "sources": [f"learning_curve_{r['policy']}_{checkpoint}_s{r['seed']}.json"
+                                            for rs in groups.values() if len(rs) >= 2 for r in rs]},
+                               indent=2) + "\n")
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 3, figsize=(16, 4))
+    fig, grid = plt.subplots(2 if summaries else 1, 3, figsize=(16, 8.5 if summaries else 4), squeeze=False)
+    axes = grid[0]
     for run in runs:
         label = f"{run['policy']} s{run['seed']}"
         pts = run["points"]
@@ -403,7 +584,38 @@ def write_report(checkpoint: str, out: Path) -> None:
     for ax in axes[:2]:
         ax.set_ylabel("Table 1 mean AP_rot % (10/30/60 deg), 95 % band")
     axes[2].set_ylabel("AP_rot10 / AP_rot30 %, 95 % band")
-    for ax in axes:
+    for sm in summaries:
+        rows = [r for r in sm["rows"] if r["rounds"] > 0]  # from round 3: the plateau region, not the start
+        xs = [r["labelled_samples"][0] for r in rows]
+        ts = [sum(r["cpu_s"]) / len(r["cpu_s"]) / 60.0 for r in rows]
+        label = f"{sm['policy']} mean of seeds {','.join(map(str, sm['seeds']))}"
+        for ax, x in ((grid[1][0], xs), (grid[1][1], ts)):
+            (line,) = ax.plot(x, [r["mean"] for r in rows], marker="o", markersize=3, label=label)
+            ax.fill_between(x, [r["min"] for r in rows], [r["max"] for r in rows], alpha=0.25,
+                            color=line.get_color(), label="seed range (min-max)")
+            ax.plot(x, [r["mean"] - r["sd"] for r in rows], ":", color=line.get_color(), label="mean +- SD")
+            ax.plot(x, [r["mean"] + r["sd"] for r in rows], ":", color=line.get_color())
+        for seed in sm["seeds"]:
+            g = [e for e in sm["gains"] if e["seed"] == seed]
+            if not g:
+                continue
+            x = [e["rounds"] for e in g]
+            (line,) = grid[1][2].plot(x, [e["gain"] for e in g], marker="o", markersize=3,
+                                      linestyle="-" if all(e["paired"] for e in g) else "--",
+                                      label=f"{sm['policy']} s{seed}" + ("" if all(e["paired"] for e in g)
+                                                                          else " (unpaired interval)"))
+            grid[1][2].fill_between(x, [e["ci95"][0] for e in g], [e["ci95"][1] for e in g], alpha=0.12,
+                                    color=line.get_color())
+    if summaries:
+        grid[1][0].set_xlabel("labelled samples")
+        grid[1][1].set_xlabel("training CPU minutes (mean over seeds at each round)")
+        for ax in grid[1][:2]:
+            ax.set_ylabel("Table 1 mean AP_rot %, mean over seeds (from round 3)")
+        grid[1][2].axhline(0.0, color="k", linewidth=0.8)
+        grid[1][2].set_ylim(-6.0, 20.0)  # the first gains (about +55 at round 9) lie above: the plateau is the point
+        grid[1][2].set_xlabel("round")
+        grid[1][2].set_ylabel(f"gain over the previous {PLATEAU_ROUNDS} rounds, points (95 %)")
+    for ax in grid.ravel():
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.suptitle(f"Learning curves on the voxel {checkpoint} (fixed simulator targets)")
@@ -430,6 +642,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--run-dir", type=Path, default=None)
     p.add_argument("--out", type=Path, default=RESULTS)
     p.add_argument("--report-only", action="store_true", help="only rewrite the md and png from the jsons")
+    p.add_argument("--backfill-errors", action="store_true",
+                   help="add per-target errors to the json's last point from the run's last.ckpt (if it reproduces)")
     p.add_argument("--diagnose", action="store_true",
                    help="evaluate the run's last checkpoint for what limits it (into its json); no training")
     args = p.parse_args(argv)
@@ -462,6 +676,14 @@ def main(argv: list[str] | None = None) -> int:
         atomic_text(args.out / f"{name}.json", json.dumps(data, indent=2, allow_nan=True) + "\n")
         write_report(args.checkpoint, args.out)
 
+    if args.backfill_errors:
+        if not started:
+            p.error(f"--backfill-errors needs {args.out / name}.json")
+        atomic_text(args.out / f"{name}.json",
+                    json.dumps(backfill_errors(args, run_dir, started, commit), indent=2, allow_nan=True) + "\n")
+        write_report(args.checkpoint, args.out)
+        print(f"[curve] per-target errors of round {started['points'][-1]['rounds']} added to {name}.json")
+        return 0
     if args.diagnose:
         if not started:
             p.error(f"--diagnose needs {args.out / name}.json: run the curve first")
