@@ -1,0 +1,86 @@
+"""benchmarks/learning_curve.py's multi-seed summary on synthetic curves (no training, no rendering)."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def lc():
+    spec = importlib.util.spec_from_file_location("learning_curve_under_test", ROOT / "benchmarks" / "learning_curve.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def _point(lc, rounds: int, errors: list[float] | None, value: float | None = None, half: float = 3.0) -> dict:
+    if errors is not None:
+        value = 100.0 * float(lc.table1_hits(errors).mean())
+    p = {"rounds": rounds, "labelled_samples": 4096 + 1024 * rounds if rounds else 0, "cpu_s": 10.0 * rounds,
+         "n": 40, "table1_mean_AP_rot": value, "table1_mean_AP_rot_ci95": [value - half, value + half]}
+    if errors is not None:
+        p["rot_err_deg"] = errors
+    return p
+
+
+def test_table1_hits_are_the_three_thresholds(lc):
+    hits = lc.table1_hits([5.0, 20.0, 45.0, 90.0])
+    assert hits.shape == (4, 3)
+    assert hits.sum(axis=1).tolist() == [3, 2, 1, 0]
+
+
+def test_paired_gain_of_a_curve_that_improves_on_every_target(lc):
+    old = _point(lc, 0, [20.0] * 40)  # hits 30 and 60 deg: 66.7
+    new = _point(lc, 9, [5.0] * 40)   # all three: 100
+    g = lc.point_gain(new, old)
+    assert g["paired"] and g["n"] == 40
+    assert g["gain"] == pytest.approx(100.0 / 3.0)
+    assert g["ci95"][0] > 0  # every target improved: the interval excludes 0
+
+
+def test_paired_gain_of_a_flat_curve_includes_zero(lc):
+    errors = [5.0, 20.0, 45.0, 90.0] * 10
+    g = lc.point_gain(_point(lc, 9, errors[::-1]), _point(lc, 0, errors))
+    assert g["gain"] == pytest.approx(0.0)
+    assert g["ci95"][0] <= 0 <= g["ci95"][1]
+
+
+def test_unpaired_gain_without_per_target_errors(lc):
+    g = lc.point_gain(_point(lc, 9, None, 90.0, 2.0), _point(lc, 0, None, 86.0, 2.0))
+    assert not g["paired"]
+    assert g["gain"] == pytest.approx(4.0)
+    assert g["ci95"] == pytest.approx([4.0 - 8 ** 0.5, 4.0 + 8 ** 0.5])
+
+
+def test_seed_summary_matches_rounds_and_pairs_seeds(lc):
+    a = {"policy": "dagger", "seed": 0, "commit": "a" * 40,
+         "points": [_point(lc, 0, None, 20.0), _point(lc, 9, None, 80.0), _point(lc, 18, None, 90.0)]}
+    b = {"policy": "dagger", "seed": 1, "commit": "b" * 40,
+         "points": [_point(lc, 0, [50.0] * 40), _point(lc, 9, [20.0] * 40)]}
+    c = {"policy": "dagger", "seed": 2, "commit": "b" * 40,
+         "points": [_point(lc, 0, [50.0] * 40), _point(lc, 9, [5.0] * 40)]}
+    sm = lc.seed_summary([c, a, b])
+    assert sm["seeds"] == [0, 1, 2]
+    assert [r["rounds"] for r in sm["rows"]] == [0, 9]  # round 18: seed 0 only
+    row9 = sm["rows"][1]
+    assert row9["values"] == pytest.approx([80.0, 200.0 / 3.0, 100.0])
+    assert row9["mean"] == pytest.approx((80.0 + 200.0 / 3.0 + 100.0) / 3)
+    lo, hi = row9["seed_mean_ci95"]
+    assert lo < row9["mean"] < hi and hi - lo == pytest.approx(2 * 4.303 * row9["sd"] / 3 ** 0.5)
+    # only seeds 1 and 2 hold per-target errors: one pair per matched round
+    assert {(p["a"], p["b"], p["rounds"]) for p in sm["pairs"]} == {(1, 2, 0), (1, 2, 9)}
+    pair9 = next(p for p in sm["pairs"] if p["rounds"] == 9)
+    assert pair9["difference"] == pytest.approx(-100.0 / 3.0) and pair9["ci95"][1] < 0
+    plateau = {e["seed"]: e for e in sm["plateau"]}
+    assert plateau[0]["gain_last"]["from_rounds"] == 9 and not plateau[0]["gain_last"]["paired"]
+    assert plateau[0]["gain_matched"]["rounds"] == 9  # seed 0 ran past the matched rounds
+    assert plateau[2]["gain_last"]["paired"] and plateau[2]["gain_last"]["ci95"][0] > 0
+    md = "\n".join(lc.seeds_markdown(sm))
+    assert "seeds 0, 1, 2 together" in md and "s1 - s2" in md and "(held)" in md
