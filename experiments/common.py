@@ -289,7 +289,7 @@ def shipped_policy(args: argparse.Namespace, generator: Any, policy_name: str, r
     cls = shipped_policy_class(policy_name)
     name = Path(str(getattr(args, "checkpoint", None) or "")).stem
     files = shipped_files(policy_name, cls) if cls is not None else {}
-    if getattr(args, "generator", "voxel") != "voxel" or name not in files:
+    if getattr(args, "generator", "voxel") not in ("voxel", "graf") or name not in files:
         raise SystemExit(f"--policy-weights shipped: no shipped {policy_name} policy for --generator "
                          f"{args.generator} --checkpoint {args.checkpoint} (shipped: {', '.join(sorted(files)) or 'none'})")
     path = files[name]
@@ -321,6 +321,19 @@ def shipped_policy(args: argparse.Namespace, generator: Any, policy_name: str, r
     return policy, meta
 
 
+def has_shipped(args: argparse.Namespace, variant: str) -> bool:
+    """Whether a shipped file replaces ``variant`` for this generator (the voxel shapes ship BC and DAgger, the
+    GRAF car DAgger only: its BC is trained with the preset even under ``--policy-weights shipped``)."""
+    from navpose_core.commands.common import shipped_policy_class
+    from navpose_core.policies.shipped import shipped_files
+
+    if getattr(args, "generator", "voxel") == "voxel":
+        return True  # every voxel shape ships both (a missing one is refused by shipped_policy, as before)
+    cls = shipped_policy_class(SHIPPED_VARIANTS[variant])
+    name = Path(str(getattr(args, "checkpoint", None) or "")).stem
+    return cls is not None and name in shipped_files(SHIPPED_VARIANTS[variant], cls)
+
+
 def shipped_recipe_text(training: dict[str, Any]) -> str:
     """One sentence on the shipped policies an experiment used (``training``: variant -> record)."""
     parts = []
@@ -330,10 +343,14 @@ def shipped_recipe_text(training: dict[str, Any]) -> str:
         r = meta.get("recipe") or {}
         if variant == "sac":
             size = f"{r.get('env_steps', meta.get('env_steps'))} environment steps, {meta.get('updates')} updates"
+        elif not r:  # no one-stage recipe (the GRAF car's DAgger: quick run + continuation, its commands)
+            size = f"{meta.get('labelled_samples')} labelled samples"
         else:
             size = (f"{r.get('initial_samples')} + {r.get('rounds')} x {r.get('samples_per_round')} samples, "
                     f"{r.get('passes_per_round')} passes")
-        parts.append(f"{variant} `{meta['file']}` ({size}; `{meta['train_command']}`)")
+        cmd = meta["train_command"]
+        cmd = " then ".join(f"`{c}`" for c in cmd) if isinstance(cmd, list) else f"`{cmd}`"
+        parts.append(f"{variant} `{meta['file']}` ({size}; {cmd})")
     return "; ".join(parts)
 
 
@@ -353,7 +370,7 @@ def trained_policy(args: argparse.Namespace, generator: Any, variant: str, seed:
     Returns the policy (eval mode) and its record ``{"variant", "train_seconds", "rounds", ...}``.
     """
     seed = args.seed if seed is None else seed
-    if shipped_weights(args) and variant in SHIPPED_VARIANTS:
+    if shipped_weights(args) and variant in SHIPPED_VARIANTS and has_shipped(args, variant):
         if seed != 0:
             raise SystemExit(f"--policy-weights shipped: the shipped {variant} policy is training seed 0, not {seed}")
         return shipped_policy(args, generator, SHIPPED_VARIANTS[variant], log=log)  # type: ignore[return-value]
