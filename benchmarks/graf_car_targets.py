@@ -157,8 +157,9 @@ def main() -> None:
         uniq = torch.unique(agg, dim=0)
         regen = torch.unique(cont.float(), dim=0)
         # every regenerated goal in the aggregate (exactly), and the other way round
-        d_ab = torch.cdist(regen, uniq).min(1).values
-        d_ba = torch.cdist(uniq, regen).min(1).values
+        exact = "donot_use_mm_for_euclid_dist"  # the matrix-product shortcut is off by ~1e-3 here
+        d_ab = torch.cdist(regen, uniq, compute_mode=exact).min(1).values
+        d_ba = torch.cdist(uniq, regen, compute_mode=exact).min(1).values
         check.update({"aggregate_samples": int(agg.shape[0]), "aggregate_unique_goals": int(uniq.shape[0]),
                       "regenerated_unique_goals": int(regen.shape[0]),
                       "max_regenerated_to_aggregate": float(d_ab.max()), "max_aggregate_to_regenerated": float(d_ba.max())})

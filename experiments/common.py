@@ -327,8 +327,8 @@ def has_shipped(args: argparse.Namespace, variant: str) -> bool:
     from navpose_core.commands.common import shipped_policy_class
     from navpose_core.policies.shipped import shipped_files
 
-    if getattr(args, "generator", "voxel") == "voxel":
-        return True  # every voxel shape ships both (a missing one is refused by shipped_policy, as before)
+    if getattr(args, "generator", "voxel") != "graf":
+        return True  # every voxel shape ships both (a missing one, or the tiny generator, is refused by shipped_policy)
     cls = shipped_policy_class(SHIPPED_VARIANTS[variant])
     name = Path(str(getattr(args, "checkpoint", None) or "")).stem
     return cls is not None and name in shipped_files(SHIPPED_VARIANTS[variant], cls)
@@ -590,6 +590,7 @@ def summary(result: dict[str, Any]) -> dict[str, Any]:
     out["rot_err_median_deg"] = s.median_rot_err_deg
     out["trans_err_mean"] = s.mean_trans_err
     out["seconds_per_image"] = float(result["seconds_per_image"])
+    out["cpu_seconds_per_image"] = float(result.get("cpu_seconds_per_image", float("nan")))
     out["n"] = int(result["n"])
     return out
 

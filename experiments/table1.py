@@ -42,8 +42,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gd-steps", type=int, default=50)
     p.add_argument("--skip", default="", help="comma list of columns to leave out (regression, inerf-gd, gd32, bc), "
                    "when their training or evaluation cost does not fit; the results say which")
-    p.add_argument("--gd32-sets", default="both", choices=("both", "held-out"),
-                   help="test sets GD-32 runs on (held-out: the held-out renders only, when its cost rules out both)")
+    p.add_argument("--gd32-sets", default="both", choices=("both", "held-out", "simulator"),
+                   help="test sets GD-32 runs on (held-out / simulator: that set only, when its cost rules out both)")
+    p.add_argument("--target-seed", type=int, default=None,
+                   help="seed of the simulator targets (default: --seed); another one keeps the targets apart from "
+                        "those a shipped policy was chosen on")
     return p
 
 
@@ -80,7 +83,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     # the paper's column order: baselines, GD variants, RL, IL, then the hybrids
     order = ["regression", f"inerf-gd (patch {patch})", "gd32", "gd", "sac", "bc", "dagger", "sac+gd10", "dagger+gd10"]
     policies = {k: policies[k] for k in order if k in policies}
-    goals = common.simulator_goals(generator, args.targets, args.seed, args.full_azimuth)
+    target_seed = args.seed if args.target_seed is None else args.target_seed
+    goals = common.simulator_goals(generator, args.targets, target_seed, args.full_azimuth)
     h_images, h_states, h_info = common.heldout_dataset(args, generator, args.heldout_instances, args.heldout_views)
     sets = {"simulator targets": (common.render(generator, goals), goals.pose),
             "held-out renders": (h_images, h_states)}
@@ -91,7 +95,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     matched: dict[str, dict[str, dict[str, Any]]] = {s: {} for s in sets}
     k_of: dict[str, int] = {}
     t0 = time.perf_counter()
-    gd32_on = {s: "gd32" in policies and (args.gd32_sets == "both" or s == "held-out renders") for s in sets}
+    gd32_on = {s: "gd32" in policies and (args.gd32_sets == "both" or s == {"held-out": "held-out renders",
+                                                                            "simulator": "simulator targets"}[args.gd32_sets])
+               for s in sets}
     for set_name, (images, truth) in sets.items():
         k = min(args.gd32_targets, images.shape[0]) if gd32_on[set_name] else images.shape[0]
         k_of[set_name] = k
@@ -113,19 +119,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     names = list(policies)
     metrics = [("AP_rot10", "AP 10°"), ("AP_rot30", "AP 30°"), ("AP_rot60", "AP 60°"), ("AP_trans0.02", "AP t0.02"),
                ("AP_trans0.05", "AP t0.05"), ("AP_trans0.1", "AP t0.1")]
+    trained_here = sorted(n for n, m in training.items() if m.get("source") != "shipped")
     md = [f"# Table 1 shape: {generator.category}", "", f"Command: `{command}`", "",
           f"Commit: `{common.git_commit()}`.", "",
           f"Generator `{common.generator_tag(args, generator)}`; "
-          + (f"BC / DAgger / SAC: the shipped policies (`--policy-weights shipped`; their recipe, not the quick "
-             f"preset's: {common.shipped_recipe_text(training)}); regression trained {args.rounds} rounds x "
-             f"{args.samples_per_round} samples (+ {args.initial_samples} at round 0)"
+          + (f"the shipped policies (`--policy-weights shipped`; their recipe, not the quick "
+             f"preset's): {common.shipped_recipe_text(training)}; trained here ({', '.join(trained_here)}): "
+             f"{args.rounds} rounds x {args.samples_per_round} samples (+ {args.initial_samples} at round 0)"
              if common.shipped_weights(args) else
              f"BC / DAgger trained {args.rounds} rounds x {args.samples_per_round} samples")
           + f" (azimuth {'full circle' if args.full_azimuth else '+-90 deg'}). Test sets: {args.targets} simulator targets (seed "
-          f"{args.seed}) and {int(h_images.shape[0])} renders of {args.heldout_instances} held-out {generator.category} instances "
+          f"{target_seed}) and {int(h_images.shape[0])} renders of {args.heldout_instances} held-out {generator.category} instances "
           f"(`{h_info['command']}`). "
           + (f"GD-32 runs on the first {args.gd32_targets} targets of "
-             f"{'each set' if args.gd32_sets == 'both' else 'the held-out renders only (not on the simulator targets: its cost)'}"
+             f"{ {'both': 'each set', 'held-out': 'the held-out renders only (not on the simulator targets: its cost)', 'simulator': 'the simulator targets only (not on the held-out renders: its cost)'}[args.gd32_sets]}"
              ", so it is compared with the others on those matched targets only (second table of each set). "
              if "gd32" in policies else "GD-32 is not run (`--skip gd32`). ")
           + "APs in %, "
@@ -141,6 +148,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         rows.append(["mean AP trans"] + [common.fmt_ap(tab[n], "mean_AP_trans") for n in cols])
         rows.append(["targets"] + [tab[n]["n"] for n in cols])
         rows.append(["s / image"] + [f"{tab[n]['seconds_per_image']:.3f}" for n in cols])
+        rows.append(["CPU s / image"] + [f"{tab[n].get('cpu_seconds_per_image', float('nan')):.3f}" for n in cols])
         return [f"### {title}", ""] + common.md_table(["metric"] + cols, rows) + [""]
 
     for set_name in sets:
@@ -187,6 +195,20 @@ def main(argv: Sequence[str] | None = None) -> int:
                 "dagger", "sac", set_name, margin=2.0))
             findings.append(f"[{set_name}] " + claim("GD refinement helps RL too (paper Cars SAC 42.4 -> 62.9 AP10)",
                                                      "sac+gd10", "sac", set_name, "AP_rot10"))
+    for set_name in sets:  # the hybrid against GD-32 on the targets GD-32 saw, and the time ratio (CPU and wall)
+        if "gd32" not in raw[set_name]:
+            continue
+        hy, g32 = matched[set_name]["dagger+gd10"], matched[set_name]["gd32"]
+        r_hy, r_32 = raw[set_name]["dagger+gd10"], raw[set_name]["gd32"]
+        cpu = r_32["cpu_seconds_per_image"] / max(r_hy["cpu_seconds_per_image"], 1e-9)
+        wall = r_32["seconds_per_image"] / max(r_hy["seconds_per_image"], 1e-9)
+        d = common.paired(r_hy, r_32, "AP_rot30")
+        findings.append(f"[{set_name}] DAgger+GD vs GD-32 on the {hy['n']} targets GD-32 saw: AP30 "
+                        f"{common.fmt_ap(hy, 'AP_rot30')} vs {common.fmt_ap(g32, 'AP_rot30')}, hybrid - GD-32 "
+                        f"{common.diff_text(d)} ({common.verdict(d)} that the hybrid is better; "
+                        f"{'held' if common.verdict(d, 2.0) == 'held' else 'not held'} that it is within 2 points or "
+                        f"better); CPU time per image {r_hy['cpu_seconds_per_image']:.2f} s vs "
+                        f"{r_32['cpu_seconds_per_image']:.1f} s: 1/{cpu:.0f} of GD-32's (wall 1/{wall:.0f}).")
     held = "held-out renders"
     if "gd32" in raw[held]:
         hy, g32 = matched[held]["dagger+gd10"], matched[held]["gd32"]
@@ -252,7 +274,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                              for name, r in raw[set_name].items()} for set_name in sets}
     result = {"command": command, "commit": common.git_commit(), "settings": vars(args), "ap_unit": "percent",
               "table": table, "table_matched": matched, "matched_targets": k_of, "per_target": per_target,
-              "heldout": h_info, "training": training, "policy_weights": args.policy_weights,
+              "heldout": h_info, "training": training, "policy_weights": args.policy_weights, "target_seed": target_seed,
               "findings": findings, "paper_cars": PAPER_CARS, "eval_seconds": eval_s}
     common.write_outputs(args, common.result_name(args, generator, "table1"), result, md, fig)
     print("\n".join(findings))

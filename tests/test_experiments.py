@@ -265,3 +265,22 @@ def test_shipped_policy_weights_load_the_shipped_files_with_their_recipe() -> No
                                                             "shipped"]), table1.QUICK, table1.FULL)
     with pytest.raises(SystemExit, match="no shipped dagger policy"):
         common.trained_policy(tiny, common.load_generator(tiny), "dagger", log=False)
+
+
+def test_shipped_policy_weights_for_the_graf_car_use_its_dagger_and_train_the_rest() -> None:
+    """`--generator graf --policy-weights shipped`: the car's DAgger is the shipped dagger_car file (bit for bit, its
+    two-stage commands in the recipe text); no BC ships for the car, so BC is trained with the preset instead."""
+    from navpose_core.policies.shipped import CHECKPOINTS
+
+    from experiments import common
+
+    args = common.resolve(table1.build_parser().parse_args(["--generator", "graf", "--quick", "--full-azimuth",
+                                                            "--policy-weights", "shipped"]), table1.QUICK, table1.FULL)
+    generator = common.load_generator(args)
+    dagger, meta = common.trained_policy(args, generator, "dagger", log=False)
+    saved = torch.load(CHECKPOINTS / "dagger_car.ckpt", map_location="cpu", weights_only=True)["state_dict"]
+    for key, value in dagger.state_dict().items():
+        assert torch.equal(value, saved[key]), key
+    assert meta["source"] == "shipped" and common.has_shipped(args, "dagger") and not common.has_shipped(args, "bc")
+    text = common.shipped_recipe_text({"dagger": meta})
+    assert "dagger_car.ckpt" in text and "graf_car_dagger.py train" in text and " then " in text
