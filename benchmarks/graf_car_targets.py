@@ -98,6 +98,35 @@ def mean_diff_ci(a: torch.Tensor, b: torch.Tensor, n_boot: int = 4000, seed: int
     return float(a.mean() - b.mean()), float(d.quantile(0.025)), float(d.quantile(0.975))
 
 
+def logistic_fit(x: torch.Tensor, y: torch.Tensor, l2: float = 1e-2, iters: int = 500) -> tuple[torch.Tensor, torch.Tensor]:
+    """Logistic regression of y (0/1) on standardised features x (N, F) by Newton steps; returns (weights, bias)
+    in the standardised space (with the features' mean and std applied by :func:`logistic_predict`)."""
+    x = x.double()
+    xb = torch.cat([x, torch.ones(x.shape[0], 1, dtype=x.dtype)], 1)
+    w = torch.zeros(xb.shape[1], dtype=x.dtype)
+    reg = l2 * torch.eye(xb.shape[1], dtype=x.dtype)
+    reg[-1, -1] = 0.0
+    for _ in range(iters):
+        p = torch.sigmoid(xb @ w)
+        grad = xb.T @ (p - y.double()) + reg @ w
+        hess = xb.T @ (xb * (p * (1 - p)).unsqueeze(1)) + reg
+        step = torch.linalg.solve(hess, grad)
+        w = w - step
+        if float(step.abs().max()) < 1e-10:
+            break
+    return w[:-1], w[-1]
+
+
+def poisson_binomial_tail(k: int, p: torch.Tensor) -> float:
+    """P(X >= k) for X the number of successes of independent trials with probabilities p."""
+    dist = torch.zeros(p.numel() + 1, dtype=torch.float64)
+    dist[0] = 1.0
+    for q in p.double():
+        dist[1:] = dist[1:] * (1 - q) + dist[:-1] * q
+        dist[0] = dist[0] * (1 - q)
+    return float(dist[k:].sum())
+
+
 def binom_tail(k: int, n: int, p: float) -> float:
     """P(X >= k) for X ~ Binomial(n, p)."""
     return float(sum(math.comb(n, j) * p ** j * (1 - p) ** (n - j) for j in range(k, n + 1)))
@@ -219,6 +248,27 @@ def main() -> None:
               "p_at_fresh_rate": binom_tail(hits_table, args.table_targets, p_fresh),
               "p_at_mix_predicted_rate": binom_tail(hits_table, args.table_targets, predicted["dagger+gd10"] / 100)}
     # how unusual is a 20-target block among the fresh ones? (AP30 of DAgger+GD on consecutive blocks of 20)
+    # every goal feature at once: a logistic model of the hybrid's AP30 hit on the fresh targets, applied to the
+    # table's targets (their expected AP30, and how likely their hit count is under it)
+    keys = list(feats[table])
+    xf = torch.stack([pool(k) for k in keys], 1).double()
+    mu, sd = xf.mean(0), xf.std(0)
+    yf = (pool("rot", "dagger+gd10") <= 30).double()
+    w, b = logistic_fit((xf - mu) / sd, yf)
+    xt = (torch.stack([feats[table][k] for k in keys], 1).double() - mu) / sd
+    p_table = torch.sigmoid(xt @ w + b)
+    p_fresh_fit = torch.sigmoid(((xf - mu) / sd) @ w + b)
+    feature_model = {"features": keys, "weights_per_sd": w.tolist(), "bias": float(b),
+                     "expected_table_AP30": 100 * float(p_table.mean()), "expected_fresh_AP30": 100 * float(p_fresh_fit.mean()),
+                     "p_table_hits_or_more": poisson_binomial_tail(hits_table, p_table)}
+    # AP30 by elevation bin (near top-down views alias azimuth and in-plane rotation)
+    el_bins = []
+    el_t, el_f = feats[table]["elevation_deg"], pool("elevation_deg")
+    for lo, hi in ((-90, 30), (30, 60), (60, 90.01)):
+        mt, mf = (el_t >= lo) & (el_t < hi), (el_f >= lo) & (el_f < hi)
+        el_bins.append({"bin": [lo, min(hi, 90)], "n_table": int(mt.sum()), "n_fresh": int(mf.sum()),
+                        "table_dagger+gd10": common.rotation_ap(results[table]["dagger+gd10"]["rot"][mt], 30),
+                        "fresh_dagger+gd10": common.rotation_ap(pool("rot", "dagger+gd10")[mf], 30)})
     blocks = []
     for n in fresh:
         r = results[n]["dagger+gd10"]["rot"]
@@ -239,7 +289,7 @@ def main() -> None:
            "features": {n: {k: v.tolist() for k, v in f.items()} for n, f in feats.items()},
            "feature_means": feat_means, "feature_table_minus_fresh": feat_cmp,
            "summary": summary, "fresh_pooled": fresh_pooled, "bins_az_from_start": bins, "mix_predicted_AP30": predicted,
-           "chance": chance, "fresh_blocks_of_20_hybrid_AP30": blocks, "fresh_failure_kinds": fail_kinds,
+           "chance": chance, "feature_model": feature_model, "bins_elevation": el_bins, "fresh_blocks_of_20_hybrid_AP30": blocks, "fresh_failure_kinds": fail_kinds,
            "per_target": {n: {p: {"rot_err_deg": r["rot"].tolist(), "trans_err": r["trans"].tolist()}
                               for p, r in res.items()} for n, res in results.items()},
            "elapsed": elapsed, "machine": "shared 2-core CPU, 1 torch thread", "load_at_end": os.getloadavg()}
@@ -310,12 +360,40 @@ def main() -> None:
           f"- Chance: {hits_table}/{args.table_targets} hits or more when each target succeeds with the fresh rate "
           f"{100 * p_fresh:.1f} %: p = {chance['p_at_fresh_rate']:.4f}; with the mix-predicted rate: "
           f"p = {chance['p_at_mix_predicted_rate']:.4f}.",
+          f"- All five goal features at once (a logistic model of the hybrid's AP30 hit fitted on the {nt} fresh "
+          f"targets; weights per standard deviation: "
+          + ", ".join(f"{k} {v:+.2f}" for k, v in zip(keys, feature_model["weights_per_sd"]))
+          + f") expects AP30 {feature_model['expected_table_AP30']:.1f} on the table's 20 targets "
+          f"(on the fresh ones {feature_model['expected_fresh_AP30']:.1f}); {hits_table}/{args.table_targets} or more "
+          f"under it: p = {feature_model['p_table_hits_or_more']:.4f}.",
+          "- AP30 of DAgger+GD10 by goal elevation: " + "; ".join(
+              f"{e['bin'][0]:g}-{e['bin'][1]:g} deg: table {e['table_dagger+gd10'][0]:.0f} ({e['n_table']}), "
+              f"fresh {e['fresh_dagger+gd10'][0]:.1f} [{e['fresh_dagger+gd10'][1][0]:.1f}, "
+              f"{e['fresh_dagger+gd10'][1][1]:.1f}] ({e['n_fresh']})" for e in el_bins) + ".",
           f"- DAgger+GD10 AP30 on consecutive blocks of {args.table_targets} fresh targets: "
           + ", ".join(f"{b:.0f}" for b in blocks) + ".",
           f"- The fresh targets DAgger+GD10 misses (> 30 deg): {fail_kinds['fresh_failures']} of {nt}: "
           f"{fail_kinds['fresh_30_to_90']} at 30-90 deg, {fail_kinds['fresh_90_to_150']} at 90-150, "
           f"{fail_kinds['fresh_flips_over_150']} over 150 (flips); in {fail_kinds['fresh_hybrid_failures_with_dagger_over_60']} "
           "of them DAgger alone had ended more than 60 deg away (beyond what 10 GD steps repair)."]
+    dup = sum(o["exact_duplicates"] for o in overlap.values())
+    med = {n: float(torch.tensor(o["nn_rot_deg"]).median()) for n, o in overlap.items()}
+    easier = feature_model["expected_table_AP30"] > fresh_pooled["dagger+gd10"]["AP_rot30"] + 10
+    L += ["", "## Conclusion", "",
+          f"- Overlap: {'none' if dup == 0 else f'{dup} exact duplicates'}: no table target is a training goal, and "
+          f"the nearest training goal is as far from the table's targets (median {med[table]:.1f} deg) as from the "
+          f"fresh ones ({', '.join(f'{med[n]:.1f}' for n in fresh)} deg): {len(train_all)} training goals over the "
+          "circle leave every target a few degrees from one, seen or not.",
+          "- Easier: " + ("yes by their features" if easier else "no") + f": the fresh targets' rates predict AP30 "
+          f"{predicted['dagger+gd10']:.1f} (azimuth mix) / {feature_model['expected_table_AP30']:.1f} (all features) "
+          f"for the table's 20, against {summary[table]['dagger+gd10']['AP_rot30']:.1f} measured.",
+          f"- So the table's {hits_table}/{args.table_targets} is a favourable draw (p = "
+          f"{feature_model['p_table_hits_or_more']:.3f} under the feature model), and it is the draw the shipped "
+          "policy was chosen on (section 2): a selected figure. The honest figure of the shipped car DAgger is the "
+          f"fresh one: DAgger+GD10 AP30 **{ci(fresh_pooled['dagger+gd10'], 'AP_rot30')}** on {nt} targets no "
+          f"training or selection saw (DAgger alone {ci(fresh_pooled['dagger'], 'AP_rot30')}); the issue's AP30 >= 94 "
+          f"is missed by {94 - fresh_pooled['dagger+gd10']['AP_rot30']:.1f} points (by "
+          f"{94 - fresh_pooled['dagger+gd10']['AP_rot30_ci95'][1]:.1f} at the interval's upper end)."]
     (args.results / "graf_car_targets.md").write_text("\n".join(L) + "\n")
     print("\n".join(L))
 
