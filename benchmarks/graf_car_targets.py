@@ -282,6 +282,7 @@ def main() -> None:
     dag_f = pool("rot", "dagger")
     fail_kinds["fresh_hybrid_failures_with_dagger_over_60"] = int(((errs_f > 30) & (dag_f > 60)).sum())
     elapsed = {"wall_s": time.perf_counter() - t0, "cpu_s": time.process_time() - c0}
+    nav_cpu = sum(float(r["cpu_seconds_per_image"]) * int(r["n"]) for res in results.values() for r in res.values())
     command = " ".join(["python", "benchmarks/graf_car_targets.py", *sys.argv[1:]])
     out = {"command": command, "commit": commit, "policy": meta, "aggregate_check": check,
            "training_goals": {"quick": int(quick.shape[0]), "continuation": int(cont.shape[0])},
@@ -292,7 +293,7 @@ def main() -> None:
            "chance": chance, "feature_model": feature_model, "bins_elevation": el_bins, "fresh_blocks_of_20_hybrid_AP30": blocks, "fresh_failure_kinds": fail_kinds,
            "per_target": {n: {p: {"rot_err_deg": r["rot"].tolist(), "trans_err": r["trans"].tolist()}
                               for p, r in res.items()} for n, res in results.items()},
-           "elapsed": elapsed, "machine": "shared 2-core CPU, 1 torch thread", "load_at_end": os.getloadavg()}
+           "elapsed": elapsed, "navigation_cpu_s": nav_cpu, "machine": "shared 2-core CPU, 1 torch thread", "load_at_end": os.getloadavg()}
     args.results.mkdir(parents=True, exist_ok=True)
     (args.results / "graf_car_targets.json").write_text(json.dumps(out, indent=1, default=float))
 
@@ -307,7 +308,8 @@ def main() -> None:
          f"{args.table_targets} simulator targets (`common.simulator_goals(car, {args.table_targets}, seed 0, full "
          f"azimuth)`) and {len(fresh)} x {args.fresh_targets} fresh ones (target seeds {args.fresh_seeds}), all from the "
          f"same full-circle prior. APs in % with 95 % intervals (Wilson). Shared 2-core CPU, 1 thread; "
-         f"{elapsed['cpu_s']:.0f} CPU s ({elapsed['wall_s']:.0f} s wall).", "",
+         f"navigation {nav_cpu:.0f} CPU s (the per-target errors are cached in `--cache` when first measured; a "
+         f"re-run reads them), this run {elapsed['cpu_s']:.0f} CPU s ({elapsed['wall_s']:.0f} s wall).", "",
          "## 1. Were the table's targets training goals?", "",
          f"Every training goal was regenerated from DAgger's seeds: quick run {quick.shape[0]} goal rows (4096 round-0 "
          f"+ 4 x 103 episodes), continuation {cont.shape[0]} (2048 + 10 x 205 episodes). "
