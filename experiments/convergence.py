@@ -36,6 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--angle-step", type=int, default=None, help="degrees between tested relative azimuths")
     p.add_argument("--policies", default=None, help="comma list of gd, bc, dagger, dagger+gd, sac (needs --sac-env-steps)")
     p.add_argument("--gd-steps", type=int, default=50)
+    p.add_argument("--target-seed", type=int, default=None,
+                   help="seed of the simulator targets (default: --seed); another one keeps the targets apart from "
+                        "those a shipped policy was chosen on")
     return p
 
 
@@ -79,7 +82,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     command = common.command_line("convergence.py", argv)
     generator = common.load_generator(args)
     policies, training = make_policies(args, generator)
-    goals = common.simulator_goals(generator, args.targets, args.seed)
+    target_seed = args.seed if args.target_seed is None else args.target_seed
+    goals = common.simulator_goals(generator, args.targets, target_seed)
     images = common.render(generator, goals)
     angles = list(range(args.angle_step, 181, args.angle_step))
     if angles[-1] != 180:
@@ -186,10 +190,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     md = [f"# Convergence w.r.t. initialisation (paper Fig. 3a): {generator.category}", "",
           f"Command: `{command}`", "",
           f"Simulator targets of `{common.generator_tag(args, generator)}` over the full azimuth circle "
-          f"({args.targets} targets, seed {args.seed}; the same targets at every angle). Start = the target's own "
+          f"({args.targets} targets, seed {target_seed}; the same targets at every angle). Start = the target's own "
           "pose with the azimuth turned by the angle (sign alternating), same elevation / in-plane / translation, "
           f"z = 0. GD: {args.gd_steps} Adam steps; BC T = 1; DAgger T = 10; DAgger+GD = DAgger then 10 GD steps. "
-          f"Trained policies: {args.rounds} rounds x {args.samples_per_round} samples. Evaluation took "
+          + (f"Shipped policies (`--policy-weights shipped`): {common.shipped_recipe_text(training)}; trained here: "
+             f"{', '.join(sorted(n for n, m in training.items() if m.get('source') != 'shipped')) or 'none'}"
+             if common.shipped_weights(args) else "Trained policies")
+          + f" ({args.rounds} rounds x {args.samples_per_round} samples). Evaluation took "
           f"{eval_s:.0f} s on {args.threads} thread(s).", "",
           "Rotation AP10 / AP30 [AP30's 95 % Wilson interval] (%) per relative azimuth:", ""]
     md += common.md_table(["rel. azimuth (deg)"] + list(curves), rows)
