@@ -1,0 +1,156 @@
+"""GD-32 on the first K simulator targets of the car's Table 1 run, paired with every policy there.
+
+    OMP_NUM_THREADS=1 python benchmarks/graf_car_gd32_matched.py --targets 10 --threads 1
+
+GD-32 (Chen et al.: 32 starts x 50 Adam steps, the lowest-loss cluster voted; ``common.gd_policy(car, starts=32)``,
+the same policy ``experiments/table1.py`` builds) costs ~150 CPU s per car target, too much to run inside
+``table1.py`` beside everything else at this machine's load. This script runs it separately on the first
+``--targets`` targets of the same goal tensor (``common.simulator_goals(car, N, target seed, full circle)`` with N and
+the target seed read from ``exp_table1_car.json``), one target at a time, each cached under ``--cache`` (resumable:
+the same command continues), and pairs it with table1's per-target errors of every other policy on those targets.
+The shipped DAgger+GD10 also runs here on the same K targets, so that its CPU time per image and GD-32's come from
+one run (and its errors check table1's). Writes ``graf_car_gd32_matched.{json,md}`` under ``--results``.
+
+One difference from a GD-32 column inside table1.py: there GD-32 navigates the K targets as one batch, and each
+target's 32 starts get the latent noise of its place in the batch; here each target is its own batch (the first
+place's noise). Both are seeded start sets of the same distribution.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from _provenance import git_commit  # noqa: E402
+
+from experiments import common  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--targets", type=int, default=10, help="the first K simulator targets of the table1 run")
+    ap.add_argument("--table1", type=Path, default=ROOT / "benchmarks" / "results" / "exp_table1_car.json")
+    ap.add_argument("--cache", type=Path, default=ROOT / "runs" / "car_gd32")
+    ap.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results")
+    args = ap.parse_args()
+    commit = git_commit()
+    torch.set_num_threads(args.threads)
+    t1 = json.loads(args.table1.read_text())
+    settings = t1["settings"]
+    target_seed = int(t1.get("target_seed", settings["seed"]))
+    n_all, k = int(settings["targets"]), int(args.targets)
+    ns = argparse.Namespace(generator="graf", checkpoint=settings.get("checkpoint"), policy_weights="shipped")
+    gen = common.load_generator(ns)
+    goals = common.simulator_goals(gen, n_all, target_seed, bool(settings["full_azimuth"]))
+    images = common.render(gen, goals)[:k]
+    truth = goals.pose[:k]
+    cache = args.cache / f"seed{target_seed}_n{n_all}"
+    cache.mkdir(parents=True, exist_ok=True)
+
+    gd32 = common.gd_policy(gen, starts=32, steps=int(settings.get("gd_steps", 50)), full_azimuth=True)
+    rows = []
+    for i in range(k):
+        f = cache / f"gd32_target{i:03d}.json"
+        if f.exists():
+            rows.append(json.loads(f.read_text()))
+            continue
+        r = common.navigate_batches(gd32, images[i:i + 1], truth[i:i + 1], None, 1)
+        row = {"target": i, "rot_err_deg": float(r["rot"][0]), "trans_err": float(r["trans"][0]),
+               "final": r["final"][0].tolist(), "wall_s": float(r["seconds_per_image"]),
+               "cpu_s": float(r["cpu_seconds_per_image"]), "commit": commit, "load": os.getloadavg()[0]}
+        tmp = f.with_suffix(".tmp")
+        tmp.write_text(json.dumps(row))
+        os.replace(tmp, f)
+        rows.append(row)
+        print(f"[gd32] target {i}: rot err {row['rot_err_deg']:.1f} deg, {row['cpu_s']:.1f} CPU s "
+              f"({row['wall_s']:.1f} s wall)", flush=True)
+    g = {"rot": torch.tensor([r["rot_err_deg"] for r in rows], dtype=torch.float64),
+         "trans": torch.tensor([r["trans_err"] for r in rows], dtype=torch.float64), "n": k,
+         "seconds_per_image": sum(r["wall_s"] for r in rows) / k, "cpu_seconds_per_image": sum(r["cpu_s"] for r in rows) / k}
+
+    # the shipped hybrid on the same K targets, in this run (its CPU time beside GD-32's; its errors check table1's)
+    hybrid, meta = common.shipped_policy(ns, gen, "dagger", refine_steps=10)
+    h = common.navigate_batches(hybrid, images, truth, None, k)
+    pt = t1["per_target"]["simulator targets"]
+    t1_hy = torch.tensor(pt["dagger+gd10"]["rot_err_deg"][:k], dtype=torch.float64)
+    repro = float((t1_hy - h["rot"]).abs().max())
+
+    policies: dict[str, dict[str, Any]] = {}
+    for name, v in pt.items():
+        if name == "gd32":
+            continue
+        policies[name] = {"rot": torch.tensor(v["rot_err_deg"][:k], dtype=torch.float64),
+                          "trans": torch.tensor(v["trans_err"][:k], dtype=torch.float64), "n": k,
+                          "seconds_per_image": t1["table"]["simulator targets"][name]["seconds_per_image"],
+                          "cpu_seconds_per_image": t1["table"]["simulator targets"][name].get("cpu_seconds_per_image",
+                                                                                              float("nan"))}
+    policies["gd32"] = g
+    policies["dagger+gd10 (this run)"] = h
+    table = {n: common.summary(r) for n, r in policies.items()}
+    diffs = []
+    for a in [n for n in policies if n not in ("gd32",)]:
+        for key in ("AP_rot10", "AP_rot30", "table1_mean_AP_rot"):
+            d = common.paired(policies[a], g, key)
+            diffs.append({"a": a, "b": "gd32", "key": key, "difference": 100 * d.difference,
+                          "ci95": [100 * d.low, 100 * d.high], "n": d.n, "verdict_better": common.verdict(d),
+                          "verdict_within_2": common.verdict(d, 2.0)})
+    cpu_ratio = g["cpu_seconds_per_image"] / max(h["cpu_seconds_per_image"], 1e-9)
+    wall_ratio = g["seconds_per_image"] / max(h["seconds_per_image"], 1e-9)
+    hy_all = t1["table"]["simulator targets"]["dagger+gd10"]
+    command = " ".join(["python", "benchmarks/graf_car_gd32_matched.py", *sys.argv[1:]])
+    out = {"command": command, "commit": commit, "table1": {"file": str(args.table1.relative_to(ROOT)),
+                                                             "command": t1["command"], "commit": t1["commit"]},
+           "target_seed": target_seed, "targets_in_table1": n_all, "matched_targets": k, "gd32_rows": rows,
+           "table": table, "paired_vs_gd32": diffs, "cpu_ratio_gd32_over_hybrid": cpu_ratio,
+           "wall_ratio_gd32_over_hybrid": wall_ratio, "hybrid_reproduces_table1_max_abs_rot_diff_deg": repro,
+           "policy": meta, "machine": "shared 2-core CPU, 1 torch thread"}
+    args.results.mkdir(parents=True, exist_ok=True)
+    (args.results / "graf_car_gd32_matched.json").write_text(json.dumps(out, indent=1, default=float))
+
+    names = list(policies)
+    L = ["# GD-32 vs every Table 1 policy on the car's first matched simulator targets", "",
+         f"Command: `OMP_NUM_THREADS=1 {command}`", "", f"Commit: `{commit}`.", "",
+         f"Targets: the first {k} of exp_table1_car's {n_all} simulator targets (target seed {target_seed}, full circle; "
+         f"`{t1['command']}` at `{t1['commit']}`): targets no car policy was trained or chosen on. Every column but "
+         "GD-32 and `dagger+gd10 (this run)` is table1's own per-target errors on these targets; GD-32 (32 starts x "
+         f"{settings.get('gd_steps', 50)} steps, voted) ran here one target at a time; the shipped DAgger+GD10 ran "
+         f"here again on the same {k} (largest |rotation error - table1's| {repro:.2g} deg), so its CPU time and "
+         "GD-32's come from one run. APs in % with 95 % intervals (Wilson; bootstrap over targets for the mean); "
+         "shared 2-core CPU, 1 thread.", "",
+         "| metric | " + " | ".join(names) + " |", "|---|" + "---:|" * len(names)]
+    for key, lab in (("AP_rot10", "AP 10°"), ("AP_rot30", "AP 30°"), ("AP_rot60", "AP 60°"),
+                     ("table1_mean_AP_rot", "mean AP rot (10/30/60)"), ("mean_AP_trans", "mean AP trans")):
+        L.append(f"| {lab} | " + " | ".join(common.fmt_ap(table[n], key) for n in names) + " |")
+    L.append("| CPU s / image | " + " | ".join(f"{table[n]['cpu_seconds_per_image']:.2f}" for n in names) + " |")
+    L.append("| s / image (wall) | " + " | ".join(f"{table[n]['seconds_per_image']:.2f}" for n in names) + " |")
+    L += ["", "## Paired differences to GD-32 (percentage points, paired bootstrap 95 %)", ""]
+    for d in diffs:
+        L.append(f"- {d['a']} - gd32, {d['key']}: {d['difference']:+.1f} [{d['ci95'][0]:+.1f}, {d['ci95'][1]:+.1f}] "
+                 f"on {d['n']} targets -> better: **{d['verdict_better']}**; within 2 points or better: "
+                 f"**{d['verdict_within_2']}**")
+    hy = table["dagger+gd10 (this run)"]
+    L += ["", "## The issue's target (issue 15: DAgger+GD on simulator car targets over the full circle, AP30 >= 94 "
+          "at <= 1/100 of GD-32's time)", "",
+          f"- Time: DAgger+GD10 {h['cpu_seconds_per_image']:.2f} CPU s per image vs GD-32 "
+          f"{g['cpu_seconds_per_image']:.1f}: 1/{cpu_ratio:.0f} of GD-32's CPU time (wall 1/{wall_ratio:.0f}) -> "
+          f"**{'met' if cpu_ratio >= 100 else 'missed'}**.",
+          f"- AP30: DAgger+GD10 {common.fmt_ap(hy_all, 'AP_rot30')} on all {n_all} table1 targets "
+          f"({common.fmt_ap(hy, 'AP_rot30')} on these {k}; GD-32 {common.fmt_ap(table['gd32'], 'AP_rot30')}) -> "
+          f"**{'met' if hy_all['AP_rot30'] >= 94 else 'missed'}**"
+          + (f", by {94 - hy_all['AP_rot30']:.1f} points." if hy_all['AP_rot30'] < 94 else ".")]
+    (args.results / "graf_car_gd32_matched.md").write_text("\n".join(L) + "\n")
+    print("\n".join(L))
+
+
+if __name__ == "__main__":
+    main()
