@@ -27,7 +27,7 @@ from _provenance import git_commit
 from navpose_core.expert import LossWeights, expert_action, imitation_loss
 from navpose_core.geometry import state_rotation_error
 from navpose_core.metrics.intervals import paired_difference, wilson_interval
-from navpose_core.policies.imitation import DAggerPolicy
+from navpose_core.policies.imitation import DAggerPolicy, recalibrate_batchnorm
 from navpose_core.registry import load_plugin
 from navpose_core.state import NavState
 
@@ -53,6 +53,8 @@ def train_and_evaluate(generator, targets: torch.Tensor, goals: NavState, n_trai
         opt.zero_grad()
         loss.backward()
         opt.step()
+    # eval mode must not use the momentum average of the last training batches (stale under moving weights)
+    recalibrate_batchnorm(net, targets[:n_train], start_image.expand(n_train, -1, -1, -1))
     net.eval()
     test = slice(n_train, None)
     with torch.no_grad():

@@ -32,7 +32,7 @@ z x latent_action_scale); the k-th inference step is scaled by ``step_decay ** k
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Callable
 
 import lightning as L
 import torch
@@ -64,6 +64,40 @@ increments give the same rotation, so the loss is unambiguous; larger residuals 
 
 BATCHNORM_BATCH = 256
 """Batch size of :meth:`ImitationPolicy.recalibrate_batchnorm` (its statistics are averaged over batches)."""
+
+
+@torch.no_grad()
+def recalibrate_batchnorm(network: PolicyNetwork, targets: Tensor, renderings: Tensor,
+                          device: torch.device | str = "cpu",
+                          transform: Callable[[Tensor], Tensor] | None = None) -> None:
+    """Set every BatchNorm's running statistics of ``network`` to the plain average over ``(targets, renderings)``.
+
+    The pairs pass through the network in train mode in batches of ``BATCHNORM_BATCH`` exactly as training feeds it
+    (each encoder sees the target batch, then the rendering batch; ``transform``, e.g. the training augmentations,
+    applied to the targets); ``momentum=None`` makes the running statistics the cumulative average over those
+    batches; the momentum and the network's mode are restored afterwards. No weight changes. Eval mode otherwise
+    uses the momentum average of the last training batches, collected while the weights still moved.
+    """
+    norms = [m for m in network.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    if not norms or targets.shape[0] == 0:
+        return
+    momenta = [m.momentum for m in norms]
+    was_training = network.training
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative average
+    network.train()
+    try:
+        for start in range(0, targets.shape[0], BATCHNORM_BATCH):
+            part = slice(start, start + BATCHNORM_BATCH)
+            target = targets[part].to(device).float()
+            if transform is not None:
+                target = transform(target)
+            network.raw_action(target, renderings[part].to(device).float(), deterministic=True)
+    finally:
+        for m, momentum in zip(norms, momenta):
+            m.momentum = momentum
+        network.train(was_training)
 
 
 class AggregationCallback(L.Callback):
@@ -347,8 +381,7 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
         and mode are restored. Nothing else changes: no weight, no optimiser state.
         """
         n = min(self.batchnorm_samples, len(self.aggregate))
-        norms = [m for m in self.network.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
-        if not n or not norms:
+        if not n or not any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm) for m in self.network.modules()):
             return
         index = torch.randperm(len(self.aggregate), generator=self._rng(1_000 + self.aggregate.round))[:n]
         if self.aggregate.cache_renderings:
@@ -357,21 +390,8 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
         else:
             targets = self._render_vectors(self.aggregate.goals[index]).cpu()
             renderings = self._render_vectors(self.aggregate.states[index]).cpu()
-        momenta = [m.momentum for m in norms]
-        was_training = self.network.training
-        for m in norms:
-            m.reset_running_stats()
-            m.momentum = None  # cumulative average
-        self.network.train()
-        try:
-            for start in range(0, n, BATCHNORM_BATCH):
-                part = slice(start, start + BATCHNORM_BATCH)
-                target = self._colour_augment(self._augment(targets[part].to(self.device).float()))
-                self.network.raw_action(target, renderings[part].to(self.device).float(), deterministic=True)
-        finally:
-            for m, momentum in zip(norms, momenta):
-                m.momentum = momentum
-            self.network.train(was_training)
+        recalibrate_batchnorm(self.network, targets, renderings, device=self.device,
+                              transform=lambda images: self._colour_augment(self._augment(images)))
 
     def _augment(self, images: Tensor) -> Tensor:
         if not self.augment:
