@@ -9,7 +9,7 @@ gen = load_plugin("generator", "voxel")(checkpoint="mug")
 ck = sys.argv[1]
 pol = BCPolicy.load_from_checkpoint(ck, generator=gen, map_location="cpu")
 pol.eval()
-c = torch.load(ck, weights_only=False, map_location="cpu")["imitation"]
+c = torch.load(ck, weights_only=True, map_location="cpu")["imitation"]
 g, s = c["goals"], c["states"]
 idx = torch.arange(0, g.shape[0], g.shape[0] // 300)[:300]
 gg, ss = g[idx], s[idx]

@@ -1,5 +1,5 @@
 """Eval-mode agreement on training samples: stored running stats vs stats re-estimated over training batches."""
-import os, sys, torch
+import sys, torch
 from navpose_core.registry import load_plugin
 from navpose_core.policies.imitation import BCPolicy
 from navpose_core.state import NavState
@@ -10,8 +10,7 @@ gen = load_plugin("generator", "voxel")(checkpoint="mug")
 ck = sys.argv[1]
 pol = BCPolicy.load_from_checkpoint(ck, generator=gen, map_location="cpu")
 net = pol.network
-net.joint_batchnorm = bool(os.environ.get("JOINT"))
-c = torch.load(ck, weights_only=False, map_location="cpu")["imitation"]
+c = torch.load(ck, weights_only=True, map_location="cpu")["imitation"]
 g, s = c["goals"], c["states"]
 torch.manual_seed(1)
 idx = torch.randperm(g.shape[0])

@@ -11,7 +11,7 @@ torch.set_num_threads(1)
 gen = load_plugin("generator", "voxel")(checkpoint="mug")
 pol = BCPolicy.load_from_checkpoint(sys.argv[1], generator=gen, map_location="cpu")
 net = pol.network
-c = torch.load(sys.argv[1], weights_only=False, map_location="cpu")["imitation"]
+c = torch.load(sys.argv[1], weights_only=True, map_location="cpu")["imitation"]
 g, s = c["goals"], c["states"]
 pool = torch.randperm(g.shape[0], generator=torch.Generator().manual_seed(5))[:1920]
 with torch.no_grad():
