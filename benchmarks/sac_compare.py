@@ -15,7 +15,8 @@ their deterministic policy on the same fixed goals: mean return and rotation "AP
 Usage: ``python benchmarks/sac_compare.py [--steps 2400] [--eval-every 600] [--methods ...]``;
 writes ``benchmarks/results/sac_compare.json`` and ``.md`` (with the command and the commit it ran on). Every AP
 carries its 95 % Wilson interval over the evaluation goals (navpose's metric module). Seconds per step are
-wall-clock of the training only (evaluation excluded), with ``--threads`` intra-op threads.
+wall-clock of the training only (evaluation excluded), with ``--threads`` intra-op threads; CPU s per step is the
+process's CPU time over the same span (recorded since session 9).
 stable-baselines3 is needed for ``sb3_sac`` only (``pip install stable-baselines3``, which keeps the installed
 torch).
 """
@@ -41,6 +42,15 @@ from navpose_core.metrics.pose_summary import summarize
 from navpose_core.testing.tiny_generator import TinyGenerator
 
 METHODS = ("sb3_sac", "navpose_sac", "navpose_sac_plain")
+
+
+def _version(dist: str) -> str | None:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(dist)
+    except PackageNotFoundError:
+        return None
 
 
 def fixed_goals(gen: TinyGenerator, n: int, seed: int) -> torch.Tensor:
@@ -76,14 +86,16 @@ def run_sb3(gen: TinyGenerator, args: argparse.Namespace) -> dict[str, Any]:
                 policy_kwargs={"net_arch": [args.hidden, args.hidden]}, seed=args.seed, device="cpu", verbose=0)
     goals = fixed_goals(gen, args.eval_goals, args.eval_seed)
     curve = [{"env_steps": 0, "train_seconds": 0.0, **evaluate_sb3(model, eval_env, goals, args.horizon)}]
-    seconds = 0.0
+    seconds = cpu = 0.0
     for _ in tqdm(range(args.steps // args.eval_every), desc="sb3_sac", unit="eval"):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         model.learn(args.eval_every, reset_num_timesteps=False)
         seconds += time.perf_counter() - start
-        curve.append({"env_steps": int(model.num_timesteps), "train_seconds": seconds,
+        cpu += time.process_time() - start_cpu
+        curve.append({"env_steps": int(model.num_timesteps), "train_seconds": seconds, "train_cpu_seconds": cpu,
                       **evaluate_sb3(model, eval_env, goals, args.horizon)})
-    return {"curve": curve, "seconds_per_step": seconds / max(curve[-1]["env_steps"], 1),
+    steps = max(curve[-1]["env_steps"], 1)
+    return {"curve": curve, "seconds_per_step": seconds / steps, "cpu_seconds_per_step": cpu / steps,
             "updates": int(model._n_updates)}
 
 
@@ -97,16 +109,18 @@ def run_navpose(gen: TinyGenerator, args: argparse.Namespace, relabel: bool) -> 
                     demo_fraction=args.demo_fraction if relabel else 0.0, latent_action_scale=args.latent_scale,
                     hidden_dim=args.hidden, seed=args.seed)
     curve = [{"env_steps": 0, "train_seconds": 0.0, **pol.evaluate(args.eval_goals, seed=args.eval_seed)}]
-    seconds = 0.0
+    seconds = cpu = 0.0
     name = "navpose_sac" if relabel else "navpose_sac_plain"
     for _ in tqdm(range(args.steps // args.eval_every), desc=name, unit="eval"):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         pol.fit_steps(args.eval_every)
         seconds += time.perf_counter() - start
-        curve.append({"env_steps": int(pol.env_steps), "train_seconds": seconds,
+        cpu += time.process_time() - start_cpu
+        curve.append({"env_steps": int(pol.env_steps), "train_seconds": seconds, "train_cpu_seconds": cpu,
                       **pol.evaluate(args.eval_goals, seed=args.eval_seed)})
     train_returns = [h["return"] for h in pol.history]
-    return {"curve": curve, "seconds_per_step": seconds / max(pol.env_steps, 1), "updates": pol.updates,
+    return {"curve": curve, "seconds_per_step": seconds / max(pol.env_steps, 1),
+            "cpu_seconds_per_step": cpu / max(pol.env_steps, 1), "updates": pol.updates,
             "train_return_first": float(np.mean(train_returns[:3])) if train_returns else None,
             "train_return_last": float(np.mean(train_returns[-3:])) if train_returns else None}
 
@@ -116,6 +130,10 @@ def _ap(point: dict[str, Any], key: str) -> str:
     return f"{point[key]:.1f}" + (f" [{ci[0]:.1f}, {ci[1]:.1f}]" if ci else "")
 
 
+def _ms(seconds: float | None) -> str:
+    return "n/r" if seconds is None else f"{seconds * 1000:.1f} ms"  # n/r: not recorded (runs before CPU time)
+
+
 def markdown(result: dict[str, Any]) -> str:
     cfg = result["config"]
     lines = [
@@ -123,7 +141,10 @@ def markdown(result: dict[str, Any]) -> str:
         "",
         f"Command: `{result['command']}`  ",
         f"Commit: `{result.get('commit', 'not recorded')}`  ",
-        f"Machine: {result['machine']}, torch {result['torch']}, {cfg['threads']} thread(s); "
+        f"Machine: {result['machine']}, torch {result['torch']}, stable-baselines3 "
+        f"{result.get('stable_baselines3') or 'not recorded'}, {cfg['threads']} thread(s)"
+        + (f", load average {result['load_average_start'][0]:.1f} at the start, "
+           f"{result['load_average_end'][0]:.1f} at the end" if "load_average_end" in result else "") + "; "
         f"image {cfg['image_size']} px, latent {cfg['latent_dim']}, horizon {cfg['horizon']}, "
         f"{cfg['steps']} environment steps per method, {cfg['eval_goals']} fixed evaluation goals.",
         "",
@@ -131,15 +152,16 @@ def markdown(result: dict[str, Any]) -> str:
         "the threshold, [95 % Wilson interval] over the evaluation goals). Zero-action baseline return: "
         + f"{result['zero_action_return']:.2f}.",
         "",
-        "| method | env steps | return | AP_rot10 | AP_rot30 | mean rot. error (deg) | s / env step | updates |",
-        "|---|---|---|---|---|---|---|---|",
+        "| method | env steps | return | AP_rot10 | AP_rot30 | mean rot. error (deg) | s / env step | CPU s / env step | updates |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for name, res in result["methods"].items():
         for point in res["curve"]:
             lines.append(
                 f"| {name} | {point['env_steps']} | {point['return']:.2f} | {_ap(point, 'AP_rot10')} | "
                 f"{_ap(point, 'AP_rot30')} | {point['rotation_error_mean_deg']:.1f} | "
-                f"{res['seconds_per_step'] * 1000:.1f} ms | {res['updates'] if point is res['curve'][-1] else ''} |"
+                f"{res['seconds_per_step'] * 1000:.1f} ms | {_ms(res.get('cpu_seconds_per_step'))} | "
+                f"{res['updates'] if point is res['curve'][-1] else ''} |"
             )
     lines += ["", "Notes: navpose SAC collects `num_envs` episodes in parallel and runs `updates_per_step` "
               "updates per parallel step (update-to-data ratio updates_per_step / num_envs); SB3 runs one update "
@@ -213,6 +235,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         "command": "python benchmarks/sac_compare.py " + " ".join(argv if argv is not None else os.sys.argv[1:]),
         "commit": commit,
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs", "torch": torch.__version__,
+        "stable_baselines3": _version("stable-baselines3"), "load_average_start": list(os.getloadavg()),
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
         "zero_action_return": zero_action_return(gen, args), "methods": {},
     }
@@ -222,6 +245,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             result["methods"][method] = run_sb3(gen, args)
         else:
             result["methods"][method] = run_navpose(gen, args, relabel=method == "navpose_sac")
+    result["load_average_end"] = list(os.getloadavg())
     args.out.mkdir(parents=True, exist_ok=True)
     for suffix, text in ((".json", json.dumps(result, indent=1)), (".md", markdown(result))):
         atomic_write_text(args.out / f"{args.name}{suffix}", text)
