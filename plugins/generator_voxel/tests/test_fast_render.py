@@ -341,3 +341,48 @@ def test_keep_freed_memory_on_glibc() -> None:
     if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":
         assert ok is True
     assert fast_render.keep_freed_memory() is ok
+
+
+def test_onednn_linear_paths_equal_float64() -> None:
+    """The float32 GEMMs that go to oneDNN (``linear``: projection + LeakyReLU, phase GEMMs, the last conv's
+    columns) equal their float64 definitions, values and gradients (float64 takes the ATen branch)."""
+    g = torch.Generator().manual_seed(11)
+    x = torch.randn(37, 24, generator=g, dtype=torch.float64)
+    w = 0.2 * torch.randn(24, 10, generator=g, dtype=torch.float64)
+    b = torch.randn(10, generator=g, dtype=torch.float64)
+    ref = torch.nn.functional.leaky_relu(x @ w + b, 0.2)
+    torch.testing.assert_close(fast_render.linear(x.float(), w.t().float(), b.float(), 0.2).double(), ref, atol=1e-5, rtol=0)
+    torch.testing.assert_close(fast_render.linear(x.float(), w.t().float()).double(), x @ w, atol=1e-5, rtol=0)
+    args = [t.clone().requires_grad_(True) for t in (x, w, b)]
+
+    def proj(xx: torch.Tensor, ww: torch.Tensor, bb: torch.Tensor) -> torch.Tensor:
+        return fast_render.ProjLeaky.apply(xx, ww, ww.t().contiguous(), bb, 0.2)
+
+    assert torch.autograd.gradcheck(proj, args)
+    a32 = [t.detach().float().requires_grad_(True) for t in (x, w, b)]
+    out = proj(*a32)
+    torch.testing.assert_close(out.double(), ref, atol=1e-5, rtol=0)
+    weight = torch.randn(out.shape, generator=g, dtype=torch.float64)
+    for a, r in zip(torch.autograd.grad((out * weight.float()).sum(), a32),
+                    torch.autograd.grad((torch.nn.functional.leaky_relu(args[0] @ args[1] + args[2], 0.2) * weight).sum(), args)):
+        torch.testing.assert_close(a.double(), r, atol=1e-4, rtol=0)
+    for dims in (2, 3):
+        wt = 0.2 * torch.randn(6, 5, *([4] * dims), generator=g, dtype=torch.float64)
+        bias = torch.randn(5, generator=g, dtype=torch.float64)
+        xx = torch.randn(2, *([3] * dims), 6, generator=g, dtype=torch.float64)
+        conv = torch.nn.functional.conv_transpose2d if dims == 2 else torch.nn.functional.conv_transpose3d
+        up = fast_render.up_weights(wt.float(), bias.float())
+        x32 = xx.float().requires_grad_(True)
+        y = fast_render.PhaseConvTranspose.apply(x32, up.phase, up.taps, up.bias, up.phase_t)
+        x64 = xx.clone().requires_grad_(True)
+        y_ref = conv(x64.movedim(-1, 1), wt, bias, 2, 1).movedim(1, -1)
+        torch.testing.assert_close(y.double(), y_ref, atol=1e-5, rtol=0)
+        gw = torch.randn(y.shape, generator=g, dtype=torch.float64)
+        torch.testing.assert_close(torch.autograd.grad((y * gw.float()).sum(), x32)[0].double(),
+                                   torch.autograd.grad((y_ref * gw).sum(), x64)[0], atol=1e-5, rtol=0)
+    kernel = 0.1 * torch.randn(6, 3, 3, 3, generator=g, dtype=torch.float64)
+    h = torch.randn(2, 7, 5, 6, generator=g, dtype=torch.float64)
+    cols = kernel.view(6, 27).float()
+    out = fast_render.LastConv.apply(h.float(), cols, cols.t().contiguous())
+    torch.testing.assert_close(out.double(), torch.nn.functional.conv_transpose2d(h.permute(0, 3, 1, 2), kernel, None, 1, 1),
+                               atol=1e-5, rtol=0)

@@ -71,6 +71,24 @@ def keep_freed_memory(mmap_threshold: int = 32 << 20, trim_threshold: int = 512 
 PHASE_MAX_OUTPUTS = 512  # batch x output voxels up to which the phase GEMM beats oneDNN (measured, 1 thread)
 _TAPS = ((3, 1), (2, 0))  # phase p, padded offset a -> kernel tap of a stride-2, pad-1, size-4 transposed conv
 
+#: Whether float32 CPU GEMMs go to oneDNN (``torch.ops.mkldnn._linear_pointwise``) instead of ATen's BLAS call.
+#: Measured on this machine's AMD EPYC (1 thread): MKL's sgemm runs its AVX2 code off Intel CPUs, ~100 GFLOP/s
+#: for the (4096 x 512) @ (512 x 256) projection at batch 64 against oneDNN's AVX-512 ~220 (10.3 -> 4.7 ms).
+ONEDNN_LINEAR = bool(torch.backends.mkldnn.is_available()) and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+
+
+def linear(x: Tensor, weight: Tensor, bias: Tensor | None = None, slope: float | None = None) -> Tensor:
+    """``x @ weight.T + bias`` for x (M, K), weight (N, K) -> (M, N), then ``leaky_relu(., slope)`` unless slope is None.
+
+    oneDNN (the LeakyReLU as its post-op) for CPU float32 when :data:`ONEDNN_LINEAR`, else ATen. No autograd:
+    the callers are autograd functions (or no-grad code) with their own backward.
+    """
+    if ONEDNN_LINEAR and x.device.type == "cpu" and x.dtype == torch.float32 and weight.dtype == torch.float32:
+        attr, scalars = ("none", []) if slope is None else ("leaky_relu", [slope])
+        return torch.ops.mkldnn._linear_pointwise(x.contiguous(), weight.contiguous(), bias, attr, scalars, "")
+    y = F.linear(x, weight, bias)
+    return y if slope is None else F.leaky_relu_(y, slope)
+
 
 @dataclass(frozen=True)
 class UpWeights:
@@ -78,7 +96,8 @@ class UpWeights:
 
     Convention: ``weight`` (Cin, Cout, 4, ...) and ``bias`` (Cout,) are the layer's own tensors;
     ``phase`` (2^n, 2^n * Cin, Cout): phase (p1..pn)'s kernel over its 2^n input taps, rows (a1..an, ci),
-    tap a of phase p reads padded input index m + p + a with kernel index ``_TAPS[p][a]``; ``taps``
+    tap a of phase p reads padded input index m + p + a with kernel index ``_TAPS[p][a]`` (``phase_t`` the same,
+    (2^n, Cout, 2^n * Cin), the :func:`linear` layout); ``taps``
     (Cin, 4^n * Cout) the kernel with columns (k1..kn, co) (the backward's im2col GEMM).
     """
 
@@ -86,6 +105,7 @@ class UpWeights:
     bias: Tensor
     phase: Tensor
     taps: Tensor
+    phase_t: Tensor
 
 
 def up_weights(weight: Tensor, bias: Tensor) -> UpWeights:
@@ -99,7 +119,7 @@ def up_weights(weight: Tensor, bias: Tensor) -> UpWeights:
     perm = [2 + 2 * d for d in range(n)] + [3 + 2 * d for d in range(n)] + [0, 1]
     phase = k.permute(*perm).reshape(2 ** n, 2 ** n * cin, cout).contiguous()
     taps = weight.permute(0, *range(2, 2 + n), 1).reshape(cin, -1).contiguous()
-    return UpWeights(weight=weight, bias=bias, phase=phase, taps=taps)
+    return UpWeights(weight=weight, bias=bias, phase=phase, taps=taps, phase_t=phase.transpose(1, 2).contiguous())
 
 
 def _phase_gather(x: Tensor) -> Tensor:
@@ -144,13 +164,20 @@ def _im2col(g: Tensor) -> Tensor:
 class PhaseConvTranspose(torch.autograd.Function):
     """ConvTranspose{2,3}d(k=4, s=2, p=1) on channels-last (B, s.., Cin) -> (B, 2s.., Cout), exactly.
 
-    Forward: the 2^n output phases as one batched GEMM over gathered taps; backward: the input gradient
-    as one GEMM over the output gradient's im2col (the stride-2 conv), weight gradients per phase.
+    Forward: the 2^n output phases as GEMMs over gathered taps (one :func:`linear` per phase with ``phase_t``,
+    else one batched GEMM with ``phase``); backward: the input gradient as one GEMM over the output gradient's
+    im2col (the stride-2 conv), weight gradients per phase (to ``phase``; ``phase_t`` gets none: it is the
+    same tensor transposed).
     """
 
     @staticmethod
-    def forward(ctx, x: Tensor, phase: Tensor, taps: Tensor, bias: Tensor) -> Tensor:  # type: ignore[override]
-        y = torch.baddbmm(bias, _phase_gather(x), phase)
+    def forward(ctx, x: Tensor, phase: Tensor, taps: Tensor, bias: Tensor,  # type: ignore[override]
+                phase_t: Tensor | None = None) -> Tensor:
+        taps_in = _phase_gather(x)
+        if phase_t is not None and ONEDNN_LINEAR and x.device.type == "cpu" and x.dtype == torch.float32:
+            y = torch.stack([linear(taps_in[i], phase_t[i], bias) for i in range(phase_t.shape[0])])
+        else:
+            y = torch.baddbmm(bias, taps_in, phase)
         ctx.save_for_backward(x, taps)
         return _interleave(y, x.shape)
 
@@ -161,19 +188,19 @@ class PhaseConvTranspose(torch.autograd.Function):
         g = g.contiguous()
         gx = gphase = gbias = None
         if ctx.needs_input_grad[0]:
-            gx = (_im2col(g) @ taps.t()).view(x.shape)
+            gx = linear(_im2col(g), taps).view(x.shape)
         if ctx.needs_input_grad[1]:
             gphase = torch.bmm(_phase_gather(x).transpose(1, 2), _deinterleave(g))
         if ctx.needs_input_grad[3]:
             gbias = g.reshape(-1, g.shape[-1]).sum(0)
-        return gx, gphase, None, gbias
+        return gx, gphase, None, gbias, None
 
 
 def conv_transpose_up(x: Tensor, w: UpWeights) -> Tensor:
     """Stride-2 4x4 transposed conv of channels-last (B, s.., Cin) -> contiguous (B, 2s.., Cout)."""
     n = x.ndim - 2
     if x.shape[:-1].numel() * 2 ** n <= PHASE_MAX_OUTPUTS:
-        return PhaseConvTranspose.apply(x, w.phase, w.taps, w.bias)
+        return PhaseConvTranspose.apply(x, w.phase, w.taps, w.bias, w.phase_t)
     conv = F.conv_transpose2d if n == 2 else F.conv_transpose3d
     out = conv(x.movedim(-1, 1), w.weight, w.bias, 2, 1)  # oneDNN: channels-last in, channels-last out
     return out.movedim(1, -1).contiguous()
@@ -183,7 +210,8 @@ class AdaINLeaky(torch.autograd.Function):
     """``leaky_relu(networks.adain(h, style), slope)`` for channels-last h (B, N, C), style (B, 2C) = [mean | std].
 
     Per (b, c) over the N positions, unbiased variance. On the CPU the statistics come from the sum and the
-    2-norm (two reads, no temporary); where the mean is large against the spread (mean^2 > ``RECENTRE`` *
+    sum of squares (``(x * x).sum(1)``: 2.5-10x faster here than ``linalg.vector_norm`` over the position axis,
+    e.g. 1.4 vs 3.0 ms at (64, 1024, 64)); where the mean is large against the spread (mean^2 > ``RECENTRE`` *
     var, so that sum(x^2) - N mean^2 would lose digits), and on other devices, from centred values.
     """
 
@@ -195,12 +223,12 @@ class AdaINLeaky(torch.autograd.Function):
         mean = x.sum(1) / n
         var = None
         if x.device.type == "cpu":  # elsewhere the check below would be a device sync per layer
-            sq = torch.linalg.vector_norm(x, 2, dim=1)
-            var = ((sq * sq) - n * mean * mean).clamp_min_(0.0) / (n - 1)
+            var = ((x * x).sum(1) - n * mean * mean).clamp_min_(0.0) / (n - 1)
             if bool((mean * mean > AdaINLeaky.RECENTRE * var).any()):
                 var = None
         if var is None:
-            var = torch.linalg.vector_norm(x - mean.unsqueeze(1), 2, dim=1).square_() / (n - 1)
+            d = x - mean.unsqueeze(1)
+            var = (d * d).sum(1) / (n - 1)
         inv = (var + eps).rsqrt_()  # (B, C)
         s_std = style[:, c:]
         a = s_std * inv
@@ -316,9 +344,12 @@ class LastConv(torch.autograd.Function):
     """
 
     @staticmethod
-    def forward(ctx, h: Tensor, cols_weight: Tensor) -> Tensor:  # type: ignore[override]
+    def forward(ctx, h: Tensor, cols_weight: Tensor, cols_weight_t: Tensor | None = None) -> Tensor:  # type: ignore[override]
         b, hh, ww, c = h.shape
-        cols = torch.matmul(h.reshape(b, hh * ww, c), cols_weight).transpose(1, 2)  # (B, K*9, H*W)
+        if cols_weight_t is not None:  # (K*9, C): oneDNN's GEMM (see linear); no gradient of its own
+            cols = linear(h.reshape(b * hh * ww, c), cols_weight_t).view(b, hh * ww, -1).transpose(1, 2)
+        else:
+            cols = torch.matmul(h.reshape(b, hh * ww, c), cols_weight).transpose(1, 2)  # (B, K*9, H*W)
         ctx.save_for_backward(h, cols_weight)
         return F.fold(cols, (hh, ww), 3, padding=1)
 
@@ -333,7 +364,32 @@ class LastConv(torch.autograd.Function):
             gh = gh.permute(0, 2, 3, 1)
         if ctx.needs_input_grad[1]:
             gcols = h.reshape(-1, c).t() @ F.unfold(g, 3, padding=1).transpose(1, 2).reshape(-1, k * 9)
-        return gh, gcols
+        return gh, gcols, None
+
+
+class ProjLeaky(torch.autograd.Function):
+    """``leaky_relu(x @ weight + bias, slope)`` for x (M, K), weight (K, N), with ``weight_t`` = weight.T contiguous
+    (N, K): forward and input gradient by :func:`linear` (oneDNN on the CPU), the LeakyReLU the forward GEMM's post-op.
+
+    Gradients reach x, ``weight`` (as dy.T x, transposed) and bias; ``weight_t`` gets none (the same tensor).
+    """
+
+    @staticmethod
+    def forward(ctx, x: Tensor, weight: Tensor, weight_t: Tensor, bias: Tensor, slope: float) -> Tensor:  # type: ignore[override]
+        y = linear(x, weight_t, bias, slope)
+        ctx.save_for_backward(x, weight, y)
+        ctx.slope = slope
+        return y
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g: Tensor):  # type: ignore[override]
+        x, weight, y = ctx.saved_tensors
+        dy = torch.ops.aten.leaky_relu_backward(g, y, ctx.slope, True)  # y > 0 exactly where the input was
+        gx = linear(dy, weight) if ctx.needs_input_grad[0] else None
+        gw = (dy.t() @ x).t() if ctx.needs_input_grad[1] else None
+        gb = dy.sum(0) if ctx.needs_input_grad[3] else None
+        return gx, gw, None, gb, None
 
 
 def adain_leaky(h: Tensor, style: Tensor, slope: float = 0.2, eps: float = 1e-5) -> Tensor:
@@ -352,7 +408,8 @@ class FastWeights:
     enc_1, enc_2 / enc_3, ... (:class:`UpWeights`); ``proj_weight`` (V*C, K) is the 1x1 projection with
     input rows in (d, c) order (the network's merge channel c * V + d, reordered); ``grid`` (3, V^3) the
     identity points (x=w, y=h, z=d) in (h, w, d) order, so the resampled rows of one pixel (h, w) are its
-    (d, c) merge vector; ``last_weight`` the final transposed 3x3 conv's kernel (C, 3 * 9), columns (o, ky, kx).
+    (d, c) merge vector; ``last_weight`` the final transposed 3x3 conv's kernel (C, 3 * 9), columns (o, ky, kx);
+    ``proj_weight_t`` / ``last_weight_t`` the same two transposed, contiguous (the :func:`linear` layout).
     """
 
     style_weight: Tensor
@@ -364,6 +421,8 @@ class FastWeights:
     proj_weight: Tensor
     grid: Tensor
     last_weight: Tensor
+    proj_weight_t: Tensor
+    last_weight_t: Tensor
 
 
 def fast_weights(net: VoxelGeneratorNet) -> FastWeights:
@@ -388,6 +447,8 @@ def fast_weights(net: VoxelGeneratorNet) -> FastWeights:
         proj_weight=proj.weight.view(c, v, k).transpose(0, 1).reshape(v * c, k),
         grid=net.grid.view(3, v, v, v).permute(0, 2, 3, 1).reshape(3, -1),  # (d, h, w) -> (h, w, d) order
         last_weight=last.weight.reshape(last.weight.shape[0], -1),  # ConvTranspose2d (C, 3, 3, 3) -> (C, 27)
+        proj_weight_t=proj.weight.view(c, v, k).permute(2, 1, 0).reshape(k, v * c).contiguous(),
+        last_weight_t=last.weight.reshape(last.weight.shape[0], -1).t().contiguous(),
     )
 
 
@@ -427,12 +488,12 @@ def fast_decode(net: VoxelGeneratorNet, w: FastWeights, volume: Tensor, z: Tenso
     rot = Trilinear.apply(volume, pts)  # (B, H*W*D, C): row (h, w) holds the pixel's (d, c) merge vector
     proj = net.proj[0]
     # channel-depth merge + 1x1 projection as one GEMM, straight to channels-last (B*H*W, K)
-    h = F.leaky_relu_(torch.addmm(proj.bias, rot.reshape(b * hh * ww, d * c), w.proj_weight), 0.2)
+    h = ProjLeaky.apply(rot.reshape(b * hh * ww, d * c), w.proj_weight, w.proj_weight_t, proj.bias, 0.2)
     h = h.view(b, hh, ww, proj.out_channels)
     for i, up in enumerate(w.up2d):
         h = adain_leaky(conv_transpose_up(h, up), s[3 + i])
     last = getattr(net, f"enc_{3 + net.n_up2d}")[0]
-    out = LastConv.apply(h, w.last_weight)
+    out = LastConv.apply(h, w.last_weight, w.last_weight_t)
     return torch.tanh_(out.add_(last.bias.view(1, -1, 1, 1)))
 
 
