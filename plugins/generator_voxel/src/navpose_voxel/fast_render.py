@@ -28,7 +28,7 @@ channels-last, axes (d, h, w, c); 2D activations are (B, H, W, C). Gradients rea
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import torch
 import torch.nn.functional as F
@@ -106,6 +106,7 @@ class UpWeights:
     phase: Tensor
     taps: Tensor
     phase_t: Tensor
+    packed: list = field(default_factory=list, compare=False, repr=False)  # [(forward, backward)] oneDNN weights, lazily
 
 
 def up_weights(weight: Tensor, bias: Tensor) -> UpWeights:
@@ -196,9 +197,57 @@ class PhaseConvTranspose(torch.autograd.Function):
         return gx, gphase, None, gbias, None
 
 
+def _packed_weights(w: UpWeights, x: Tensor) -> tuple[Tensor, Tensor]:
+    """oneDNN's blocked copies of ``w.weight`` for the transposed conv and for its input gradient (the stride-2 conv),
+    made once per :class:`UpWeights` (the format chosen for batch 1 serves every batch size: measured equal at 64)."""
+    if not w.packed:
+        n = x.ndim - 2
+        ops = torch.ops.mkldnn
+        with torch.inference_mode(False), torch.no_grad():
+            spatial = list(x.shape[1:-1])
+            fwd = ops._reorder_convolution_transpose_weight(w.weight.detach(), [1] * n, [0] * n, [2] * n, [1] * n, 1,
+                                                            [1, x.shape[-1], *spatial])
+            bwd = ops._reorder_convolution_weight(w.weight.detach(), [1] * n, [2] * n, [1] * n, 1,
+                                                  [1, w.weight.shape[1], *[2 * s for s in spatial]])
+        w.packed.append((fwd, bwd))
+    return w.packed[0]
+
+
+class PackedConvTranspose(torch.autograd.Function):
+    """ConvTranspose{2,3}d(k=4, s=2, p=1) of channels-last x (B, s.., Cin) -> contiguous (B, 2s.., Cout) with oneDNN's
+    pre-blocked weights (:func:`_packed_weights`): forward ``mkldnn._convolution_transpose_pointwise``, input gradient
+    the stride-2 conv ``mkldnn._convolution_pointwise``. ATen's ``conv_transpose`` re-blocks the weight on every call:
+    batch 1, 1 thread, forward / input gradient, enc_3 0.88 / 0.94 -> 0.51 / 0.41 ms, enc_2 0.38 / 0.42 -> 0.25 / 0.20
+    (the phase GEMM it replaces there: enc_3 0.70 forward). No weight gradient: used only for weights without one.
+    """
+
+    @staticmethod
+    def forward(ctx, x: Tensor, bias: Tensor, fwd: Tensor, bwd: Tensor) -> Tensor:  # type: ignore[override]
+        n = x.ndim - 2
+        y = torch.ops.mkldnn._convolution_transpose_pointwise(x.movedim(-1, 1), fwd, bias, [1] * n, [0] * n, [2] * n,
+                                                              [1] * n, 1, "none", [], "")
+        ctx.bwd = bwd
+        return y.movedim(1, -1).contiguous()
+
+    @staticmethod
+    @once_differentiable
+    def backward(ctx, g: Tensor):  # type: ignore[override]
+        n = g.ndim - 2
+        gx = gbias = None
+        if ctx.needs_input_grad[0]:
+            gx = torch.ops.mkldnn._convolution_pointwise(g.contiguous().movedim(-1, 1), ctx.bwd, None, [1] * n, [2] * n,
+                                                         [1] * n, 1, "none", [], "").movedim(1, -1).contiguous()
+        if ctx.needs_input_grad[1]:
+            gbias = g.reshape(-1, g.shape[-1]).sum(0)
+        return gx, gbias, None, None
+
+
 def conv_transpose_up(x: Tensor, w: UpWeights) -> Tensor:
     """Stride-2 4x4 transposed conv of channels-last (B, s.., Cin) -> contiguous (B, 2s.., Cout)."""
     n = x.ndim - 2
+    if (ONEDNN_LINEAR and x.device.type == "cpu" and x.dtype == torch.float32 and w.weight.dtype == torch.float32
+            and not (torch.is_grad_enabled() and w.weight.requires_grad)):
+        return PackedConvTranspose.apply(x.contiguous(), w.bias, *_packed_weights(w, x))
     if x.shape[:-1].numel() * 2 ** n <= PHASE_MAX_OUTPUTS:
         return PhaseConvTranspose.apply(x, w.phase, w.taps, w.bias, w.phase_t)
     conv = F.conv_transpose2d if n == 2 else F.conv_transpose3d
@@ -256,23 +305,41 @@ class AdaINLeaky(torch.autograd.Function):
 _CORNERS = ((0, 0, 0), (0, 0, 1), (0, 1, 0), (0, 1, 1), (1, 0, 0), (1, 0, 1), (1, 1, 0), (1, 1, 1))  # (dz, dy, dx)
 
 
-def _axis(coord: Tensor, size: int) -> tuple[Tensor, Tensor, Tensor]:
-    """One axis of ``grid_sample(bilinear, border, align_corners=True)``: normalised coord -> (lower index, fraction,
-    gradient mask).
+def _axes(points: Tensor, sizes: tuple[int, int, int]) -> tuple[Tensor, Tensor, Tensor]:
+    """The three axes of ``grid_sample(bilinear, border, align_corners=True)`` at once: normalised points (..., 3)
+    (x=w, y=h, z=d), ``sizes`` (w, h, d) -> (lower index (..., 3) long, fraction (..., 3), gradient mask (..., 3)).
 
     Same arithmetic as ATen's CPU kernel (unnormalise ``((x + 1) / 2) * (size - 1)``, clip to [0, size - 1]),
     so floor() picks the same cell; the lower index is at most size - 2 (a point on the last plane is the
     upper corner's with fraction 1). The mask is ATen's ``clip_coordinates_set_grad``: the coordinate's
     gradient is 0 on and beyond the border planes (0 < u < size - 1 passes it).
     """
-    u = ((coord + 1) / 2) * (size - 1)
-    inside = (u > 0) & (u < size - 1)
-    c = u.clamp_(0, size - 1)
-    lo = c.floor().clamp_(max=size - 2)
+    top, last = _consts(sizes, points.dtype, points.device)[:2]
+    u = ((points + 1) / 2) * top
+    inside = (u > 0) & (u < top)
+    c = torch.clamp(u, torch.zeros_like(top), top)
+    lo = torch.minimum(c.floor(), last)
     return lo.long(), c - lo, inside
 
 
 _SIGN = (-1.0, 1.0)  # d(1 - t)/dt, dt/dt
+_CONSTS: dict[tuple, tuple[Tensor, ...]] = {}
+
+
+def _consts(sizes: tuple[int, int, int], dtype: torch.dtype, device: torch.device) -> tuple[Tensor, ...]:
+    """Per (sizes, dtype, device): (size - 1, size - 2, (size - 1) / 2) as (3,) float tensors, the corner offsets (8,)
+    and index strides (3,) (long), the corner-weight derivative signs (2,). Kept: the same few every call."""
+    key = (sizes, dtype, device)
+    if key not in _CONSTS:
+        w, h, d = sizes
+        with torch.inference_mode(False), torch.no_grad():
+            _CONSTS[key] = (torch.tensor([w - 1, h - 1, d - 1], dtype=dtype, device=device),
+                            torch.tensor([w - 2, h - 2, d - 2], dtype=dtype, device=device),
+                            torch.tensor([(n - 1) / 2 for n in sizes], dtype=dtype, device=device),
+                            torch.tensor([dz * h * w + dy * w + dx for dz, dy, dx in _CORNERS], device=device),
+                            torch.tensor([1, w, h * w], device=device),
+                            torch.tensor(_SIGN, dtype=dtype, device=device))
+    return _CONSTS[key]
 
 
 class Trilinear(torch.autograd.Function):
@@ -286,48 +353,48 @@ class Trilinear(torch.autograd.Function):
     x dense product; the points' gradient needs each corner row's dot product with the output gradient
     (``_embedding_bag_per_sample_weights_backward``: 8 dots per point in one kernel), combined with the
     derivatives of the corner weights, the unnormalisation's (size - 1) / 2 and ATen's border rule
-    (:func:`_axis`). Tests compare both gradients with ATen's, border and voxel planes included.
+    (:func:`_axes`, the three axes in one set of kernels). Tests compare both gradients with ATen's, border and
+    voxel planes included.
     """
 
     @staticmethod
     def forward(ctx, volume: Tensor, points: Tensor) -> Tensor:  # type: ignore[override]
         b, d, h, w, c = volume.shape
         p = points.shape[1]
-        (x0, tx, mx), (y0, ty, my), (z0, tz, mz) = (_axis(points[..., i], n) for i, n in ((0, w), (1, h), (2, d)))
-        base = (torch.arange(b, device=volume.device).view(b, 1) * (d * h * w) + z0 * (h * w) + y0 * w + x0).view(-1)
-        off = torch.tensor([dz * h * w + dy * w + dx for dz, dy, dx in _CORNERS], device=volume.device)
-        ax = torch.stack([1 - tx, tx], -1).view(-1, 1, 1, 2)
-        ay = torch.stack([1 - ty, ty], -1).view(-1, 1, 2, 1)
-        az = torch.stack([1 - tz, tz], -1).view(-1, 2, 1, 1)
+        consts = _consts((w, h, d), points.dtype, points.device)
+        off, strides = consts[3], consts[4]
+        lo, t, inside = _axes(points, (w, h, d))  # (B, P, 3) each
+        base = (lo * strides).sum(-1) + torch.arange(0, b * d * h * w, d * h * w, device=volume.device).view(b, 1)
+        a = torch.stack([1 - t, t], -1).view(-1, 3, 2)  # (B*P, axis (x, y, z), (1 - t, t))
+        ax, ay, az = a[:, 0].view(-1, 1, 1, 2), a[:, 1].view(-1, 1, 2, 1), a[:, 2].view(-1, 2, 1, 1)
         weight = (az * ay * ax).view(-1, 8)  # corner order of _CORNERS
-        index = base.unsqueeze(1) + off  # (B*P, 8)
+        index = base.view(-1, 1) + off  # (B*P, 8)
         out = F.embedding_bag(index, volume.reshape(-1, c), per_sample_weights=weight, mode="sum")
-        ctx.save_for_backward(volume, index, weight, ax, ay, az, torch.stack([mx, my, mz], -1).view(-1, 3))
+        ctx.save_for_backward(volume, index, weight, a, inside.reshape(-1, 3))
         ctx.sizes = (w, h, d)
         return out.view(b, p, c)
 
     @staticmethod
     @once_differentiable
     def backward(ctx, g: Tensor):  # type: ignore[override]
-        volume, index, weight, ax, ay, az, inside = ctx.saved_tensors
+        volume, index, weight, a, inside = ctx.saved_tensors
         b, p, c = g.shape
         n = b * p
         gf = g.reshape(n, c)
         gvol = gpts = None
+        bags = torch.arange(n, device=g.device).repeat_interleave(8)
         if ctx.needs_input_grad[0]:
-            bags = torch.arange(n, device=g.device).repeat_interleave(8)
             scatter = torch.sparse_coo_tensor(torch.stack([index.view(-1), bags]), weight.view(-1),
                                               (volume[..., 0].numel(), n), check_invariants=False)
             gvol = torch.sparse.mm(scatter, gf).view(volume.shape)
         if ctx.needs_input_grad[1]:
             offsets = torch.arange(0, 8 * n, 8, device=g.device)
-            bags = torch.arange(n, device=g.device).repeat_interleave(8)
             dots = torch.ops.aten._embedding_bag_per_sample_weights_backward(
                 gf, volume.reshape(-1, c), index.view(-1), offsets, bags, 0, -1).view(n, 8, 1)  # mode sum
-            sign = torch.tensor(_SIGN, dtype=g.dtype, device=g.device)
+            scale, sign = _consts(ctx.sizes, g.dtype, g.device)[2], _consts(ctx.sizes, g.dtype, g.device)[5]
+            ax, ay, az = a[:, 0].view(-1, 1, 1, 2), a[:, 1].view(-1, 1, 2, 1), a[:, 2].view(-1, 2, 1, 1)
             dw = torch.stack([(az * ay * sign.view(1, 1, 1, 2)).view(n, 8), (az * sign.view(1, 1, 2, 1) * ax).view(n, 8),
                               (sign.view(1, 2, 1, 1) * ay * ax).view(n, 8)], 1)  # d weight / d (tx, ty, tz)
-            scale = torch.tensor([(s - 1) / 2 for s in ctx.sizes], dtype=g.dtype, device=g.device)
             gpts = (torch.bmm(dw, dots).view(n, 3) * scale * inside).view(b, p, 3)
         return gvol, gpts
 
@@ -360,7 +427,12 @@ class LastConv(torch.autograd.Function):
         c, k = h.shape[-1], cols_weight.shape[1] // 9
         gh = gcols = None
         if ctx.needs_input_grad[0]:
-            gh = F.conv2d(g.contiguous(memory_format=torch.channels_last), cols_weight.view(c, k, 3, 3), None, 1, 1)
+            g_cl = g.contiguous(memory_format=torch.channels_last)
+            if ONEDNN_LINEAR and g.device.type == "cpu" and g.dtype == torch.float32:  # F.conv2d takes ATen's slow conv at batch 1
+                gh = torch.ops.mkldnn._convolution_pointwise(g_cl, cols_weight.view(c, k, 3, 3), None, [1, 1], [1, 1], [1, 1],
+                                                             1, "none", [], "")
+            else:
+                gh = F.conv2d(g_cl, cols_weight.view(c, k, 3, 3), None, 1, 1)
             gh = gh.permute(0, 2, 3, 1)
         if ctx.needs_input_grad[1]:
             gcols = h.reshape(-1, c).t() @ F.unfold(g, 3, padding=1).transpose(1, 2).reshape(-1, k * 9)
