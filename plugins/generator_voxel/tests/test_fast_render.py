@@ -386,3 +386,31 @@ def test_onednn_linear_paths_equal_float64() -> None:
     out = fast_render.LastConv.apply(h.float(), cols, cols.t().contiguous())
     torch.testing.assert_close(out.double(), torch.nn.functional.conv_transpose2d(h.permute(0, 3, 1, 2), kernel, None, 1, 1),
                                atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("dims", [2, 3])
+@pytest.mark.parametrize("batch", [1, 3])
+def test_packed_conv_transpose_equals_float64(dims: int, batch: int) -> None:
+    """float32 CPU weights without grad take oneDNN's pre-blocked kernels (PackedConvTranspose): values, input and bias
+    gradients equal ConvTranspose(k4, s2, p1) in float64; the blocked weights are made once and serve other batches."""
+    if not fast_render.ONEDNN_LINEAR:
+        pytest.skip("oneDNN not available")
+    g = torch.Generator().manual_seed(20 + dims)
+    weight = 0.2 * torch.randn(6, 5, *([4] * dims), generator=g, dtype=torch.float64)
+    bias = torch.randn(5, generator=g, dtype=torch.float64)
+    up = fast_render.up_weights(weight.float(), bias.float().requires_grad_(True))
+    conv = torch.nn.functional.conv_transpose2d if dims == 2 else torch.nn.functional.conv_transpose3d
+    for b in (batch, batch + 1):
+        x = torch.randn(b, *([3] * dims), 6, generator=g, dtype=torch.float64)
+        x32 = x.float().requires_grad_(True)
+        y = fast_render.conv_transpose_up(x32, up)
+        assert y.grad_fn is not None and "PackedConvTranspose" in type(y.grad_fn).__name__
+        x64, b64 = x.clone().requires_grad_(True), bias.clone().requires_grad_(True)
+        ref = conv(x64.movedim(-1, 1), weight, b64, 2, 1).movedim(1, -1)
+        torch.testing.assert_close(y.double(), ref, atol=1e-5, rtol=0)
+        gw = torch.randn(y.shape, generator=g, dtype=torch.float64)
+        ours = torch.autograd.grad((y * gw.float()).sum(), (x32, up.bias))
+        theirs = torch.autograd.grad((ref * gw).sum(), (x64, b64))
+        for a, r in zip(ours, theirs):
+            torch.testing.assert_close(a.double(), r, atol=1e-4, rtol=0)
+    assert len(up.packed) == 1

@@ -6,12 +6,15 @@ image with fewer and cheaper kernels (measured in ``benchmarks/render_speed.py``
 * every activation stays channels-last, (B, spatial..., C) contiguous, from the learned constant to the
   final 3x3 conv: no layout copies between the convolutions and the normalisations;
 * AdaIN + LeakyReLU as one autograd function on that layout (:class:`AdaINLeaky`): the statistics are two
-  vectorised sums (``aten::var_mean`` over the position axis and ``batch_norm`` over an NCHW (1, B*C, N)
-  view are 3-35x slower here), the backward is the closed-form instance-norm gradient;
-* the stride-2 4x4 transposed convolutions: oneDNN's channels-last kernel for large outputs; for small
-  ones (batch x output voxels <= ``PHASE_MAX_OUTPUTS``, e.g. batch 1) the exact sub-pixel (phase)
-  decomposition, 2^n dense 2^n-tap convolutions of the un-upsampled input as ONE batched GEMM plus an
-  interleave (:class:`PhaseConvTranspose`), where oneDNN's small-problem overhead dominates;
+  vectorised sums, of x and of x * x (``aten::var_mean`` over the position axis, ``linalg.vector_norm`` and
+  ``batch_norm`` over an NCHW (1, B*C, N) view are 2-35x slower here), the backward is the closed-form instance-norm gradient;
+* the stride-2 4x4 transposed convolutions: for float32 CPU weights without grad, oneDNN's kernels with weights
+  blocked once (:class:`PackedConvTranspose`; forward and input gradient), at every batch size; otherwise oneDNN's
+  channels-last kernel for large outputs and, for small ones (batch x output voxels <= ``PHASE_MAX_OUTPUTS``), the
+  exact sub-pixel (phase) decomposition, 2^n dense 2^n-tap convolutions of the un-upsampled input as GEMMs plus an
+  interleave (:class:`PhaseConvTranspose`);
+* float32 CPU matrix products (projection, phase GEMMs, last conv) through oneDNN (:func:`linear`): the BLAS call
+  ATen makes (MKL) runs its AVX2 code on this AMD CPU at about half oneDNN's speed;
 * the five style MLPs as one matrix product, the learned constant normalised once (:class:`FastWeights`);
 * the rotation resampling as one ``embedding_bag`` over channels-last corner rows (:class:`Trilinear`),
   its points ordered (h, w, d) so that each pixel's resampled rows are its (d, c) merge vector, and the
