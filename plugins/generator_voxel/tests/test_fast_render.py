@@ -413,4 +413,23 @@ def test_packed_conv_transpose_equals_float64(dims: int, batch: int) -> None:
         theirs = torch.autograd.grad((ref * gw).sum(), (x64, b64))
         for a, r in zip(ours, theirs):
             torch.testing.assert_close(a.double(), r, atol=1e-4, rtol=0)
-    assert len(up.packed) == 1
+    assert up.packed.value is not None
+
+
+def test_generator_copies_and_pickles_after_a_render() -> None:
+    """oneDNN's blocked weights (opaque tensors) are not copied: deepcopy, pickle and torch.save of a generator that
+    rendered work, and the copy renders the same images."""
+    import copy
+    import io
+    import pickle
+
+    gen = VoxelGenerator("mug")
+    st = fixed_states(gen, 2, seed=8)
+    with torch.no_grad():
+        image = gen.render(st)
+    buf = io.BytesIO()
+    torch.save(gen, buf)
+    buf.seek(0)
+    for other in (copy.deepcopy(gen), pickle.loads(pickle.dumps(gen)), torch.load(buf, weights_only=False)):
+        with torch.no_grad():
+            torch.testing.assert_close(other.render(st), image, atol=1e-6, rtol=0)

@@ -93,6 +93,22 @@ def linear(x: Tensor, weight: Tensor, bias: Tensor | None = None, slope: float |
     return y if slope is None else F.leaky_relu_(y, slope)
 
 
+class _Packed:
+    """Holder of oneDNN's blocked weights (opaque tensors, which cannot be copied or pickled): made lazily, and a copy
+    or an unpickled object starts empty (it blocks them again when first used)."""
+
+    __slots__ = ("value",)
+
+    def __init__(self) -> None:
+        self.value: tuple[Tensor, Tensor] | None = None
+
+    def __reduce__(self) -> tuple:
+        return (_Packed, ())
+
+    def __deepcopy__(self, memo: dict) -> "_Packed":
+        return _Packed()
+
+
 @dataclass(frozen=True)
 class UpWeights:
     """One stride-2 4x4 transposed conv (2D or 3D) in the forms the fast path uses.
@@ -109,7 +125,7 @@ class UpWeights:
     phase: Tensor
     taps: Tensor
     phase_t: Tensor
-    packed: list = field(default_factory=list, compare=False, repr=False)  # [(forward, backward)] oneDNN weights, lazily
+    packed: "_Packed" = field(default_factory=lambda: _Packed(), compare=False, repr=False)  # oneDNN weights, lazily
 
 
 def up_weights(weight: Tensor, bias: Tensor) -> UpWeights:
@@ -203,7 +219,7 @@ class PhaseConvTranspose(torch.autograd.Function):
 def _packed_weights(w: UpWeights, x: Tensor) -> tuple[Tensor, Tensor]:
     """oneDNN's blocked copies of ``w.weight`` for the transposed conv and for its input gradient (the stride-2 conv),
     made once per :class:`UpWeights` (the format chosen for batch 1 serves every batch size: measured equal at 64)."""
-    if not w.packed:
+    if w.packed.value is None:
         n = x.ndim - 2
         ops = torch.ops.mkldnn
         with torch.inference_mode(False), torch.no_grad():
@@ -212,8 +228,8 @@ def _packed_weights(w: UpWeights, x: Tensor) -> tuple[Tensor, Tensor]:
                                                             [1, x.shape[-1], *spatial])
             bwd = ops._reorder_convolution_weight(w.weight.detach(), [1] * n, [2] * n, [1] * n, 1,
                                                   [1, w.weight.shape[1], *[2 * s for s in spatial]])
-        w.packed.append((fwd, bwd))
-    return w.packed[0]
+        w.packed.value = (fwd, bwd)
+    return w.packed.value
 
 
 class PackedConvTranspose(torch.autograd.Function):
