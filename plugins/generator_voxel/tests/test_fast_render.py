@@ -433,3 +433,20 @@ def test_generator_copies_and_pickles_after_a_render() -> None:
     for other in (copy.deepcopy(gen), pickle.loads(pickle.dumps(gen)), torch.load(buf, weights_only=False)):
         with torch.no_grad():
             torch.testing.assert_close(other.render(st), image, atol=1e-6, rtol=0)
+
+
+def test_no_grad_render_returns_a_normal_tensor(pair: tuple[VoxelGenerator, VoxelGenerator]) -> None:
+    """A no-grad render runs in inference mode inside and hands back a normal tensor: it can be saved for a later
+    backward (e.g. as a training image) and changed in place; under the caller's inference mode it stays one."""
+    fast, ref = pair
+    st = fixed_states(fast, 2, seed=9)
+    with torch.no_grad():
+        image = fast.render(st)
+        torch.testing.assert_close(image, ref.render(st), atol=1e-4, rtol=0)
+    assert not image.is_inference() and not image.requires_grad
+    weight = torch.ones(1, 3, 3, 3, requires_grad=True)
+    torch.nn.functional.conv2d(image, weight).sum().backward()
+    assert weight.grad is not None
+    image.add_(1.0)
+    with torch.inference_mode():
+        assert fast.render(st).is_inference()
