@@ -8,7 +8,8 @@ mean (deterministic). Weights are frozen (``requires_grad=False``, eval mode); g
 Rendering runs :mod:`navpose_voxel.fast_render` (the same function as ``VoxelGeneratorNet.forward``
 within float rounding, measured in ``benchmarks/render_speed.py``); ``fast_render=False`` selects the
 reference forward. The decoded volume of the last z is kept (one entry, :class:`VolumeCache`) and
-reused while z is unchanged and no gradient has to reach z or the weights.
+reused while z is unchanged and no gradient has to reach z or the weights. A fast render without grad runs in
+inference mode and returns a normal tensor (a clone).
 """
 
 from __future__ import annotations
