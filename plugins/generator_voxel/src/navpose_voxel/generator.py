@@ -8,7 +8,8 @@ mean (deterministic). Weights are frozen (``requires_grad=False``, eval mode); g
 Rendering runs :mod:`navpose_voxel.fast_render` (the same function as ``VoxelGeneratorNet.forward``
 within float rounding, measured in ``benchmarks/render_speed.py``); ``fast_render=False`` selects the
 reference forward. The decoded volume of the last z is kept (one entry, :class:`VolumeCache`) and
-reused while z is unchanged and no gradient has to reach z or the weights.
+reused while z is unchanged and no gradient has to reach z or the weights. A fast render without grad runs in
+inference mode and returns a normal tensor (a clone).
 """
 
 from __future__ import annotations
@@ -191,6 +192,15 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
 
     def render(self, state: NavState) -> Tensor:
         self._check_state(state)
+        if self.fast_render and not torch.is_grad_enabled() and not torch.is_inference_mode_enabled():
+            # no gradient asked: inference mode skips autograd's per-operator bookkeeping (batch 1, 1 thread: 2.57 ->
+            # 2.46 ms); the image is cloned out of it, so the caller gets a normal tensor (usable in any later graph)
+            with torch.inference_mode():
+                image = self._render(state)
+            return image.clone()
+        return self._render(state)
+
+    def _render(self, state: NavState) -> Tensor:
         inputs = state_to_original(state, self.image_offset)
         dtype = self.net_g.shape_code.dtype
         raw = self._raw(inputs)
