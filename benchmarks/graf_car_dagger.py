@@ -57,9 +57,18 @@ def load_car() -> Any:
 
 
 # ------------------------------------------------------------------------------------------------ training
+def network_weights(path: Path) -> dict[str, torch.Tensor]:
+    """A policy network's state dict from ``path``: a network file (roundN.pt, policy.pt) or a policy checkpoint
+    (a shipped ``dagger_car.ckpt``, a Lightning ``last.ckpt``: its ``network.*`` entries), ``weights_only=True``."""
+    data = torch.load(path, map_location="cpu", weights_only=True)
+    if "state_dict" in data:
+        data = {k[len("network."):]: v for k, v in data["state_dict"].items() if k.startswith("network.")}
+    return data
+
+
 def train(args: argparse.Namespace) -> None:
     import lightning as L
-    from lightning.pytorch.callbacks import Callback, Checkpoint
+    from lightning.pytorch.callbacks import Checkpoint
 
     from navpose_core.data.simulator import SimulatorTargets
     from navpose_core.io import atomic_torch_save, atomic_write_json
@@ -80,8 +89,10 @@ def train(args: argparse.Namespace) -> None:
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "rounds.jsonl"
 
-    class RoundLog(Callback):
-        """After every round (epoch): the network's weights (roundN.pt) and a line of timing."""
+    class RoundLog(Checkpoint):
+        """After every round (epoch): the network's weights (roundN.pt) and a line of timing. A Checkpoint, so
+        Lightning runs it after the policy's AggregationCallback: roundN.pt holds the BatchNorm statistics
+        recalibrated with the round's final weights (a plain Callback ran before the recalibration)."""
 
         def __init__(self) -> None:
             self.w0, self.c0 = time.perf_counter(), time.process_time()
@@ -103,7 +114,7 @@ def train(args: argparse.Namespace) -> None:
     torch.manual_seed(common.init_seed("dagger", args.seed))
     policy = common.build_policy(gen, "dagger", kwargs)
     if args.init_from is not None:  # warm start: continue a trained network with fresh DAgger rounds
-        policy.network.load_state_dict(torch.load(ROOT / args.init_from, weights_only=True))
+        policy.network.load_state_dict(network_weights(ROOT / args.init_from))
     atomic_write_json(out / "run.json", {"command": " ".join(["python", "benchmarks/graf_car_dagger.py", *sys.argv[1:]]),
                                          "commit": common.git_commit(), "kwargs": kwargs, "rounds": args.rounds,
                                          "init_from": args.init_from}, sort_keys=False)
