@@ -238,6 +238,73 @@ def compare(args: argparse.Namespace) -> None:
     print("\n".join(L), flush=True)
 
 
+# ---------------------------------------------------------------------------------------------------- ship
+def ship(args: argparse.Namespace) -> None:
+    """Write a network of a ``graf_car_dagger.py train`` run as the shipped ``dagger_car.{ckpt,json}``: the run's
+    ``last.ckpt`` layout and hyper-parameters, the chosen round's network weights, the aggregate left out; the
+    provenance keeps the earlier stages' record and adds this stage (command, commit, samples, CPU/wall time, seed)
+    and the measured figures (``--measured``: compare results JSON files)."""
+    from navpose_core.io import atomic_torch_save, atomic_write_json
+
+    run = args.run
+    last = torch.load(run / "last.ckpt", map_location="cpu", weights_only=True)
+    weights = network_weights(run / args.weights)
+    old_ckpt = torch.load(args.out, map_location="cpu", weights_only=True)
+    old = json.loads(args.out.with_suffix(".json").read_text())
+    record = json.loads((run / "run.json").read_text())
+    rounds = [json.loads(x) for x in (run / "rounds.jsonl").read_text().splitlines() if x.strip()]
+    r = int(args.weights.removeprefix("round").removesuffix(".pt")) if args.weights.startswith("round") else len(rounds)
+    done = [x for x in rounds if x["round"] <= r]
+    hp = dict(last["hyper_parameters"])
+    # the round log's "trained_on" is the aggregate after round r's new samples (RoundLog runs after the
+    # aggregation): round r trained on the initial samples + (r - 1) on-policy rounds
+    trained_on = int(done[-1]["trained_on"]) - int(hp["samples_per_round"])
+    state = {f"network.{k}": v for k, v in weights.items()}
+    assert set(state) == set(old_ckpt["state_dict"]), "not the shipped network's layout"
+    ckpt = {"state_dict": state, "navpose": last["navpose"], "pytorch-lightning_version": last["pytorch-lightning_version"],
+            "epoch": r - 1, "global_step": last["global_step"], "hyper_parameters": hp,
+            "imitation": {"round": r, "goals": torch.zeros(0, 38), "states": torch.zeros(0, 38),
+                          "world_size": 1, "on_policy": True}}
+    assert ckpt["navpose"] == old_ckpt["navpose"]
+    measured = {p.stem: json.loads(p.read_text()) for p in args.measured}
+
+    sessions = []
+    for x in done:  # the log restarts its clock when a run resumes
+        if not sessions or x["cpu_s"] < sessions[-1]["cpu_s"]:
+            sessions.append(dict(x))
+        else:
+            sessions[-1] = dict(x)
+    cpu = sum(x["cpu_s"] for x in sessions)
+    wall = sum(x["wall_s"] for x in sessions)
+    prov = {"policy": "dagger",
+            "command": [*old["command"], f"{record['command']}  (session 9: continues the shipped file with "
+                        f"recalibrated BatchNorm every round; round {r} of {record['rounds']} ships)"],
+            "commit": {**old["commit"], "session9_continuation": record["commit"], "shipped_by": git_commit()},
+            "generator": old["generator"],
+            "labelled_samples": int(old["labelled_samples"]) + trained_on,
+            "labelled_samples_note": old["labelled_samples_note"] + f"; then {trained_on} in the session-9 continuation "
+                                     f"(a fresh aggregate: 2048 off-policy + {r - 1} on-policy rounds of 2048, seed "
+                                     f"{hp['seed']}, started from the shipped network)",
+            "train_seconds": {**old["train_seconds"], "session9_continuation_wall": wall,
+                              "session9_continuation_cpu": cpu},
+            "seed": int(hp["seed"]),
+            "seeds": {"quick": 0, "continuation": 0, "session9_continuation": int(hp["seed"])},
+            "full_azimuth": True, "steps": 10, "step_decay": 0.6, "batchnorm_samples": int(hp.get("batchnorm_samples", 0)),
+            "machine": "shared 2-core CPU machine (load 6-8 from other jobs), 1 torch thread, nice 5",
+            "measured": {k: {"command": v["command"], "commit": v["commit"], "target_seeds": v["target_seeds"],
+                             "summary": {n: {kind: {key: s[key] for key in ("AP_rot10", "AP_rot10_ci95", "AP_rot30",
+                                                                           "AP_rot30_ci95", "table1_mean_AP_rot",
+                                                                           "table1_mean_AP_rot_ci95", "n")}
+                                                for kind, s in by.items()} for n, by in v["summary"].items()}}
+                         for k, v in measured.items()},
+            "previous": {"file_sha256": hashlib.sha256(args.out.read_bytes()).hexdigest(),
+                         "measured": old["measured"]},
+            "wall_time_s": float(old["wall_time_s"]) + wall}
+    atomic_torch_save(ckpt, args.out)
+    atomic_write_json(args.out.with_suffix(".json"), prov, sort_keys=False)
+    print("[ship]", args.out, hashlib.sha256(args.out.read_bytes()).hexdigest()[:12], flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="phase", required=True)
@@ -253,10 +320,15 @@ def main() -> None:
     c.add_argument("--note", default="")
     c.add_argument("--cache", type=Path, default=ROOT / "runs" / "car_eval")
     c.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results")
-    for p in (r, c):
+    sh = sub.add_parser("ship")
+    sh.add_argument("--run", type=Path, required=True)
+    sh.add_argument("--weights", required=True, help="roundN.pt or policy.pt of the run")
+    sh.add_argument("--measured", type=Path, nargs="*", default=[])
+    sh.add_argument("--out", type=Path, default=ROOT / "navpose_core" / "policies" / "checkpoints" / "dagger_car.ckpt")
+    for p in (r, c, sh):
         p.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()
-    recal(args) if args.phase == "recal" else compare(args)
+    {"recal": recal, "compare": compare, "ship": ship}[args.phase](args)
 
 
 if __name__ == "__main__":
