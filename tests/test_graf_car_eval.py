@@ -65,3 +65,18 @@ def test_a_training_rounds_weights_hold_the_recalibrated_statistics(tmp_path):
     assert all(torch.equal(round1[k], final[k]) for k in final)
     start = torch.load(SHIPPED, map_location="cpu", weights_only=True)["state_dict"]
     assert not torch.equal(round1["bn1.running_mean"], start["network.bn1.running_mean"])
+    # ... and ships as a dagger_car file: weights_only loading, the round's network, the aggregate left out
+    import shutil
+
+    ev = _load("graf_car_eval")
+    out_ckpt = tmp_path / "dagger_car.ckpt"
+    shutil.copy(SHIPPED, out_ckpt)
+    shutil.copy(SHIPPED.with_suffix(".json"), out_ckpt.with_suffix(".json"))
+    ev.ship(argparse.Namespace(run=out, weights="round1.pt", measured=[], out=out_ckpt, threads=1))
+    shipped = torch.load(out_ckpt, map_location="cpu", weights_only=True)
+    assert all(torch.equal(shipped["state_dict"][f"network.{k}"], v) for k, v in round1.items())
+    assert shipped["imitation"]["goals"].shape[0] == 0 and shipped["hyper_parameters"]["seed"] == 1
+    import json
+
+    prov = json.loads(out_ckpt.with_suffix(".json").read_text())
+    assert prov["labelled_samples"] == 30720 + 32 and prov["seed"] == 1 and len(prov["command"]) == 3
