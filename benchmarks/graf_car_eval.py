@@ -80,6 +80,7 @@ def recal(args: argparse.Namespace) -> None:
     from navpose_core.policies.imitation import recalibrate_batchnorm
 
     torch.set_num_threads(args.threads)
+    commit = git_commit()  # the code this process runs (read now, not when the record is written)
     w0, c0 = time.perf_counter(), time.process_time()
     gen = common.load_generator(car_args())
     policy = shipped(gen)
@@ -115,7 +116,7 @@ def recal(args: argparse.Namespace) -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     atomic_torch_save(after, args.out)
     record = {"command": "OMP_NUM_THREADS=1 python benchmarks/graf_car_eval.py " + " ".join(sys.argv[1:]),
-              "commit": git_commit(), "source": "navpose_core/policies/checkpoints/dagger_car.ckpt",
+              "commit": commit, "source": "navpose_core/policies/checkpoints/dagger_car.ckpt",
               "samples": {"stage_a_off_policy": n, "off_policy": n_off, "on_policy": int(gon.shape[0]),
                           "on_policy_episodes_note": "RolloutCollector episodes of 10 steps from the mean pose",
                           "beta": float(policy.beta_schedule(NEXT_ROUND))},
