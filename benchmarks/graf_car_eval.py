@@ -256,7 +256,8 @@ def ship(args: argparse.Namespace) -> None:
     rounds = [json.loads(x) for x in (run / "rounds.jsonl").read_text().splitlines() if x.strip()]
     r = int(args.weights.removeprefix("round").removesuffix(".pt")) if args.weights.startswith("round") else len(rounds)
     done = [x for x in rounds if x["round"] <= r]
-    hp = dict(last["hyper_parameters"])
+    # the class path first, as navpose's own checkpoints record it (navpose test builds the policy class from it)
+    hp = {"_class_path": last["navpose"]["policy"], **dict(last["hyper_parameters"])}
     # the round log's "trained_on" is the aggregate after round r's new samples (RoundLog runs after the
     # aggregation): round r trained on the initial samples + (r - 1) on-policy rounds
     trained_on = int(done[-1]["trained_on"]) - int(hp["samples_per_round"])

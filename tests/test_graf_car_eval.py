@@ -79,4 +79,6 @@ def test_a_training_rounds_weights_hold_the_recalibrated_statistics(tmp_path):
     import json
 
     prov = json.loads(out_ckpt.with_suffix(".json").read_text())
-    assert prov["labelled_samples"] == 30720 + 32 and prov["seed"] == 1 and len(prov["command"]) == 3
+    before = json.loads(SHIPPED.with_suffix(".json").read_text())
+    assert prov["labelled_samples"] == before["labelled_samples"] + 32 and prov["seed"] == 1
+    assert prov["command"][:-1] == before["command"] and len(prov["command"]) == len(before["command"]) + 1

@@ -43,7 +43,9 @@ def test_shipped_file_loads_safely_is_small_and_has_provenance(policy, name):
     plugin = provenance["generator"]["plugin"]
     if plugin == "voxel":  # the quick-start recipe; the GRAF car's DAgger records its own (quick + continuation)
         assert provenance["labelled_samples"] == 4096 + 6 * 1024
-    assert provenance["policy"] == policy and provenance["seed"] == 0
+    # the voxel files: seed 0; the GRAF car's last stage (session 9's continuation) ran with seed 1, as its file records
+    assert provenance["policy"] == policy and provenance["seed"] == (0 if plugin == "voxel" else
+                                                                     checkpoint["hyper_parameters"]["seed"])
     assert checkpoint["hyper_parameters"]["steps"] == (10 if policy == "dagger" else 1)
     generator = build_plugin("generator", plugin, [f"checkpoint={name}"])
     identity = generator_identity(generator)
