@@ -10,7 +10,9 @@ as float16).
 
 Convention: inputs are (N, 6 + D) float32 CPU state vectors (:meth:`navpose_core.state.NavState.as_vector`);
 outputs (N, 3, S, S) float32 CPU images in [-1, 1], in input order. Workers render with one torch thread and
-gradients off. CPU only: a generator on a GPU renders in the calling process (pass ``workers=0``).
+gradients off; while they render, the calling process renders its part with one thread too and then returns to its
+own thread count (so a training process may run its network with ``torch.set_num_threads(1 + workers)`` between
+render calls: the two-core path of ``benchmarks/dagger_throughput.py``). CPU only: a generator on a GPU renders in the calling process (pass ``workers=0``).
 """
 
 from __future__ import annotations
@@ -115,7 +117,16 @@ class RenderWorkers:
         for conn, part in zip(self._conns, parts[1:]):
             conn.send(part.clone())
             busy.append(conn)
-        images = [render_vectors(self.generator, parts[0]).float()]
+        # the workers render on the other cores: this process renders its part with one thread (a training process
+        # that runs its network with several intra-op threads would otherwise oversubscribe the cores)
+        threads = torch.get_num_threads()
+        if threads > 1:
+            torch.set_num_threads(1)
+        try:
+            images = [render_vectors(self.generator, parts[0]).float()]
+        finally:
+            if threads > 1:
+                torch.set_num_threads(threads)
         images += [self._receive(conn) for conn in busy]
         return torch.cat(images)
 

@@ -439,7 +439,13 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
         return loss
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
-        return torch.optim.Adam([p for p in self.network.parameters() if p.requires_grad], lr=self.lr)
+        params = [p for p in self.network.parameters() if p.requires_grad]
+        if self.device.type == "cpu":  # torch's fused CPU Adam (torch >= 2.4): the same update within 1e-7, 1.20 ->
+            try:  # 0.28 ms per step on this network (benchmarks/results/dagger_throughput.md)
+                return torch.optim.Adam(params, lr=self.lr, fused=True)
+            except (RuntimeError, TypeError, ValueError):  # an older torch: the loop implementation
+                pass
+        return torch.optim.Adam(params, lr=self.lr)
 
     # ------------------------------------------------------------------------------- checkpoints
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:

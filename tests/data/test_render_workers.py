@@ -46,3 +46,27 @@ def test_training_with_a_render_worker_gives_the_same_policy(tiny, tmp_path) -> 
     alone, shared = _train(tiny, tmp_path, 0), _train(tiny, tmp_path, 1)
     assert alone.keys() == shared.keys()
     assert all(torch.equal(alone[k], shared[k]) for k in alone)
+
+
+def test_the_caller_renders_its_part_with_one_thread_and_keeps_its_thread_count(tiny, monkeypatch) -> None:
+    """With workers, this process renders with one thread (the workers use the other cores) and then returns to the
+    thread count it had: a training process may run its network with 1 + workers threads between render calls."""
+    vectors = tiny.prior().sample(6, tiny.latent_dim, generator=torch.Generator().manual_seed(0)).as_vector()
+    before = torch.get_num_threads()
+    with RenderWorkers(tiny, workers=1) as pool:
+        seen: list[int] = []
+        render = tiny.render
+
+        def counting(state):  # type: ignore[no-untyped-def]
+            seen.append(torch.get_num_threads())
+            return render(state)
+
+        monkeypatch.setattr(tiny, "render", counting)
+        try:
+            torch.set_num_threads(2)
+            images = pool.render(vectors)
+            assert seen == [1] and torch.get_num_threads() == 2
+        finally:
+            torch.set_num_threads(before)
+        monkeypatch.setattr(tiny, "render", render)
+        assert torch.equal(images, render_vectors(tiny, vectors))

@@ -117,3 +117,23 @@ def test_checkpoint_from_before_the_recalibration_resumes_without_it(tiny):
     new = BCPolicy(tiny, hidden_dim=16, samples_per_round=16)
     new.on_load_checkpoint({**checkpoint, "hyper_parameters": dict(policy.hparams)})
     assert new.batchnorm_samples == 4096
+
+
+def test_the_cpu_optimiser_is_the_fused_adam_with_the_loop_adams_updates(tiny) -> None:
+    """configure_optimizers on a CPU: torch's fused Adam (a speed-up only): 20 steps with the same gradients give the
+    parameters of the loop implementation within 1e-6 (benchmarks/results/dagger_throughput.md)."""
+    policy = DAggerPolicy(tiny, steps=2, samples_per_round=16, hidden_dim=16)
+    optimiser = policy.configure_optimizers()
+    assert optimiser.defaults.get("fused") is True
+    params = [p for p in policy.network.parameters() if p.requires_grad]
+    copies = [p.detach().clone().requires_grad_() for p in params]
+    loop = torch.optim.Adam(copies, lr=policy.lr)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(20):
+        for p, q in zip(params, copies):
+            p.grad = torch.randn(p.shape, generator=gen)
+            q.grad = p.grad.clone()
+        optimiser.step()
+        loop.step()
+    for p, q in zip(params, copies):
+        torch.testing.assert_close(p.detach(), q.detach(), atol=1e-6, rtol=0)
