@@ -260,6 +260,101 @@ def idle_section(results: Path) -> list[str]:
     return md
 
 
+def network_ab(threads: int, reps: int = 8) -> dict:
+    """Same-process A/B of the policy network's training step (batch 64, 32 px, train mode, random images and labels):
+    Adam's three implementations (the optimiser step alone; parameters after 20 steps with the same gradients) and
+    the encoders on channels-last tensors (NHWC, not adopted: see the notes); forward + backward + fused Adam with 1
+    and ``threads`` intra-op threads (wall and CPU: only meaningful on an idle machine). Interleaved repetitions."""
+    import copy
+
+    import torch
+    import torch.nn.functional as F
+
+    from navpose_core.networks import PolicyNetwork
+
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    net0 = PolicyNetwork(latent_dim=16, image_size=32).train()
+    target, rendering = torch.rand(2, 64, 3, 32, 32) * 2 - 1
+    label = torch.rand(64, 22) * 2 - 1
+    out: dict = {"threads": threads, "reps": reps}
+
+    def trainable(net):  # type: ignore[no-untyped-def]
+        return [p for p in net.parameters() if p.requires_grad]
+
+    # Adam: default (for-loop), foreach, fused
+    kinds = {"loop": {}, "foreach": {"foreach": True}, "fused": {"fused": True}}
+    nets = {k: copy.deepcopy(net0) for k in kinds}
+    opts = {k: torch.optim.Adam(trainable(nets[k]), lr=1e-3, **kw) for k, kw in kinds.items()}
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(20):
+        grads = [torch.randn(p.shape, generator=gen) for p in trainable(net0)]
+        for k in kinds:
+            for p, g in zip(trainable(nets[k]), grads):
+                p.grad = g.clone()
+            opts[k].step()
+    ref = dict(nets["loop"].named_parameters())
+    out["adam_max_param_diff_vs_loop_after_20_steps"] = {
+        k: max(float((p - ref[n]).detach().abs().max()) for n, p in nets[k].named_parameters()) for k in kinds}
+    cpu = {k: 0.0 for k in kinds}
+    for _ in range(reps):
+        for k in kinds:
+            c0 = time.process_time()
+            for _ in range(50):
+                opts[k].step()
+            cpu[k] += time.process_time() - c0
+    out["adam_step_cpu_ms"] = {k: 1000 * v / (50 * reps) for k, v in cpu.items()}
+
+    # encoders channels-last vs NCHW (forward + backward, one step's outputs and gradients compared)
+    def encode_nhwc(self, x, suffix):  # type: ignore[no-untyped-def]
+        x = x.contiguous(memory_format=torch.channels_last)
+        for i in (1, 2, 3):
+            x = F.relu(getattr(self, f"bn{i}{suffix}")(getattr(self, f"conv{i}{suffix}")(x)))
+        return getattr(self, "head" + suffix)(x.flatten(1))
+
+    nchw, nhwc = copy.deepcopy(net0), copy.deepcopy(net0)
+    nhwc._encode_rotation = lambda x: encode_nhwc(nhwc, x, "")  # type: ignore[method-assign]
+    nhwc._encode_translation = lambda x: encode_nhwc(nhwc, x, "_1")  # type: ignore[method-assign]
+    results = {}
+    for name, net in (("nchw", nchw), ("nhwc", nhwc)):
+        y = net.raw_action(target, rendering)
+        net.zero_grad()
+        ((y - label) ** 2).mean().backward()
+        results[name] = (y.detach(), {n: p.grad.clone() for n, p in net.named_parameters() if p.grad is not None})
+    out["nhwc_max_output_diff"] = float((results["nhwc"][0] - results["nchw"][0]).abs().max())
+    out["nhwc_max_grad_diff"] = max(float((g - results["nchw"][1][n]).abs().max()) for n, g in results["nhwc"][1].items())
+    full = {}
+    for name, net in (("nchw", nchw), ("nhwc", nhwc), ("nchw_fused", nchw)):
+        full[name] = torch.optim.Adam(trainable(net), lr=0.0, fused=name == "nchw_fused")  # lr 0: weights fixed
+
+    def step(name, net):  # type: ignore[no-untyped-def]
+        y = net.raw_action(target, rendering)
+        full[name].zero_grad()
+        ((y - label) ** 2).mean().backward()
+        full[name].step()
+
+    cases = {"nchw loop Adam, 1 thread": ("nchw", nchw, 1), "nhwc loop Adam, 1 thread": ("nhwc", nhwc, 1),
+             "nchw fused Adam, 1 thread": ("nchw_fused", nchw, 1)}
+    if threads > 1:
+        cases[f"nchw fused Adam, {threads} threads"] = ("nchw_fused", nchw, threads)
+    cpu = {c: 0.0 for c in cases}
+    wall = {c: 0.0 for c in cases}
+    for _ in range(reps):
+        for case, (name, net, t) in cases.items():
+            torch.set_num_threads(t)
+            step(name, net)
+            w0, c0 = time.perf_counter(), time.process_time()
+            for _ in range(20):
+                step(name, net)
+            cpu[case] += time.process_time() - c0
+            wall[case] += time.perf_counter() - w0
+    torch.set_num_threads(1)
+    out["train_step_ms"] = {c: {"cpu": 1000 * cpu[c] / (20 * reps), "wall": 1000 * wall[c] / (20 * reps)}
+                            for c in cases}
+    out["load_after"] = os.getloadavg()[0]
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", default="mug")
@@ -273,6 +368,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--idle", action="store_true",
                    help="an idle-machine run: write dagger_throughput_idle.{json,md} instead of the main files")
     p.add_argument("--markdown-only", action="store_true", help="rewrite the .md from the .json (no training)")
+    p.add_argument("--ab", action="store_true",
+                   help="only the same-process A/B of the network step (Adam kinds, NHWC, threads): "
+                        "writes dagger_throughput_ab[_idle].json")
+    p.add_argument("--ab-threads", type=int, default=2, help="intra-op threads of the A/B's multi-thread case")
     p.add_argument("--smoke", action="store_true", help="a tiny recipe to check the script (no figures)")
     p.add_argument("--child", default=None, help=argparse.SUPPRESS)
     p.add_argument("--child-out", type=Path, default=None, help=argparse.SUPPRESS)
@@ -281,6 +380,19 @@ def main(argv: list[str] | None = None) -> int:
         child(args.child, args.child_out, args.checkpoint, args.smoke)
         return 0
     stem = "dagger_throughput_idle" if args.idle else "dagger_throughput"
+    if args.ab:
+        sys.path.insert(0, str(ROOT / "experiments"))
+        import common
+
+        record = {"command": "python benchmarks/dagger_throughput.py " + " ".join(argv if argv is not None else
+                                                                                 sys.argv[1:]),
+                  "commit": common.git_commit(), "cpu_count": os.cpu_count(), "load_before": os.getloadavg()[0],
+                  **network_ab(args.ab_threads)}
+        name = "dagger_throughput_ab_idle.json" if args.idle else "dagger_throughput_ab.json"
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / name).write_text(json.dumps(record, indent=2) + "\n")
+        print(json.dumps(record, indent=2))
+        return 0
     if args.markdown_only:
         write_markdown(json.loads((args.out / f"{stem}.json").read_text()), args.out / f"{stem}.md")
         return 0
