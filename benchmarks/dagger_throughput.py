@@ -181,7 +181,7 @@ def phase_table(rows: list[dict], ref: dict | None) -> list[str]:
         cpu = row["cpu_s"] + row["worker_cpu_s"]
         ap = (f"{row['table1_mean_AP_rot']:.1f} [{row['ci95'][0]:.1f}, {row['ci95'][1]:.1f}]"
               if "table1_mean_AP_rot" in row else "–")
-        worker = f"{row['worker_cpu_s']:.1f}" if row["worker_cpu_s"] else "–"
+        worker = f"{row['worker_cpu_s']:.1f}" if row["worker_cpu_s"] >= 0.05 else "–"
         wall_x = f"x{ref['wall_s'] / row['wall_s'] * row['samples'] / ref['samples']:.2f}" if ref else "–"
         cpu_x = (f"x{(ref['cpu_s'] + ref['worker_cpu_s']) / cpu * row['samples'] / ref['samples']:.2f}"
                  if ref else "–")
@@ -249,7 +249,7 @@ def idle_section(results: Path) -> list[str]:
     for name, row in rows.items():
         cpu = row["cpu_s"] + row["worker_cpu_s"]
         speed = f"x{ref['wall_s'] / row['wall_s']:.2f}" if ref else "–"
-        worker = f"{row['worker_cpu_s']:.1f}" if row["worker_cpu_s"] else "–"
+        worker = f"{row['worker_cpu_s']:.1f}" if row["worker_cpu_s"] >= 0.05 else "–"
         md.append(f"| {name} | {row['samples']} | {row['wall_s']:.1f} | {row['cpu_s']:.1f} + {row['worker_cpu_s']:.1f} "
                   f"= {cpu:.1f} | {1000 * cpu / row['samples']:.2f} | {row['samples'] / row['wall_s']:.1f} | {speed} | "
                   f"{row['render_cpu_s']:.1f} / {worker} | {row['optimiser_cpu_s']:.1f} | {row['images']} | "
