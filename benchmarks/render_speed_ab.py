@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default="benchmarks/results/render_speed_ab")
     args = p.parse_args(argv)
     commit = git_commit()
-    base_commit = subprocess.run(["git", "rev-parse", args.base], cwd=ROOT, capture_output=True, text=True,
+    base_commit = subprocess.run(["git", "log", "-1", "--format=%H", args.base], cwd=ROOT, capture_output=True, text=True,
                                  check=True).stdout.strip()
     torch.set_num_threads(args.threads)
     gen = VoxelGenerator(args.checkpoint)  # sets fast_render.keep_freed_memory for the whole process
