@@ -12,7 +12,7 @@ The shipped DAgger+GD10 also runs here on the same K targets, so that its CPU ti
 one run (and its errors check table1's when table1 ran the same file: the shipped file's sha256 is compared with
 table1's; when they differ the table1 columns are the older file's and the hybrid's paired change is reported).
 ``--gd32-rows-from RESULTS.json`` fills the cache with the GD-32 rows a previous run wrote into its results json
-(each row keeps the commit it ran at), so that a re-pairing does not re-run GD-32. Writes ``graf_car_gd32_matched.{json,md}`` under ``--results``.
+(each row keeps the commit it ran at; ``git:REV:PATH`` reads it with ``git show``), so that a re-pairing does not re-run GD-32. Writes ``graf_car_gd32_matched.{json,md}`` under ``--results``.
 
 One difference from a GD-32 column inside table1.py: there GD-32 navigates the K targets as one batch, and each
 target's 32 starts get the latent noise of its place in the batch; here each target is its own batch (the first
@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 from pathlib import Path
 from typing import Any
@@ -38,6 +39,15 @@ from _provenance import git_commit  # noqa: E402
 from experiments import common  # noqa: E402
 
 
+def read_spec(spec: str) -> str:
+    """A file's text; ``git:REV:PATH`` is read from the repository's history."""
+    if spec.startswith("git:"):
+        rev, _, path = spec[4:].partition(":")
+        return subprocess.run(["git", "show", f"{rev}:{path}"], cwd=ROOT, check=True, capture_output=True,
+                              text=True).stdout
+    return Path(spec).read_text()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--threads", type=int, default=1)
@@ -45,7 +55,7 @@ def main() -> None:
     ap.add_argument("--table1", type=Path, default=ROOT / "benchmarks" / "results" / "exp_table1_car.json")
     ap.add_argument("--cache", type=Path, default=ROOT / "runs" / "car_gd32")
     ap.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results")
-    ap.add_argument("--gd32-rows-from", type=Path, default=None,
+    ap.add_argument("--gd32-rows-from", default=None,
                     help="a previous graf_car_gd32_matched.json whose gd32_rows seed the cache (rows not re-run)")
     args = ap.parse_args()
     commit = git_commit()
@@ -63,7 +73,7 @@ def main() -> None:
     cache.mkdir(parents=True, exist_ok=True)
 
     if args.gd32_rows_from is not None:
-        prev = json.loads(args.gd32_rows_from.read_text())
+        prev = json.loads(read_spec(args.gd32_rows_from))
         if int(prev["target_seed"]) != target_seed or int(prev["targets_in_table1"]) != n_all:
             raise SystemExit("--gd32-rows-from: other targets (target seed / count differ)")
         for row in prev["gd32_rows"]:
