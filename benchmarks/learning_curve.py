@@ -14,7 +14,13 @@ Imitation recipe: the shipped policies' (``benchmarks/train_shipped_policy.py``:
 rounds as ``--cpu-minutes`` of training CPU allow. SAC: the experiments' settings (``experiments/common.py``
 ``SAC_KWARGS``, T = 10 at evaluation), ``--eval-every`` counts environment steps.
 
-Resumable: the run directory (``runs/learning_curve/<policy>_<checkpoint>_s<seed>/``) holds ``last.ckpt``
+Recipe variants (imitation; defaults = the recipe above): ``--lr-schedule cosine|exponential`` with
+``--lr-schedule-rounds`` and ``--lr-floor`` (the learning rate over rounds, ``ImitationPolicy(lr_schedule=...)``)
+and ``--round-start-fraction`` (DAgger: that fraction of every round's samples at the episode start). A variant's
+run directory and json carry a tag (e.g. ``dagger_mug_s0_cosine36f0.1_start0.3``), so a default run is never
+resumed into it; the report lists it as its own curve (not as another seed of the default recipe).
+
+Resumable: the run directory (``runs/learning_curve/<policy>_<checkpoint>_s<seed>[_<tag>]/``) holds ``last.ckpt``
 (written atomically at every evaluation point, with the curve so far and the training clocks); a re-run with the
 same options continues from it (a larger ``--cpu-minutes`` extends the curve). A resumed imitation run re-renders
 its aggregate once (the image cache is not checkpointed; that time is recorded as ``resume_cpu_s``, not as
@@ -113,15 +119,37 @@ def atomic_text(path: Path, text: str) -> None:
 
 
 # ------------------------------------------------------------------------------------------------ imitation
-def load_imitation_checkpoint(policy_name: str, checkpoint: str, path: Path, seed: int = 0) -> tuple[Any, dict[str, Any]]:
+def variant_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The imitation options of a recipe variant that differ from the default recipe (empty: the default)."""
+    out: dict[str, Any] = {}
+    if getattr(args, "lr_schedule", "constant") != "constant":
+        out.update(lr_schedule=args.lr_schedule, lr_schedule_rounds=args.lr_schedule_rounds, lr_floor=args.lr_floor)
+    if getattr(args, "round_start_fraction", 0.0):
+        out["round_start_fraction"] = args.round_start_fraction
+    return out
+
+
+def variant_tag(options: dict[str, Any]) -> str:
+    """The run name's suffix of a variant ('' for the default recipe), e.g. ``cosine36f0.1_start0.3``."""
+    parts = []
+    if "lr_schedule" in options:
+        parts.append(f"{options['lr_schedule']}{options['lr_schedule_rounds']}f{options['lr_floor']:g}")
+    if options.get("round_start_fraction"):
+        parts.append(f"start{options['round_start_fraction']:g}")
+    return "_".join(parts)
+
+
+def load_imitation_checkpoint(policy_name: str, checkpoint: str, path: Path, seed: int = 0,
+                              options: dict[str, Any] | None = None) -> tuple[Any, dict[str, Any]]:
     """(policy in eval mode, the raw checkpoint dict) of an imitation curve's Lightning checkpoint, on the shipped
-    voxel generator ``checkpoint`` with the curve's recipe (aggregate and round counter restored)."""
+    voxel generator ``checkpoint`` with the curve's recipe (and variant ``options``; aggregate and round counter
+    restored)."""
     from navpose_core.policies.imitation import BCPolicy, DAggerPolicy
     from navpose_core.registry import build_plugin
 
     generator = build_plugin("generator", "voxel", [f"checkpoint={checkpoint}"])
     cls = DAggerPolicy if policy_name == "dagger" else BCPolicy
-    policy = cls(generator, steps=STEPS[policy_name], seed=seed, **RECIPE)
+    policy = cls(generator, steps=STEPS[policy_name], seed=seed, **RECIPE, **(options or {}))
     state = torch.load(path, map_location="cpu", weights_only=True)
     policy.load_state_dict(state["state_dict"])
     policy.on_load_checkpoint(state)
@@ -139,7 +167,7 @@ def run_imitation(args: argparse.Namespace, run_dir: Path, record: Any) -> None:
     generator = build_plugin("generator", "voxel", [f"checkpoint={args.checkpoint}"])
     cls = DAggerPolicy if args.policy == "dagger" else BCPolicy
     L.seed_everything(args.seed, verbose=False)
-    policy = cls(generator, steps=STEPS[args.policy], seed=args.seed, **RECIPE)
+    policy = cls(generator, steps=STEPS[args.policy], seed=args.seed, **RECIPE, **variant_options(args))
     last = run_dir / "last.ckpt"
     budget = 60.0 * args.cpu_minutes
 
@@ -292,7 +320,7 @@ def diagnose(args: argparse.Namespace, run_dir: Path) -> dict[str, Any]:
     last = run_dir / "last.ckpt"
     if not last.is_file():
         raise SystemExit(f"--diagnose needs {last}: run the curve first")
-    policy, _ = load_imitation_checkpoint(args.policy, args.checkpoint, last, args.seed)
+    policy, _ = load_imitation_checkpoint(args.policy, args.checkpoint, last, args.seed, variant_options(args))
     targets = FixedTargets(policy, args.eval_targets)
     out: dict[str, Any] = {"rounds": int(policy.aggregate.round), "checkpoint": str(last.relative_to(ROOT))
                            if last.is_relative_to(ROOT) else str(last)}
@@ -332,7 +360,7 @@ def backfill_errors(args: argparse.Namespace, run_dir: Path, started: dict[str, 
     last = run_dir / "last.ckpt"
     if not last.is_file():
         raise SystemExit(f"--backfill-errors needs {last}")
-    policy, _ = load_imitation_checkpoint(args.policy, args.checkpoint, last, args.seed)
+    policy, _ = load_imitation_checkpoint(args.policy, args.checkpoint, last, args.seed, variant_options(args))
     point = started["points"][-1]
     if int(policy.aggregate.round) != int(point["rounds"]):
         raise SystemExit(f"{last} is at round {int(policy.aggregate.round)}, the json's last point at {point['rounds']}")
@@ -497,6 +525,11 @@ def seeds_markdown(sm: dict[str, Any]) -> list[str]:
     return md
 
 
+def _variant_label(run: dict[str, Any]) -> str:
+    tag = run.get("variant", "")
+    return f" ({tag})" if tag else ""
+
+
 def write_report(checkpoint: str, out: Path) -> None:
     runs = []
     for path in sorted(out.glob(f"learning_curve_*_{checkpoint}_s*.json")):
@@ -515,7 +548,7 @@ def write_report(checkpoint: str, out: Path) -> None:
           "in the json): seconds are indicative, samples are exact.", ""]
     for run in runs:
         imitation = run["policy"] != "sac"
-        md += [f"## {run['policy']} seed {run['seed']}", "", f"Command: `{run['command']}`", "",
+        md += [f"## {run['policy']} seed {run['seed']}{_variant_label(run)}", "", f"Command: `{run['command']}`", "",
                f"Commit: `{run['commit']}`. Settings: {json.dumps(run['settings'])}. "
                f"Resume CPU s (cache rebuild, not training): {run.get('resume_cpu_s', 0)}.", ""]
         head = ("rounds | samples" if imitation else "env steps | updates")
@@ -539,8 +572,8 @@ def write_report(checkpoint: str, out: Path) -> None:
                    f"{d['errors']['over_90_deg_pct']} %, median of those under 30 deg: "
                    f"{d['errors']['median_of_under_30_deg']} deg.", ""]
     groups: dict[str, list[dict[str, Any]]] = {}
-    for run in runs:
-        groups.setdefault(run["policy"], []).append(run)
+    for run in runs:  # seeds of one recipe: a variant is its own group
+        groups.setdefault(run["policy"] + _variant_label(run), []).append(run)
     summaries = [seed_summary(rs) for rs in groups.values() if len(rs) >= 2]
     for sm in summaries:
         md += seeds_markdown(sm)
@@ -552,7 +585,8 @@ def write_report(checkpoint: str, out: Path) -> None:
     if summaries:
         atomic_text(out / f"learning_curve_{checkpoint}_seeds.json",
                     json.dumps({"checkpoint": checkpoint, "summaries": summaries,
-                                "sources": [f"learning_curve_{r['policy']}_{checkpoint}_s{r['seed']}.json"
+                                "sources": [f"learning_curve_{r['policy']}_{checkpoint}_s{r['seed']}"
+                                            f"{'_' + r['variant'] if r.get('variant') else ''}.json"
                                             for rs in groups.values() if len(rs) >= 2 for r in rs]},
                                indent=2) + "\n")
     import matplotlib
@@ -563,7 +597,7 @@ def write_report(checkpoint: str, out: Path) -> None:
     fig, grid = plt.subplots(2 if summaries else 1, 3, figsize=(16, 8.5 if summaries else 4), squeeze=False)
     axes = grid[0]
     for run in runs:
-        label = f"{run['policy']} s{run['seed']}"
+        label = f"{run['policy']} s{run['seed']}{_variant_label(run)}"
         pts = run["points"]
         y = [p["table1_mean_AP_rot"] for p in pts]
         lo = [p["table1_mean_AP_rot_ci95"][0] for p in pts]
@@ -638,6 +672,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-rounds", type=int, default=1000)
     p.add_argument("--max-env-steps", type=int, default=10**9)
     p.add_argument("--sac-save-replay", action="store_true", help="keep SAC's replay buffer in the checkpoint")
+    p.add_argument("--lr-schedule", choices=("constant", "cosine", "exponential"), default="constant",
+                   help="imitation: learning rate over rounds (ImitationPolicy lr_schedule)")
+    p.add_argument("--lr-schedule-rounds", type=int, default=40, help="the schedule's horizon in rounds")
+    p.add_argument("--lr-floor", type=float, default=0.1, help="the schedule's final factor of the learning rate")
+    p.add_argument("--round-start-fraction", type=float, default=0.0,
+                   help="dagger: fraction of every round's samples drawn at the episode start (off-policy)")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--run-dir", type=Path, default=None)
     p.add_argument("--out", type=Path, default=RESULTS)
@@ -655,19 +695,26 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     commit = git_commit()
     torch.set_num_threads(args.threads)
-    run_dir = args.run_dir or ROOT / "runs" / "learning_curve" / f"{args.policy}_{args.checkpoint}_s{args.seed}"
+    if args.policy == "sac" and variant_options(args):
+        p.error("--lr-schedule and --round-start-fraction are imitation options (bc, dagger)")
+    if args.policy == "bc" and args.round_start_fraction:
+        p.error("--round-start-fraction is a DAgger option (BC's rounds are off-policy: its start_fraction is 0.5)")
+    tag = variant_tag(variant_options(args))
+    suffix = f"_{tag}" if tag else ""
+    run_dir = args.run_dir or ROOT / "runs" / "learning_curve" / f"{args.policy}_{args.checkpoint}_s{args.seed}{suffix}"
     run_dir.mkdir(parents=True, exist_ok=True)
     command = ("OMP_NUM_THREADS=1 python benchmarks/learning_curve.py "
                + " ".join(sys.argv[1:] if argv is None else argv))
-    settings = ({**RECIPE, "steps": STEPS[args.policy]} if args.policy != "sac"
+    settings = ({**RECIPE, "steps": STEPS[args.policy], **variant_options(args)} if args.policy != "sac"
                 else {**SAC_KWARGS, "steps": SAC_STEPS})
-    name = f"learning_curve_{args.policy}_{args.checkpoint}_s{args.seed}"
+    name = f"learning_curve_{args.policy}_{args.checkpoint}_s{args.seed}{suffix}"
     started = json.loads((args.out / f"{name}.json").read_text()) if (args.out / f"{name}.json").is_file() else {}
     resumed = (run_dir / "last.ckpt").is_file()  # a fresh run does not inherit an old json's commits
     commits = [c for c in started.get("commits", []) if c != commit and (resumed or args.diagnose)] + [commit]
 
     def record(points: list[dict[str, Any]], extra: dict[str, Any]) -> None:
-        data = {"policy": args.policy, "checkpoint": args.checkpoint, "seed": args.seed, "command": command,
+        data = {"policy": args.policy, "checkpoint": args.checkpoint, "seed": args.seed, **({"variant": tag} if tag else {}),
+                "command": command,
                 "commit": commit, "commits": commits, "settings": settings, "cpu_minutes_budget": args.cpu_minutes,
                 "eval_every": args.eval_every, "eval_targets": args.eval_targets, "target_seed": TARGET_SEED,
                 "ap_unit": "percent", "machine": {"platform": platform.platform(), "torch": torch.__version__,

@@ -84,3 +84,15 @@ def test_seed_summary_matches_rounds_and_pairs_seeds(lc):
     assert plateau[2]["gain_last"]["paired"] and plateau[2]["gain_last"]["ci95"][0] > 0
     md = "\n".join(lc.seeds_markdown(sm))
     assert "seeds 0, 1, 2 together" in md and "s1 - s2" in md and "(held)" in md
+
+
+def test_variant_options_and_tag(lc):
+    import argparse
+
+    default = argparse.Namespace(lr_schedule="constant", lr_schedule_rounds=40, lr_floor=0.1, round_start_fraction=0.0)
+    assert lc.variant_options(default) == {} and lc.variant_tag({}) == ""  # the default recipe keeps its run names
+    args = argparse.Namespace(lr_schedule="cosine", lr_schedule_rounds=39, lr_floor=0.1, round_start_fraction=0.3)
+    options = lc.variant_options(args)
+    assert options == {"lr_schedule": "cosine", "lr_schedule_rounds": 39, "lr_floor": 0.1, "round_start_fraction": 0.3}
+    assert lc.variant_tag(options) == "cosine39f0.1_start0.3"
+    assert lc._variant_label({"variant": "start0.3"}) == " (start0.3)" and lc._variant_label({}) == ""

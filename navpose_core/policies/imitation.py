@@ -62,6 +62,26 @@ increments give the same rotation, so the loss is unambiguous; larger residuals 
 (the official environment likewise applied only half of each angle action)."""
 
 
+LR_SCHEDULES = ("constant", "cosine", "exponential")
+"""The learning-rate schedules over rounds (``ImitationPolicy(lr_schedule=...)``; see :func:`round_lr`)."""
+
+
+def round_lr(lr: float, round_index: int, schedule: str = "constant", rounds: int = 40, floor: float = 0.1) -> float:
+    """The learning rate of round ``round_index`` (0 = the epoch on the initial samples) under ``schedule``.
+
+    ``constant``: ``lr``. ``cosine``: ``lr * (floor + (1 - floor) * (1 + cos(pi * min(r, rounds) / rounds)) / 2)``,
+    ``lr`` at round 0 and ``lr * floor`` from round ``rounds`` on. ``exponential``: ``lr * floor ** (min(r, rounds)
+    / rounds)``, the same end points with a constant factor per round."""
+    if schedule == "constant":
+        return float(lr)
+    t = min(max(int(round_index), 0), rounds) / rounds
+    if schedule == "cosine":
+        return float(lr) * (floor + (1.0 - floor) * 0.5 * (1.0 + math.cos(math.pi * t)))
+    if schedule == "exponential":
+        return float(lr) * floor ** t
+    raise ConfigError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {schedule!r}")
+
+
 BATCHNORM_BATCH = 256
 """Batch size of :meth:`ImitationPolicy.recalibrate_batchnorm` (its statistics are averaged over batches)."""
 
@@ -170,6 +190,18 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
             circle, session 7) was sensitive to: eval-mode azimuth sign right on 18 % of its own start-state training
             samples, 90 % with recalibrated statistics and the same weights (``benchmarks/results/policies_mug.md``).
             Checkpoints written before the option load with 0 (how they were trained).
+        lr_schedule: the learning rate over rounds (set at the start of every round's epoch from the round counter,
+            so a resumed run continues the schedule): ``constant`` (default: ``lr`` throughout), ``cosine`` (from
+            ``lr`` at round 0 to ``lr * lr_floor`` at round ``lr_schedule_rounds``, half a cosine, then constant) or
+            ``exponential`` (a constant factor per round, ``lr * lr_floor ** (r / lr_schedule_rounds)``, down to
+            ``lr * lr_floor``). Session 7's probe: 2 more passes at lr/10 on a round-33 DAgger aggregate gave
+            +2.2 [+0.2, +4.2] points against the constant 1e-3 (``benchmarks/results/probe_learning_curve_*``).
+        lr_schedule_rounds, lr_floor: the schedule's horizon in rounds (> 0) and its final factor in (0, 1].
+        round_start_fraction: DAgger only: fraction of every on-policy round's samples drawn off-policy at the
+            episode start instead (a goal from the prior, the state every test episode begins in; its label is the
+            expert's first step), the rest collected on-policy as before. 0 (default): all on-policy, the paper's
+            DAgger, whose aggregate then holds few start states (14 % at round 33 of the mug learning curve
+            against BC's 50 %) while the first step decides most of the result.
     """
 
     policy_name = "imitation"
@@ -186,7 +218,8 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
                  initial_samples: int | None = None, step_decay: float = 0.6, select_best: bool = False,
                  allow_untrained: bool = False, refine: GDConfig | None = None, render_workers: int = 0,
                  rendered_targets: str | None = None, rendered_fraction: float = 0.5,
-                 colour_augment: float = 0.0, batchnorm_samples: int = 4096) -> None:
+                 colour_augment: float = 0.0, batchnorm_samples: int = 4096, lr_schedule: str = "constant",
+                 lr_schedule_rounds: int = 40, lr_floor: float = 0.1, round_start_fraction: float = 0.0) -> None:
         super().__init__(generator, steps=steps, refine_steps=refine_steps, refine_loss=refine_loss,
                          use_encoder=use_encoder, full_azimuth=full_azimuth, report_dir=report_dir,
                          grid_samples=grid_samples, step_decay=step_decay, select_best=select_best,
@@ -200,9 +233,24 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
         self.save_hyperparameters(ignore=["generator", "render_workers"])
         # the options of the mixed training are hyper-parameters only when used: a policy trained with the paper's
         # recipe keeps the hyper-parameters (and the experiments' cache keys) it had before they existed
-        for key, default in (("rendered_targets", None), ("rendered_fraction", 0.5), ("colour_augment", 0.0)):
+        # (the same for the learning-rate schedule and the start samples of DAgger's rounds)
+        for key, default in (("rendered_targets", None), ("rendered_fraction", 0.5), ("colour_augment", 0.0),
+                             ("round_start_fraction", 0.0)):
             if self.hparams.get(key) == default:
                 del self.hparams[key]
+        if lr_schedule == "constant":
+            for key in ("lr_schedule", "lr_schedule_rounds", "lr_floor"):
+                del self.hparams[key]
+        if lr_schedule not in LR_SCHEDULES:
+            raise ConfigError(f"lr_schedule must be one of {', '.join(LR_SCHEDULES)}, got {lr_schedule!r}")
+        if lr_schedule_rounds <= 0:
+            raise ConfigError(f"lr_schedule_rounds must be > 0, got {lr_schedule_rounds}")
+        if not 0.0 < lr_floor <= 1.0:
+            raise ConfigError(f"lr_floor must lie in (0, 1], got {lr_floor}")
+        if not 0.0 <= round_start_fraction <= 1.0:
+            raise ConfigError(f"round_start_fraction must lie in [0, 1], got {round_start_fraction}")
+        self.lr_schedule, self.lr_schedule_rounds, self.lr_floor = lr_schedule, int(lr_schedule_rounds), float(lr_floor)
+        self.round_start_fraction = float(round_start_fraction)
         if not 0.0 <= rendered_fraction <= 1.0:
             raise ConfigError(f"rendered_fraction must lie in [0, 1], got {rendered_fraction}")
         if not 0.0 <= colour_augment <= 1.0:
@@ -295,8 +343,22 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
     def on_train_epoch_start(self) -> None:
         """Train in train mode (BatchNorm on batch statistics) even when the module was in eval mode before ``fit``:
         Lightning (2.6) keeps the mode it finds, so a policy evaluated before training trained with frozen BatchNorm
-        statistics; with the end-of-round recalibration those would also jump every round."""
+        statistics; with the end-of-round recalibration those would also jump every round.
+
+        Also sets the round's learning rate (``lr_schedule``; a no-op for ``constant``): a function of the round
+        counter, which checkpoints restore, so a resumed run continues the schedule whatever the optimiser state
+        held."""
         self.train()
+        if self.lr_schedule != "constant" and self._trainer is not None:
+            lr = self.current_lr()
+            for optimizer in self.trainer.optimizers:
+                for group in optimizer.param_groups:
+                    group["lr"] = lr
+            self.log("train/lr", lr, rank_zero_only=True)
+
+    def current_lr(self) -> float:
+        """The learning rate of the current round under ``lr_schedule``."""
+        return round_lr(self.lr, self.aggregate.round, self.lr_schedule, self.lr_schedule_rounds, self.lr_floor)
 
     def on_fit_end(self) -> None:
         self.close_render_workers()
@@ -340,16 +402,35 @@ class ImitationPolicy(TargetFeatureCache, NavPolicyModule):
             sources = torch.full((n,), -1, dtype=torch.long)
             sources[:m] = index
             return goals, states, None, None, sources
+        starts = int(round(self.round_start_fraction * n))
         collector = RolloutCollector(self.generator, self.prior, self.rollout_steps, self.use_encoder, self.label_clip,
                                      render=self._render_vectors)
         was_training = self.network.training
         self.network.eval()
         try:
-            new = collector.collect(n, self._learner(), self.beta_schedule(self.aggregate.round), rng, self.device,
-                                    self.rendered, self.rendered_fraction)
+            new = collector.collect(n - starts, self._learner(), self.beta_schedule(self.aggregate.round), rng,
+                                    self.device, self.rendered, self.rendered_fraction) if n > starts else None
         finally:
             self.network.train(was_training)
-        return new.goals, new.states, new.targets, new.renderings, new.sources
+        if not starts:
+            assert new is not None
+            return new.goals, new.states, new.targets, new.renderings, new.sources
+        return self._with_start_samples(new, starts, self._rng(salt + 500_000))
+
+    def _with_start_samples(self, new: Any, m: int, rng: torch.Generator) -> tuple[Tensor | None, ...]:
+        """``new`` (on-policy samples, or None) followed by ``m`` episode-start samples (``round_start_fraction``):
+        goals from the prior (the generator's), state = the episode start, images rendered here for the cache."""
+        goals, states = off_policy_samples(self.prior, self._generator.latent_dim, m, rng, 1.0, self.use_encoder)
+        unique, inverse = torch.unique(states, dim=0, return_inverse=True)  # without the encoder: one start state
+        targets = self._render_for_aggregate(goals)
+        renderings = self._render_for_aggregate(unique)[inverse]
+        if new is None:
+            return goals, states, targets, renderings, None
+        sources = None
+        if new.sources is not None:
+            sources = torch.cat([new.sources, torch.full((m,), -1, dtype=torch.long)])
+        return (torch.cat([new.goals, goals]), torch.cat([new.states, states]), torch.cat([new.targets, targets]),
+                torch.cat([new.renderings, renderings]), sources)
 
     def setup(self, stage: str) -> None:
         if stage == "fit" and len(self.aggregate) == 0:
