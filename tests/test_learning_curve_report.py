@@ -96,3 +96,21 @@ def test_variant_options_and_tag(lc):
     assert options == {"lr_schedule": "cosine", "lr_schedule_rounds": 39, "lr_floor": 0.1, "round_start_fraction": 0.3}
     assert lc.variant_tag(options) == "cosine39f0.1_start0.3"
     assert lc._variant_label({"variant": "start0.3"}) == " (start0.3)" and lc._variant_label({}) == ""
+
+
+def test_gd32_pairing_uses_the_first_k_targets_of_each_point(tmp_path):
+    import json
+
+    spec = importlib.util.spec_from_file_location("learning_curve_gd32_under_test",
+                                                  ROOT / "benchmarks" / "learning_curve_gd32.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    run = {"policy": "dagger", "seed": 0, "variant": "start0.3",
+           "points": [{"rounds": 0, "labelled_samples": 0},  # no per-target errors: skipped
+                      {"rounds": 3, "labelled_samples": 6144, "rot_err_deg": [5.0, 20.0, 90.0, 90.0]}]}
+    (tmp_path / "learning_curve_dagger_mug_s0_start0.3.json").write_text(json.dumps(run))
+    rows = [{"rot_err_deg": 1.0}, {"rot_err_deg": 1.0}]  # GD-32 on the first 2 targets: all hits
+    (pair,) = module.pair_curves(rows, "mug", tmp_path)
+    assert pair["rounds"] == 3 and pair["n"] == 2 and pair["variant"] == "start0.3"
+    assert pair["value_on_k"] == pytest.approx(100 * (3 + 2) / 6)  # 5 deg: 3 hits, 20 deg: 2 of 3
+    assert pair["difference"] == pytest.approx(pair["value_on_k"] - 100.0)
