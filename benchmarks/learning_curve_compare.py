@@ -12,7 +12,7 @@ seeds that have that round, then paired bootstrap over the targets: the interval
 Also the variant's own gain over the last ``learning_curve.PLATEAU_ROUNDS`` rounds before each point (paired), where
 it flattens. Evaluation only of stored errors: nothing is trained or rendered.
 
-Writes ``benchmarks/results/learning_curve_compare_<variant json stem>.{json,md}``.
+Writes ``benchmarks/results/learning_curve_compare_<variant json stem>[_<tag>].{json,md}``.
 """
 
 from __future__ import annotations
@@ -80,6 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--variant", type=Path, required=True)
     ap.add_argument("--baseline", type=Path, nargs="+", required=True)
+    ap.add_argument("--tag", default="", help="suffix of the results files (another set of baselines)")
     ap.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results")
     args = ap.parse_args(argv)
     variant = json.loads(args.variant.read_text())
@@ -91,11 +92,11 @@ def main(argv: list[str] | None = None) -> int:
                                                              "commit": variant["commit"], "settings": variant["settings"]},
            "baselines": [{"file": b.name, "seed": r["seed"], "commit": r["commit"]}
                          for b, r in zip(args.baseline, baselines)], **out}
-    stem = args.variant.stem
+    stem = args.variant.stem + (f"_{args.tag}" if args.tag else "")
     lc.atomic_text(args.results / f"learning_curve_compare_{stem}.json", json.dumps(out, indent=1) + "\n")
     seeds = [r["seed"] for r in baselines]
-    md = [f"# {variant['policy']} {variant.get('variant', '')} vs the default recipe's seeds {seeds} "
-          f"({variant['checkpoint']})", "", f"Command: `{command}`", "", f"Commit: `{commit}`. Variant: "
+    names = ", ".join(f"{r.get('variant') or 'default recipe'} seed {r['seed']}" for r in baselines)
+    md = [f"# {variant['policy']} {variant.get('variant', '')} vs {names} ({variant['checkpoint']})", "", f"Command: `{command}`", "", f"Commit: `{commit}`. Variant: "
           f"`{variant['command']}` at `{variant['commit']}`; baselines: " + ", ".join(
               f"seed {r['seed']} `{r['commit'][:7]}`" for r in baselines) + ".", "",
           "Table 1 mean AP_rot (10/30/60 deg) on the curves' 200 fixed targets [95 %]; differences in points, paired "
