@@ -29,8 +29,14 @@ def test_read_spec_file_and_git(tmp_path):
     f = tmp_path / "r.json"
     f.write_text(json.dumps({"gd32_rows": [{"target": 0}]}))
     assert json.loads(m.read_spec(str(f)))["gd32_rows"] == [{"target": 0}]
-    if subprocess.run(["git", "cat-file", "-e", "4727a07"], cwd=ROOT, capture_output=True).returncode != 0:
-        pytest.skip("no git history here")
+    try:
+        has_commit = subprocess.run(["git", "cat-file", "-e", "4727a07"], cwd=ROOT,
+                                    capture_output=True).returncode == 0
+    except OSError:
+        has_commit = False
+    if not has_commit:
+        pytest.skip("needs `git` on PATH and a full git checkout of navpose holding commit 4727a07 "
+                    "(absent here: no git, no .git, or a shallow clone)")
     # the session-8 results (committed in 4727a07) keep GD-32's 10 per-target rows
     prev = json.loads(m.read_spec("git:4727a07:benchmarks/results/graf_car_gd32_matched.json"))
     assert [r["target"] for r in prev["gd32_rows"]] == list(range(10))
