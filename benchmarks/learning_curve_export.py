@@ -25,11 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import resource
-import subprocess
 import sys
-import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +36,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import learning_curve as lc  # noqa: E402
+import measure_shipped_policies  # noqa: E402
 from experiments.common import git_commit, paired  # noqa: E402
 
 SHIPPED = ROOT / "navpose_core" / "policies" / "checkpoints"
@@ -54,36 +51,8 @@ def _rel(path: Path) -> str:
 
 def measure(policy: str, name: str, path: Path, targets: int, commit: str) -> dict[str, Any]:
     """``navpose test`` of the file ``path`` on ``targets`` simulator targets: the measured dict of the shipped files'
-    JSON (``measure_shipped_policies.measure``'s keys) plus the per-target rotation errors."""
-    out = Path(tempfile.mkdtemp(prefix=f"export_{policy}_{name}_"))
-    command = ["navpose", "test", "--generator", "voxel", "--generator.checkpoint", name, "--policy", policy,
-               "--policy.checkpoint", _rel(path), "--data.num_targets", str(targets),
-               "--trainer.enable_progress_bar", "false", "--trainer.logger", "false",
-               "--trainer.default_root_dir", str(out / "run"), "--policy.report_dir", str(out)]
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    start = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "navpose_core", *command[1:]], check=True, cwd=ROOT,
-                   capture_output=True, text=True)
-    wall = time.perf_counter() - start
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    report = json.loads((out / "report.json").read_text())
-    (entry,) = report["results"][policy].values()
-
-    def pct(pair: list[float]) -> list[float]:
-        return [round(float(v), 2) for v in pair]
-
-    return {"command": " ".join(command[:-4]), "targets": entry["n"], "target_seed": 1234,
-            "mean_ap_rot_pct": round(entry["mean_ap_rot_pct"], 2), "mean_ap_rot_ci95_pct": pct(entry["mean_ap_rot_ci95_pct"]),
-            "mean_ap_rot_thresholds_deg": entry["mean_ap_rot_thresholds_deg"],
-            "table1_mean_ap_rot_pct": round(entry["table1_mean_ap_rot_pct"], 2),
-            "table1_mean_ap_rot_ci95_pct": pct(entry["table1_mean_ap_rot_ci95_pct"]),
-            "ap_rot_pct": {f"AP_rot{float(k):g}": round(float(v), 2) for k, v in entry["ap_rot_pct"].items()},
-            "ap_rot_ci95_pct": {f"AP_rot{float(k):g}": pct(v) for k, v in entry["ap_rot_ci95_pct"].items()},
-            "median_rot_err_deg": round(entry["median_rot_err_deg"], 2),
-            "seconds_per_image": entry["seconds_per_image"], "wall_time_s": round(wall, 1),
-            "cpu_time_s": round((after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime), 1),
-            "load_avg_1min": round(os.getloadavg()[0], 2), "commit": commit,
-            "rot_err_deg": [round(float(t["rotation_error_deg"]), 3) for t in entry["targets"]]}
+    JSON (``measure_shipped_policies.measure``, which runs it) plus the per-target rotation errors."""
+    return measure_shipped_policies.measure(policy, name, targets, commit, checkpoint=_rel(path), per_target=True)
 
 
 def export(run_dir: Path, curve_json: Path, out: Path, name: str, commit: str, command: str) -> dict[str, Any]:

@@ -41,10 +41,13 @@ def _pct(pair: list[float]) -> list[float]:
     return [round(float(v), 2) for v in pair]
 
 
-def measure(policy: str, name: str, targets: int, commit: str) -> dict[str, Any]:
+def measure(policy: str, name: str, targets: int, commit: str, checkpoint: str | None = None,
+            per_target: bool = False) -> dict[str, Any]:
+    """``navpose test`` of the shipped ``<policy>_<name>`` (or of ``checkpoint``, a name or a path) on ``targets``
+    simulator targets of the generator ``name``; with ``per_target`` the result adds each target's rotation error."""
     out = Path(tempfile.mkdtemp(prefix=f"shipped_{policy}_{name}_"))
     command = ["navpose", "test", "--generator", "voxel", "--generator.checkpoint", name, "--policy", policy,
-               "--policy.checkpoint", name, "--data.num_targets", str(targets),
+               "--policy.checkpoint", checkpoint or name, "--data.num_targets", str(targets),
                "--trainer.enable_progress_bar", "false", "--trainer.logger", "false",
                "--trainer.default_root_dir", str(out / "run"), "--policy.report_dir", str(out)]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -57,7 +60,7 @@ def measure(policy: str, name: str, targets: int, commit: str) -> dict[str, Any]
     (entry,) = report["results"][policy].values()
     ap = {f"AP_rot{float(k):g}": round(float(v), 2) for k, v in entry["ap_rot_pct"].items()}
     ci = {f"AP_rot{float(k):g}": _pct(v) for k, v in entry["ap_rot_ci95_pct"].items()}
-    return {"command": " ".join(command[:-4]), "targets": entry["n"], "target_seed": 1234,
+    measured = {"command": " ".join(command[:-4]), "targets": entry["n"], "target_seed": 1234,
             "mean_ap_rot_pct": round(entry["mean_ap_rot_pct"], 2),
             "mean_ap_rot_ci95_pct": _pct(entry["mean_ap_rot_ci95_pct"]),
             "mean_ap_rot_thresholds_deg": entry["mean_ap_rot_thresholds_deg"],
@@ -68,6 +71,9 @@ def measure(policy: str, name: str, targets: int, commit: str) -> dict[str, Any]
             "seconds_per_image": entry["seconds_per_image"], "wall_time_s": round(wall, 1),
             "cpu_time_s": round((after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime), 1),
             "load_avg_1min": round(os.getloadavg()[0], 2), "commit": commit}
+    if per_target:
+        measured["rot_err_deg"] = [round(float(t["rotation_error_deg"]), 3) for t in entry["targets"]]
+    return measured
 
 
 def _ap(m: dict[str, Any], key: str) -> str:
