@@ -9,6 +9,12 @@ For each shipped file ``<policy>_<name>.ckpt`` (navpose_core's, and the SAC plug
 targets, which use seed 0), adds every AP with its 95 % interval to the file's provenance JSON and writes
 ``benchmarks/results/shipped_policies.md`` (command, commit, machine) with a row per shipped file (the rows of
 policies not measured in this run are kept from their JSON).
+
+``--old PATH`` (with one ``--policy`` and one ``--name``): also runs the same ``navpose test`` on the file ``PATH``
+(the file the shipped one replaced, e.g. ``git show <commit>:navpose_core/policies/checkpoints/dagger_mug.ckpt >
+runs/old/dagger_mug.ckpt``) and pairs the shipped file minus the old one per target (Table 1 mean AP_rot, AP10,
+AP30; paired bootstrap), into ``benchmarks/results/shipped_policies_paired.json`` (one entry per shipped file) and
+a section of the table's markdown.
 """
 
 from __future__ import annotations
@@ -76,6 +82,43 @@ def measure(policy: str, name: str, targets: int, commit: str, checkpoint: str |
     return measured
 
 
+PAIRED = ROOT / "benchmarks" / "results" / "shipped_policies_paired.json"
+
+
+def pair(new: dict[str, Any], old: dict[str, Any]) -> dict[str, Any]:
+    """Shipped minus old, per target (both ``measure(..., per_target=True)`` on the same targets): points [95 %]."""
+    import torch
+
+    from experiments.common import paired
+
+    def result(m: dict[str, Any]) -> dict[str, Any]:
+        rot = torch.tensor(m["rot_err_deg"], dtype=torch.float64)
+        return {"rot": rot, "trans": torch.zeros_like(rot), "n": int(rot.numel())}
+
+    out = {}
+    for key in ("table1_mean_AP_rot", "AP_rot10", "AP_rot30"):
+        d = paired(result(new), result(old), key)
+        out[key] = {"difference": round(100 * d.difference, 2), "ci95": [round(100 * d.low, 2), round(100 * d.high, 2)],
+                    "n": d.n}
+    return out
+
+
+def _paired_lines() -> list[str]:
+    if not PAIRED.is_file():
+        return []
+    lines = ["", "Shipped file minus the file it replaced, paired per target on the same targets (points [95 %], "
+             "paired bootstrap; `--old`):", ""]
+    for key, e in json.loads(PAIRED.read_text()).items():
+        d = "; ".join(f"{k} {v['difference']:+.1f} [{v['ci95'][0]:+.1f}, {v['ci95'][1]:+.1f}]"
+                      for k, v in e["shipped_minus_old"].items())
+        o, n = e["old_measured"], e["shipped_measured"]
+        lines.append(f"- {key}: {d} ({n['targets']} targets; shipped {n['table1_mean_ap_rot_pct']:.1f}, old "
+                     f"{o['table1_mean_ap_rot_pct']:.1f} Table 1 mean AP_rot; old file: {e['old']['labelled_samples']} "
+                     f"samples, `{e['old']['command']}`, sha256 {e['old']['file_sha256'][:12]}; measured at "
+                     f"`{e['commit'][:7]}`, `{e['command']}`)")
+    return lines
+
+
 def _ap(m: dict[str, Any], key: str) -> str:
     value, (lo, hi) = m["ap_rot_pct"][key], m["ap_rot_ci95_pct"][key]
     return f"{value:.1f} [{lo:.1f}, {hi:.1f}]"
@@ -88,7 +131,13 @@ def main() -> int:
                    help="measure only these policies (repeatable; default all); the others' rows are kept")
     p.add_argument("--name", action="append", default=None,
                    help="measure only these generator names (repeatable; default all); the others' rows are kept")
+    p.add_argument("--old", type=Path, default=None,
+                   help="pair the shipped file against this one (the file it replaced; needs one --policy, one --name)")
     args = p.parse_args()
+    if args.old is not None and (len(args.policy or ()) != 1 or len(args.name or ()) != 1):
+        p.error("--old needs exactly one --policy and one --name")
+    import hashlib
+
     from experiments.common import git_commit
     from navpose_core.io import atomic_write_json
 
@@ -99,7 +148,30 @@ def main() -> int:
         provenance_path = path.with_suffix(".json")
         provenance = json.loads(provenance_path.read_text())
         if policy in chosen and (args.name is None or name in args.name):
-            measured = measure(policy, name, args.targets, commit)
+            measured = measure(policy, name, args.targets, commit, per_target=args.old is not None)
+            if args.old is not None:
+                old = args.old if args.old.is_absolute() else Path.cwd() / args.old
+                old_m = measure(policy, name, args.targets, commit, checkpoint=str(old), per_target=True)
+                old_json = old.with_suffix(".json")
+                old_prov = json.loads(old_json.read_text()) if old_json.is_file() else provenance.get("replaces", {})
+                entries = json.loads(PAIRED.read_text()) if PAIRED.is_file() else {}
+                command = (f"OMP_NUM_THREADS=1 python benchmarks/measure_shipped_policies.py --targets {args.targets} "
+                           f"--policy {policy} --name {name} --old {args.old}")
+                entries[f"{policy}_{name}"] = {
+                    "command": command, "commit": commit,
+                    "shipped": {"file": str(path.relative_to(ROOT)),
+                                "file_sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+                                "labelled_samples": provenance.get("labelled_samples"),
+                                "command": provenance.get("command")},
+                    "old": {"file": str(args.old), "file_sha256": hashlib.sha256(old.read_bytes()).hexdigest(),
+                            "labelled_samples": old_prov.get("labelled_samples"), "command": old_prov.get("command"),
+                            "commit": old_prov.get("commit")},
+                    "shipped_measured": measured, "old_measured": old_m, "shipped_minus_old": pair(measured, old_m)}
+                atomic_write_json(PAIRED, entries)
+                t = entries[f"{policy}_{name}"]["shipped_minus_old"]["table1_mean_AP_rot"]
+                print(f"[measure] {policy} {name} minus {args.old}: Table 1 mean AP_rot {t['difference']:+.1f} "
+                      f"[{t['ci95'][0]:+.1f}, {t['ci95'][1]:+.1f}]", flush=True)
+                measured = {k: v for k, v in measured.items() if k != "rot_err_deg"}
             provenance["measured"] = measured
             atomic_write_json(provenance_path, provenance)
             lo, hi = measured["table1_mean_ap_rot_ci95_pct"]
@@ -121,7 +193,10 @@ def main() -> int:
         "in each file's JSON). DAgger and BC: the quick-start demo's recipe (4096 initial samples, 6 rounds x 1024, "
         "3 passes per round, seed 0; T = 10 for DAgger, T = 1 for BC, whose rounds are off-policy samples). SAC: "
         "the experiments' settings (16 parallel episodes of horizon 5, 4 updates per step, gamma 0.5, hindsight "
-        "relabelling, 1/8 expert demonstrations; T = 10 at inference), 12000 environment steps, seed 0.",
+        "relabelling, 1/8 expert demonstrations; T = 10 at inference), 12000 environment steps, seed 0. A file "
+        "exported from a learning curve (its JSON has `export`; `benchmarks/learning_curve.py` then "
+        "`benchmarks/learning_curve_export.py`, both commands in the JSON) has its own recipe, named in the "
+        "training-data column (rounds, episode-start fraction of each round's samples).",
         "",
         "| policy | generator | Table 1 mean AP_rot % (10/30/60) | report mean AP_rot % (5/10/15/30/60) | AP10 | "
         "AP30 | AP60 | median rot. err. deg | targets | training data | training wall s / CPU s | "
@@ -137,6 +212,10 @@ def main() -> int:
         t_lo, t_hi = m["table1_mean_ap_rot_ci95_pct"]
         r_lo, r_hi = m["mean_ap_rot_ci95_pct"]
         data = (f"{prov['env_steps']} env steps" if policy == "sac" else f"{prov['labelled_samples']} samples")
+        recipe = prov.get("recipe") or {}
+        if prov.get("export"):
+            data += (f" ({recipe.get('rounds')} rounds" + (f", start {recipe['round_start_fraction']:g}"
+                     if recipe.get("round_start_fraction") else "") + ", learning curve)")
         cpu = prov.get("cpu_time_s")
         seconds = f"{prov['wall_time_s']:.0f} / {cpu:.0f}" if cpu is not None else f"{prov['wall_time_s']:.0f} / –"
         lines.append(f"| {policy}_{name} | voxel {name} | {m['table1_mean_ap_rot_pct']:.1f} [{t_lo:.1f}, {t_hi:.1f}] | "
@@ -145,8 +224,9 @@ def main() -> int:
                      f"{m['targets']} | {data} | {seconds} | `{prov['commit'][:7]}` | `{m['commit'][:7]}` |")
     lines += ["", "The policies of one generator run on the same targets (same seed, same prior): within a "
               "generator the rows compare on matched targets (unpaired intervals above). Rows of different "
-              "generators are not a comparison. The DAgger files' training s is wall time only (their CPU time "
-              "was not recorded when they were trained)."]
+              "generators are not a comparison. The quick-recipe DAgger files' training s is wall time only (their "
+              "CPU time was not recorded when they were trained)."]
+    lines += _paired_lines()
     notes = ROOT / "benchmarks" / "results" / "shipped_policies_notes.md"
     if notes.is_file():
         lines += ["", notes.read_text().rstrip()]
