@@ -40,7 +40,8 @@ def _files() -> list[tuple[str, str, Path]]:
     from navpose_core.policies.shipped import shipped_files
 
     return [(policy, name, path) for policy in POLICIES
-            for name, path in shipped_files(policy, shipped_policy_class(policy)).items()]
+            for name, path in shipped_files(policy, shipped_policy_class(policy)).items()
+            if json.loads(path.with_suffix(".json").read_text())["generator"]["plugin"] == "voxel"]  # the car: graf_*
 
 
 def _pct(pair: list[float]) -> list[float]:
