@@ -23,6 +23,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from experiments import common  # noqa: E402
 
@@ -209,6 +211,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         f"{'held' if common.verdict(d, 2.0) == 'held' else 'not held'} that it is within 2 points or "
                         f"better); CPU time per image {r_hy['cpu_seconds_per_image']:.2f} s vs "
                         f"{r_32['cpu_seconds_per_image']:.1f} s: 1/{cpu:.0f} of GD-32's (wall 1/{wall:.0f}).")
+    findings += issue20_findings(raw)
     held = "held-out renders"
     if "gd32" in raw[held]:
         hy, g32 = matched[held]["dagger+gd10"], matched[held]["gd32"]
@@ -279,6 +282,38 @@ def main(argv: Sequence[str] | None = None) -> int:
     common.write_outputs(args, common.result_name(args, generator, "table1"), result, md, fig)
     print("\n".join(findings))
     return 0
+
+
+ISSUE20_TARGETS = {  # test set -> (policy, margin in points): "policy - GD-32 > -margin" on GD-32's targets
+    "simulator targets": (("dagger", 3.0),),
+    "held-out renders": (("dagger", 5.0), ("dagger+gd10", 0.0)),
+}
+
+
+def issue20_findings(raw: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
+    """Issue 20's targets against GD-32, paired on the targets GD-32 saw: DAgger alone within 3 points of GD-32's
+    Table 1 mean AP_rot at <= 1/100 of its CPU time (simulator targets); DAgger alone >= GD-32 - 5 and DAgger+GD
+    >= GD-32 (held-out renders). **held** only when the paired interval lies above -margin (:func:`common.verdict`)."""
+    out = []
+    for set_name, goals in ISSUE20_TARGETS.items():
+        r = raw.get(set_name, {})
+        if "gd32" not in r:
+            continue
+        for name, margin in goals:
+            if name not in r:
+                continue
+            d = common.paired(r[name], r["gd32"], "table1_mean_AP_rot")
+            a = 100 * float(np.mean(common.per_target(common.head(r[name], d.n), "table1_mean_AP_rot")))
+            g = 100 * float(np.mean(common.per_target(r["gd32"], "table1_mean_AP_rot")))
+            text = (f"[{set_name}] issue 20 target, {name} >= GD-32 - {margin:g} points (Table 1 mean AP_rot): "
+                    f"{a:.1f} vs {g:.1f}, {name} - gd32 {common.diff_text(d)} -> **{common.verdict(d, margin)}**")
+            if set_name == "simulator targets":
+                ratio = r["gd32"]["cpu_seconds_per_image"] / max(r[name]["cpu_seconds_per_image"], 1e-9)
+                text += (f"; CPU time per image {r[name]['cpu_seconds_per_image']:.3f} s vs "
+                         f"{r['gd32']['cpu_seconds_per_image']:.1f} s: 1/{ratio:.0f} of GD-32's "
+                         f"(<= 1/100: {'met' if ratio >= 100 else 'not met'})")
+            out.append(text + ".")
+    return out
 
 
 if __name__ == "__main__":

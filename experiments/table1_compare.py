@@ -7,6 +7,11 @@ must have navigated the same targets (the script checks the settings that make t
 count and seeds, azimuth range, held-out set size). Per test set and policy in both: Table 1's mean AP_rot (10/30/60 deg) of each run and new -
 old, paired per target with its paired-bootstrap 95 % interval (points), and whether every target's rotation error
 is the same (within 1e-3 deg). ``OLD.json`` may be ``git:REV:PATH`` (read with ``git show``).
+
+``--gd32-rows FILE.json`` (a run without GD-32, the GRAF car's): GD-32's per-target rows from another run on the
+first targets of the same simulator set (``benchmarks/graf_car_gd32_matched.py``'s ``gd32_rows``), paired with both
+runs' DAgger and DAgger+GD on those targets, with issue 20's simulator target (DAgger alone within 3 points of
+GD-32's mean AP_rot).
 """
 
 from __future__ import annotations
@@ -73,6 +78,56 @@ def check_targets(old: dict[str, Any], new: dict[str, Any]) -> None:
             raise SystemExit(f"the runs differ in {key}: {old['settings'].get(key)} vs {new['settings'].get(key)}")
 
 
+SIM = "simulator targets"
+
+
+def gd32_pairs(rows_file: dict[str, Any], runs: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """GD-32's rows (``rows_file["gd32_rows"]``: target index, rot_err_deg, trans_err, cpu_s) paired with each run's
+    DAgger and DAgger+GD on the same first simulator targets; refuses rows of other targets."""
+    rows = sorted(rows_file["gd32_rows"], key=lambda r: r["target"])
+    n = len(rows)
+    if [r["target"] for r in rows] != list(range(n)):
+        raise SystemExit(f"GD-32 rows are not the first {n} targets: {[r['target'] for r in rows]}")
+    g = {"rot_err_deg": [r["rot_err_deg"] for r in rows], "trans_err": [r["trans_err"] for r in rows]}
+    hg = hits(g)
+    cpu_g = float(np.mean([r["cpu_s"] for r in rows]))
+    out: dict[str, Any] = {"n": n, "gd32": 100 * hg.mean(), "gd32_cpu_s_per_image": cpu_g, "pairs": {}}
+    for run_name, run in runs.items():
+        s = run["settings"]
+        if (rows_file.get("target_seed") != (s.get("target_seed") if s.get("target_seed") is not None else s.get("seed"))
+                or rows_file.get("targets_in_table1") != s.get("targets")):
+            raise SystemExit(f"GD-32 rows were drawn for target seed {rows_file.get('target_seed')} / "
+                             f"{rows_file.get('targets_in_table1')} targets, the {run_name} run for "
+                             f"{s.get('target_seed')} / {s.get('targets')}")
+        for name in ("dagger", "dagger+gd10"):
+            rec = run["per_target"][SIM].get(name)
+            if rec is None:
+                continue
+            h = hits({k: rec[k][:n] for k in ("rot_err_deg", "trans_err")})
+            d = common.paired(h, hg)
+            cpu = run["table"][SIM][name]["cpu_seconds_per_image"]
+            out["pairs"][f"{name} ({run_name})"] = {
+                "ap": 100 * h.mean(), "minus_gd32": [100 * d.difference, 100 * d.low, 100 * d.high, d.n],
+                "within3": common.verdict(d, 3.0) if name == "dagger" else None, "better": common.verdict(d),
+                "cpu_s_per_image": cpu, "gd32_cpu_ratio": cpu_g / max(cpu, 1e-9)}
+    return out
+
+
+def gd32_markdown(pairs: dict[str, Any], source: str) -> list[str]:
+    lines = [f"## GD-32 on the first {pairs['n']} simulator targets (rows from {source}, not re-run)", "",
+             f"GD-32 (32 starts x 50 steps) Table 1 mean AP_rot {pairs['gd32']:.1f} on these {pairs['n']} targets, "
+             f"{pairs['gd32_cpu_s_per_image']:.1f} CPU s per image (its own run). Each policy - GD-32 paired per "
+             "target (paired-bootstrap 95 %, points); issue 20's simulator target is DAgger alone within 3 points of "
+             "GD-32 (held when the interval lies above -3) at <= 1/100 of its time.", "",
+             "| policy (run) | mean AP_rot | - GD-32 | better | within 3 points | CPU s / image | GD-32 / it |",
+             "|---|---:|---|---|---|---:|---:|"]
+    for name, e in pairs["pairs"].items():
+        d = e["minus_gd32"]
+        lines.append(f"| {name} | {e['ap']:.1f} | {d[0]:+.1f} [{d[1]:+.1f}, {d[2]:+.1f}] on {d[3]} | {e['better']} | "
+                     f"{e['within3'] or '–'} | {e['cpu_s_per_image']:.3f} | {e['gd32_cpu_ratio']:.0f} |")
+    return lines + [""]
+
+
 def markdown(command: str, old: dict[str, Any], new: dict[str, Any], res: dict[str, Any], names: tuple[str, str]) -> str:
     lines = [f"Command: `{command}`", "",
              f"Old: {names[0]} (`{old.get('command')}`, commit `{str(old.get('commit'))[:7]}`); new: {names[1]} "
@@ -94,11 +149,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("old")
     p.add_argument("new")
     p.add_argument("--out", type=Path, default=None, help="write the Markdown here (default: print it)")
+    p.add_argument("--gd32-rows", default=None, help="a JSON with GD-32's per-target rows on the first simulator "
+                                                     "targets (gd32_rows), paired with both runs' DAgger")
     args = p.parse_args(argv)
     command = "python experiments/table1_compare.py " + " ".join(argv if argv is not None else sys.argv[1:])
     old, new = load(args.old), load(args.new)
     check_targets(old, new)
-    text = markdown(command, old, new, compare(old, new), (args.old, args.new)) + "\n"
+    text = markdown(command, old, new, compare(old, new), (args.old, args.new))
+    if args.gd32_rows is not None:
+        text += "\n" + "\n".join(gd32_markdown(gd32_pairs(load(args.gd32_rows), {"old": old, "new": new}),
+                                               args.gd32_rows))
+    text += "\n"
     if args.out is None:
         print(text)
     else:

@@ -183,6 +183,26 @@ def test_findings_are_held_only_when_the_paired_interval_says_so() -> None:
         np.mean([s["AP_rot10"], s["AP_rot30"], s["AP_rot60"]]))
 
 
+def test_issue20_findings_pair_dagger_and_the_hybrid_with_gd32_on_its_targets() -> None:
+    def res(hit: list[bool], cpu: float) -> dict:
+        rot = torch.tensor([5.0 if h else 90.0 for h in hit], dtype=torch.float64)
+        return {"rot": rot, "trans": torch.zeros(len(hit), dtype=torch.float64), "n": len(hit),
+                "final": torch.zeros(len(hit), 6), "seconds_per_image": cpu, "cpu_seconds_per_image": cpu}
+
+    gd32 = res([True] * 12, 5.0)
+    raw = {"simulator targets": {"dagger": res([True] * 12 + [False] * 8, 0.01), "gd32": gd32},
+           "held-out renders": {"dagger": res([False] * 24, 0.01), "dagger+gd10": res([True] * 24, 0.05),
+                                "gd32": gd32}}
+    out = table1.issue20_findings(raw)
+    assert len(out) == 3
+    # dagger's misses lie beyond GD-32's 12 targets: on the matched 12 it ties GD-32 (100.0 vs 100.0, held within 3)
+    assert "100.0 vs 100.0" in out[0] and "on 12 matched targets -> **held**" in out[0] and "1/500" in out[0]
+    assert "(<= 1/100: met)" in out[0]
+    assert out[1].startswith("[held-out renders] issue 20 target, dagger >= GD-32 - 5") and "**not held**" in out[1]
+    assert "dagger+gd10 - gd32 +0.0 points" in out[2] and "**not resolved**" in out[2]  # a tie is not ">="
+    assert table1.issue20_findings({"simulator targets": {"dagger": gd32}, "held-out renders": {}}) == []
+
+
 def test_graf_generator_branch_loads_the_shipped_car() -> None:
     """`--generator graf` without `--checkpoint` is the shipped GRAF car; its cache tag names the field's weights and
     its results get the `_car` suffix; the voxel default stays the mug."""
