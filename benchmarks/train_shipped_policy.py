@@ -17,6 +17,12 @@ replay buffer).
 
 Next to each shipped file, ``<policy>_<name>.json``: provenance (command, samples or env steps, wall and CPU
 seconds, seed, commit, generator identity). Both files are written atomically.
+
+Not every shipped file comes from here: a DAgger file exported from a learning curve (session 10's start-sample
+mug, ``--round-start-fraction 0.3``, 53 rounds) was made by ``benchmarks/learning_curve.py`` and
+``benchmarks/learning_curve_export.py``; its JSON names both commands (``command``, ``export.command``) and holds
+the record of the file it replaced (``replaces``). This script refuses to overwrite such a file (its recipe is not
+this script's) unless ``--replace`` is given; ``reproduce_commands`` lists the commands that remake it.
 """
 
 from __future__ import annotations
@@ -48,6 +54,12 @@ def _write(target: Path, checkpoint: dict[str, Any], provenance: dict[str, Any])
     tmp_json = target.with_suffix(".json.tmp")
     tmp_json.write_text(json.dumps(provenance, indent=2) + "\n")
     os.replace(tmp_json, target.with_suffix(".json"))
+
+
+def reproduce_commands(provenance: dict[str, Any]) -> list[str]:
+    """The commands that made a shipped file: this script's, or a learning curve's and its export's."""
+    export = provenance.get("export") or {}
+    return [provenance["command"], *([export["command"]] if export.get("command") else [])]
 
 
 def _full_dir(args: argparse.Namespace) -> Path:
@@ -116,6 +128,8 @@ def main() -> int:
     p.add_argument("--out", default=str(ROOT / "runs" / "shipped"))
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--env-steps", type=int, default=12000, help="SAC: environment steps")
+    p.add_argument("--replace", action="store_true",
+                   help="overwrite a shipped file that another recipe made (a learning curve's export)")
     p.add_argument("--strip-only", action="store_true",
                    help="dagger/bc, no training: rewrite the shipped file from --out's full checkpoint "
                         "(provenance kept)")
@@ -132,6 +146,12 @@ def main() -> int:
     commit = git_commit()  # the code this run imported (read at start)
     folder = SAC_SHIPPED if args.policy == "sac" else SHIPPED
     target = folder / f"{args.policy}_{args.name}.ckpt"
+    if target.with_suffix(".json").is_file() and not args.replace:
+        existing = json.loads(target.with_suffix(".json").read_text())
+        if existing.get("export"):
+            p.error(f"{target} was made by another recipe ({existing.get('recipe')}): "
+                    + " then ".join(f"`{c}`" for c in reproduce_commands(existing))
+                    + "; --replace overwrites it with this script's recipe")
     if args.strip_only:
         if args.policy == "sac":
             p.error("--strip-only is for dagger/bc (a SAC run keeps no full checkpoint)")

@@ -177,6 +177,8 @@ def imitation_kwargs(args: argparse.Namespace, variant: str, seed: int) -> dict[
     _, fixed = VARIANTS[variant]
     kw: dict[str, Any] = {"samples_per_round": args.samples_per_round, "initial_samples": args.initial_samples,
                           "passes_per_round": args.passes, "full_azimuth": bool(args.full_azimuth), "seed": seed}
+    # the options of a shipped recipe a variant is trained with (shipped_recipe_args; empty: the presets)
+    kw.update(getattr(args, "recipe_options", None) or {})
     kw.update(fixed)
     if kw.get("augment"):
         kw["augment_strength"] = AUGMENT_STRENGTH
@@ -348,18 +350,33 @@ def shipped_recipe_text(training: dict[str, Any]) -> str:
         else:
             size = (f"{r.get('initial_samples')} + {r.get('rounds')} x {r.get('samples_per_round')} samples, "
                     f"{r.get('passes_per_round')} passes")
+            if r.get("round_start_fraction"):
+                size += f", {100 * r['round_start_fraction']:g} % of each round's samples at the episode start"
+            if r.get("lr_schedule", "constant") != "constant":
+                size += (f", {r['lr_schedule']} learning rate to x{r.get('lr_floor')} at round "
+                         f"{r.get('lr_schedule_rounds')}")
         cmd = meta["train_command"]
         cmd = " then ".join(f"`{c}`" for c in cmd) if isinstance(cmd, list) else f"`{cmd}`"
         parts.append(f"{variant} `{meta['file']}` ({size}; {cmd})")
     return "; ".join(parts)
 
 
+# the imitation options of a shipped recipe besides its sizes (ImitationPolicy's; absent: the default)
+RECIPE_OPTIONS = ("round_start_fraction", "lr_schedule", "lr_schedule_rounds", "lr_floor")
+
+
 def shipped_recipe_args(args: argparse.Namespace, meta: dict[str, Any]) -> argparse.Namespace:
-    """``args`` with the training sizes of a shipped imitation policy's recipe (``meta``: its record), so that a
-    variant trained here (the aug-trained DAgger) differs from the shipped one in its variant's options only."""
+    """``args`` with the recipe of a shipped imitation policy (``meta``: its record): its sizes (rounds, samples
+    per round, initial samples, passes) and its other imitation options (``RECIPE_OPTIONS`` the record's recipe
+    holds: DAgger's episode-start fraction, the learning-rate schedule), so that a variant trained here (the
+    aug-trained DAgger, BC without the z loss) differs from the shipped one in its variant's options only."""
     r = meta["recipe"]
+    options = {k: r[k] for k in RECIPE_OPTIONS if k in r}
+    if options.get("lr_schedule", "constant") == "constant":  # constant: the schedule's horizon and floor unused
+        options = {k: v for k, v in options.items() if k not in ("lr_schedule", "lr_schedule_rounds", "lr_floor")}
     return argparse.Namespace(**{**vars(args), "rounds": r["rounds"], "samples_per_round": r["samples_per_round"],
-                                 "initial_samples": r["initial_samples"], "passes": r["passes_per_round"]})
+                                 "initial_samples": r["initial_samples"], "passes": r["passes_per_round"],
+                                 "recipe_options": options})
 
 
 def trained_policy(args: argparse.Namespace, generator: Any, variant: str, seed: int | None = None,

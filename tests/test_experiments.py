@@ -271,7 +271,10 @@ def test_shipped_policy_weights_load_the_shipped_files_with_their_recipe() -> No
     for key, value in dagger.state_dict().items():
         assert torch.equal(value, saved[key]), key
     assert meta["source"] == "shipped" and meta["file"].endswith("dagger_mug.ckpt")
-    assert meta["recipe"]["rounds"] == 6 and meta["train_seconds"] > 0
+    provenance = json.loads((CHECKPOINTS / "dagger_mug.json").read_text())
+    assert meta["recipe"] == provenance["recipe"] and meta["train_seconds"] > 0
+    assert meta["recipe"]["rounds"] == torch.load(CHECKPOINTS / "dagger_mug.ckpt", map_location="cpu",
+                                                  weights_only=True)["imitation"]["round"]
     hybrid = common.with_steps(dagger, refine_steps=10)
     assert hybrid.hparams.refine_steps == 10 and torch.equal(hybrid.network.conv1.weight, dagger.network.conv1.weight)
     sac = common.trained_sac(args, generator, refine_steps=10)
@@ -279,12 +282,39 @@ def test_shipped_policy_weights_load_the_shipped_files_with_their_recipe() -> No
         policy, sac_meta = sac
         assert policy.hparams.refine_steps == 10 and sac_meta["file"].endswith("sac_mug.ckpt")
         assert sac_meta["env_steps"] > 0
-    assert "dagger_mug.ckpt" in common.shipped_recipe_text({"dagger": meta}) and "6 x 1024" in common.shipped_recipe_text(
-        {"dagger": meta})
+    r = provenance["recipe"]
+    text = common.shipped_recipe_text({"dagger": meta})
+    assert "dagger_mug.ckpt" in text and f"{r['initial_samples']} + {r['rounds']} x {r['samples_per_round']}" in text
+    if r.get("round_start_fraction"):
+        assert f"{100 * r['round_start_fraction']:g} % of each round's samples at the episode start" in text
     tiny = common.resolve(table1.build_parser().parse_args(["--generator", "tiny", "--quick", "--policy-weights",
                                                             "shipped"]), table1.QUICK, table1.FULL)
     with pytest.raises(SystemExit, match="no shipped dagger policy"):
         common.trained_policy(tiny, common.load_generator(tiny), "dagger", log=False)
+
+
+@pytest.mark.parametrize(("shipped", "variant"), [("dagger", "dagger_aug"), ("bc", "bc_noz")])
+def test_a_variant_of_a_shipped_policy_differs_from_it_in_its_options_only(shipped, variant) -> None:
+    """shipped_recipe_args: a variant trained with the shipped file's recipe (robustness' aug-trained DAgger,
+    ablations' BC without the z loss) has the file's hyper-parameters and rounds but for the variant's options."""
+    from navpose_core.policies.shipped import CHECKPOINTS
+
+    from experiments import common
+
+    args = common.resolve(table1.build_parser().parse_args(["--quick", "--policy-weights", "shipped"]),
+                          table1.QUICK, table1.FULL)
+    generator = common.load_generator(args)
+    _, meta = common.trained_policy(args, generator, shipped, log=False)
+    v_args = common.shipped_recipe_args(args, meta)
+    checkpoint = torch.load(CHECKPOINTS / f"{shipped}_mug.ckpt", map_location="cpu", weights_only=True)
+    assert v_args.rounds == meta["recipe"]["rounds"] == checkpoint["imitation"]["round"]
+    built = common.build_policy(generator, variant, common.imitation_kwargs(v_args, variant, 0))
+    ours = {k: v for k, v in dict(built.hparams).items() if k != "_class_path"}
+    theirs = {k: v for k, v in dict(checkpoint["hyper_parameters"]).items() if k != "_class_path"}
+    theirs.setdefault("batchnorm_samples", ours["batchnorm_samples"])  # files trained before the recalibration
+    differ = {k for k in ours.keys() | theirs.keys() if ours.get(k) != theirs.get(k)}
+    assert differ <= set(common.VARIANTS[variant][1]), differ
+    assert common.imitation_kwargs(args, variant, 0).get("round_start_fraction") is None  # the presets: unchanged
 
 
 def test_shipped_policy_weights_for_the_graf_car_use_its_dagger_and_train_the_rest() -> None:

@@ -41,8 +41,8 @@ def test_shipped_file_loads_safely_is_small_and_has_provenance(policy, name):
     for key in ("command", "labelled_samples", "wall_time_s", "seed", "commit", "generator"):
         assert key in provenance, key
     plugin = provenance["generator"]["plugin"]
-    if plugin == "voxel":  # the quick-start recipe; the GRAF car's DAgger records its own (quick + continuation)
-        assert provenance["labelled_samples"] == 4096 + 6 * 1024
+    if plugin == "voxel":  # a one-stage recipe; the GRAF car's DAgger records its own (quick + continuation)
+        check_recipe(checkpoint, provenance)
     # the voxel files: seed 0; the GRAF car's last stage (session 9's continuation) ran with seed 1, as its file records
     assert provenance["policy"] == policy and provenance["seed"] == (0 if plugin == "voxel" else
                                                                      checkpoint["hyper_parameters"]["seed"])
@@ -51,6 +51,37 @@ def test_shipped_file_loads_safely_is_small_and_has_provenance(policy, name):
     identity = generator_identity(generator)
     assert checkpoint["navpose"]["generator"] == identity
     assert {k: provenance["generator"][k] for k in identity} == identity
+
+
+def check_recipe(checkpoint, provenance):
+    """The record's recipe is the file's: its sizes give the labelled samples, and the checkpoint's hyper-parameters
+    and round counter are the recipe's (a recipe option absent from the record is the default)."""
+    recipe, hparams = provenance["recipe"], checkpoint["hyper_parameters"]
+    assert provenance["labelled_samples"] == recipe["initial_samples"] + recipe["rounds"] * recipe["samples_per_round"]
+    assert checkpoint["imitation"]["round"] == recipe["rounds"]
+    for key in ("samples_per_round", "initial_samples", "passes_per_round", "steps", "seed"):
+        assert hparams[key] == recipe[key], key
+    assert hparams.get("round_start_fraction", 0.0) == recipe.get("round_start_fraction", 0.0)
+    assert hparams.get("lr_schedule", "constant") == recipe.get("lr_schedule", "constant")
+    if recipe.get("lr_schedule", "constant") != "constant":
+        assert (hparams["lr_schedule_rounds"], hparams["lr_floor"]) == (recipe["lr_schedule_rounds"], recipe["lr_floor"])
+
+
+def test_a_wrong_recipe_record_fails_the_check():
+    """check_recipe catches a record that does not describe its file (rounds, sizes, start fraction)."""
+    checkpoint = torch.load(CHECKPOINTS / "dagger_mug.ckpt", map_location="cpu", weights_only=True)
+    provenance = json.loads((CHECKPOINTS / "dagger_mug.json").read_text())
+    check_recipe(checkpoint, provenance)
+    r = provenance["recipe"]
+    wrong = [{**provenance, "labelled_samples": provenance["labelled_samples"] + 1024},
+             {**provenance, "recipe": {**r, "rounds": r["rounds"] + 1},
+              "labelled_samples": provenance["labelled_samples"] + r["samples_per_round"]},
+             {**provenance, "recipe": {**r, "samples_per_round": 2 * r["samples_per_round"]}},
+             {**provenance, "recipe": {**r, "round_start_fraction": r.get("round_start_fraction", 0.0) + 0.1}},
+             {**provenance, "recipe": {**r, "lr_schedule": "cosine"}}]
+    for record in wrong:
+        with pytest.raises(AssertionError):
+            check_recipe(checkpoint, record)
 
 
 def test_a_name_resolves_to_the_shipped_file_and_a_path_passes_through(tmp_path):
