@@ -44,6 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gd-steps", type=int, default=50)
     p.add_argument("--skip", default="", help="comma list of columns to leave out (regression, inerf-gd, gd32, bc), "
                    "when their training or evaluation cost does not fit; the results say which")
+    p.add_argument("--name", default=None,
+                   help="results name (exp_<name>.*; default table1[_<category>]); a run of other size beside the "
+                        "category's Table 1 file (a name not starting with table1 stays out of experiments/summary.py)")
     p.add_argument("--gd32-sets", default="both", choices=("both", "held-out", "simulator"),
                    help="test sets GD-32 runs on (held-out / simulator: that set only, when its cost rules out both)")
     p.add_argument("--target-seed", type=int, default=None,
@@ -168,6 +171,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     md += ["Paper, Cars (GRAF), rotation AP 10/30/60: " + "; ".join(
         f"{k} {v['AP10']}/{v['AP30']}/{v['AP60']}" for k, v in PAPER_CARS.items()) + ".", ""]
 
+    out_name = args.name or common.result_name(args, generator, "table1")
     findings = []
     mean_key = "table1_mean_AP_rot"
 
@@ -235,7 +239,7 @@ def main(argv: Sequence[str] | None = None) -> int:
            "'tied within 2 points' claim), **not held** when it lies below, **not resolved** when it straddles "
            f"or fewer than {common.MIN_MATCHED_TARGETS} matched targets back it.", ""]
     md += [f"- {f}" for f in findings]
-    md += ["", f"![table1](exp_{common.result_name(args, generator, 'table1')}.png)", "", "## Honest differences", ""]
+    md += ["", f"![table1](exp_{out_name}.png)", "", "## Honest differences", ""]
     if skip:
         md += [f"- Columns left out (`--skip {args.skip}`): {', '.join(sorted(skip))}: their training or evaluation "
                "cost did not fit this run's CPU budget; no finding involving them is stated."]
@@ -279,7 +283,7 @@ def main(argv: Sequence[str] | None = None) -> int:
               "table": table, "table_matched": matched, "matched_targets": k_of, "per_target": per_target,
               "heldout": h_info, "training": training, "policy_weights": args.policy_weights, "target_seed": target_seed,
               "findings": findings, "paper_cars": PAPER_CARS, "eval_seconds": eval_s}
-    common.write_outputs(args, common.result_name(args, generator, "table1"), result, md, fig)
+    common.write_outputs(args, out_name, result, md, fig)
     print("\n".join(findings))
     return 0
 

@@ -69,6 +69,10 @@ def test_experiment_runs(dirs: tuple[Path, Path], module, name: str, extra: list
         assert data["angles_deg"] == [90, 180] and set(data["curves"]) == {"gd", "bc", "dagger", "dagger+gd", "sac"}
     if name == "table1":
         assert set(data["table"]) == {"simulator targets", "held-out renders"}
+        # --name: the same run under another results name (out of summary.py's exp_table1* glob)
+        assert module.main(_common(dirs) + extra + ["--name", "issue20_table1"]) == 0
+        assert "![table1](exp_issue20_table1.png)" in (dirs[1] / "exp_issue20_table1.md").read_text()
+        assert (dirs[1] / "exp_issue20_table1.png").exists() and not (dirs[1] / "exp_table1_issue20.json").exists()
         # GD-32 ran on the first target only: it is compared on that matched target only, never beside 2-target means
         assert "gd32" not in data["table"]["simulator targets"]
         assert data["table_matched"]["simulator targets"]["gd32"]["n"] == 1
