@@ -23,6 +23,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from experiments import common  # noqa: E402
 
@@ -42,6 +44,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gd-steps", type=int, default=50)
     p.add_argument("--skip", default="", help="comma list of columns to leave out (regression, inerf-gd, gd32, bc), "
                    "when their training or evaluation cost does not fit; the results say which")
+    p.add_argument("--name", default=None,
+                   help="results name (exp_<name>.*; default table1[_<category>]); a run of other size beside the "
+                        "category's Table 1 file (a name not starting with table1 stays out of experiments/summary.py)")
     p.add_argument("--gd32-sets", default="both", choices=("both", "held-out", "simulator"),
                    help="test sets GD-32 runs on (held-out / simulator: that set only, when its cost rules out both)")
     p.add_argument("--target-seed", type=int, default=None,
@@ -166,6 +171,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     md += ["Paper, Cars (GRAF), rotation AP 10/30/60: " + "; ".join(
         f"{k} {v['AP10']}/{v['AP30']}/{v['AP60']}" for k, v in PAPER_CARS.items()) + ".", ""]
 
+    out_name = args.name or common.result_name(args, generator, "table1")
     findings = []
     mean_key = "table1_mean_AP_rot"
 
@@ -209,6 +215,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         f"{'held' if common.verdict(d, 2.0) == 'held' else 'not held'} that it is within 2 points or "
                         f"better); CPU time per image {r_hy['cpu_seconds_per_image']:.2f} s vs "
                         f"{r_32['cpu_seconds_per_image']:.1f} s: 1/{cpu:.0f} of GD-32's (wall 1/{wall:.0f}).")
+    findings += issue20_findings(raw)
     held = "held-out renders"
     if "gd32" in raw[held]:
         hy, g32 = matched[held]["dagger+gd10"], matched[held]["gd32"]
@@ -232,7 +239,7 @@ def main(argv: Sequence[str] | None = None) -> int:
            "'tied within 2 points' claim), **not held** when it lies below, **not resolved** when it straddles "
            f"or fewer than {common.MIN_MATCHED_TARGETS} matched targets back it.", ""]
     md += [f"- {f}" for f in findings]
-    md += ["", f"![table1](exp_{common.result_name(args, generator, 'table1')}.png)", "", "## Honest differences", ""]
+    md += ["", f"![table1](exp_{out_name}.png)", "", "## Honest differences", ""]
     if skip:
         md += [f"- Columns left out (`--skip {args.skip}`): {', '.join(sorted(skip))}: their training or evaluation "
                "cost did not fit this run's CPU budget; no finding involving them is stated."]
@@ -276,9 +283,41 @@ def main(argv: Sequence[str] | None = None) -> int:
               "table": table, "table_matched": matched, "matched_targets": k_of, "per_target": per_target,
               "heldout": h_info, "training": training, "policy_weights": args.policy_weights, "target_seed": target_seed,
               "findings": findings, "paper_cars": PAPER_CARS, "eval_seconds": eval_s}
-    common.write_outputs(args, common.result_name(args, generator, "table1"), result, md, fig)
+    common.write_outputs(args, out_name, result, md, fig)
     print("\n".join(findings))
     return 0
+
+
+ISSUE20_TARGETS = {  # test set -> (policy, margin in points): "policy - GD-32 > -margin" on GD-32's targets
+    "simulator targets": (("dagger", 3.0),),
+    "held-out renders": (("dagger", 5.0), ("dagger+gd10", 0.0)),
+}
+
+
+def issue20_findings(raw: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
+    """Issue 20's targets against GD-32, paired on the targets GD-32 saw: DAgger alone within 3 points of GD-32's
+    Table 1 mean AP_rot at <= 1/100 of its CPU time (simulator targets); DAgger alone >= GD-32 - 5 and DAgger+GD
+    >= GD-32 (held-out renders). **held** only when the paired interval lies above -margin (:func:`common.verdict`)."""
+    out = []
+    for set_name, goals in ISSUE20_TARGETS.items():
+        r = raw.get(set_name, {})
+        if "gd32" not in r:
+            continue
+        for name, margin in goals:
+            if name not in r:
+                continue
+            d = common.paired(r[name], r["gd32"], "table1_mean_AP_rot")
+            a = 100 * float(np.mean(common.per_target(common.head(r[name], d.n), "table1_mean_AP_rot")))
+            g = 100 * float(np.mean(common.per_target(r["gd32"], "table1_mean_AP_rot")))
+            text = (f"[{set_name}] issue 20 target, {name} >= GD-32 - {margin:g} points (Table 1 mean AP_rot): "
+                    f"{a:.1f} vs {g:.1f}, {name} - gd32 {common.diff_text(d)} -> **{common.verdict(d, margin)}**")
+            if set_name == "simulator targets":
+                ratio = r["gd32"]["cpu_seconds_per_image"] / max(r[name]["cpu_seconds_per_image"], 1e-9)
+                text += (f"; CPU time per image {r[name]['cpu_seconds_per_image']:.3f} s vs "
+                         f"{r['gd32']['cpu_seconds_per_image']:.1f} s: 1/{ratio:.0f} of GD-32's "
+                         f"(<= 1/100: {'met' if ratio >= 100 else 'not met'})")
+            out.append(text + ".")
+    return out
 
 
 if __name__ == "__main__":
