@@ -73,7 +73,8 @@ def states(gen: VoxelGenerator, batch: int, seed: int) -> NavState:
     return gen.prior().sample(batch, gen.latent_dim, generator=torch.Generator().manual_seed(seed))
 
 
-def render_fns(before: VoxelGenerator, after: VoxelGenerator, st: NavState) -> dict[str, Callable[[], object]]:
+def render_fns(before: VoxelGenerator, after: VoxelGenerator, st: NavState,
+               compiled: VoxelGenerator | None = None) -> dict[str, Callable[[], object]]:
     weight = torch.linspace(-1.0, 1.0, st.rotation.shape[0] * 3 * before.image_size ** 2)
     weight = weight.view(-1, 3, before.image_size, before.image_size)
 
@@ -93,9 +94,33 @@ def render_fns(before: VoxelGenerator, after: VoxelGenerator, st: NavState) -> d
             return s.latent.grad
         return f
 
-    return {"render/before": fwd(before, False), "render/after": fwd(after, True),
-            "render/after_same_z": fwd(after, False),
-            "render+backward/before": fb(before), "render+backward/after": fb(after)}
+    fns = {"render/before": fwd(before, False), "render/after": fwd(after, True),
+           "render/after_same_z": fwd(after, False),
+           "render+backward/before": fb(before), "render+backward/after": fb(after)}
+    if compiled is not None:  # navpose_voxel.compiled: renders from z every call (no volume cache)
+        fns["render/after_compiled"] = fwd(compiled, True)
+        fns["render+backward/after_compiled"] = fb(compiled)
+    return fns
+
+
+def cpu_with_children() -> float:
+    """CPU seconds of this process and its finished children (inductor compiles in worker processes)."""
+    import resource
+
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def compile_times(fns: dict[str, Callable[[], object]]) -> dict[str, dict[str, float]]:
+    """Wall and CPU seconds (this process + compile workers) of the first call of each compiled variant (its compile)."""
+    out = {}
+    for key, f in fns.items():
+        if key.endswith("after_compiled"):
+            w, c = time.perf_counter(), cpu_with_children()
+            f()
+            out[key] = {"wall_s": time.perf_counter() - w, "cpu_s_with_children": cpu_with_children() - c}
+            print("compile", key, out[key], flush=True)
+    return out
 
 
 def stage_fns(gen: VoxelGenerator, st: NavState) -> dict[str, Callable[[], object]]:
@@ -250,8 +275,9 @@ def before_loss(active: bool) -> Iterator[None]:
 
 
 def policy_seconds(names: list[str], before: VoxelGenerator, after: VoxelGenerator, targets: int,
-                   reps: int, seed: int) -> dict[str, dict[str, float]]:
-    """Seconds per image of each policy's ``navigate`` on the same simulator targets, before vs after."""
+                   reps: int, seed: int, compiled: VoxelGenerator | None = None) -> dict[str, dict[str, float]]:
+    """Seconds per image of each policy's ``navigate`` on the same simulator targets, before vs after (and with the
+    compiled generator, after one untimed warm-up call that compiles its shapes: ``compiled_first_call_*``)."""
     from navpose_core.policies.gd import GDPolicy
     from navpose_core.policies.imitation import DAggerPolicy
 
@@ -273,6 +299,8 @@ def policy_seconds(names: list[str], before: VoxelGenerator, after: VoxelGenerat
     out: dict[str, dict[str, float]] = {}
     for name in names:
         pols = {"before": build(name, before).eval(), "after": build(name, after).eval()}
+        if compiled is not None:
+            pols["after_compiled"] = build(name, compiled).eval()
         finals: dict[str, Tensor] = {}
 
         def run(key: str) -> Callable[[], object]:
@@ -283,10 +311,20 @@ def policy_seconds(names: list[str], before: VoxelGenerator, after: VoxelGenerat
                 return finals[key]
             return f
 
-        res = interleaved({"before": run("before"), "after": run("after")}, reps, warmup=False)
+        first: dict[str, float] = {}
+        if compiled is not None:
+            w, c = time.perf_counter(), cpu_with_children()
+            run("after_compiled")()
+            first = {"compiled_first_call_wall_s": time.perf_counter() - w,
+                     "compiled_first_call_cpu_s_with_children": cpu_with_children() - c}
+        res = interleaved({k: run(k) for k in pols}, reps, warmup=False)
         diff = float((finals["before"] - finals["after"]).abs().max())
         out[name] = {f"{k}_{m}_per_image": v[m] / targets for k, v in res.items() for m in ("wall_s", "cpu_s")}
         out[name]["max_abs_final_state_difference"] = diff
+        if compiled is not None:
+            out[name]["max_abs_final_state_difference_compiled_vs_after"] = float(
+                (finals["after_compiled"] - finals["after"]).abs().max())
+            out[name].update(first)
         print(f"{name}: {out[name]}", flush=True)
     return out
 
@@ -310,24 +348,33 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--graf-reps", type=int, default=3)
     p.add_argument("--allocator-rounds", type=int, default=3,
                    help="rounds of child processes per batch (reference / fast without / with keep_freed_memory; 0: skip)")
+    p.add_argument("--compiled", action=argparse.BooleanOptionalAction, default=True,
+                   help="also time VoxelGenerator(compile=True) (navpose_voxel.compiled), its compile time separately")
+    p.add_argument("--policy-compiled", action="store_true",
+                   help="also time the policies with the compiled generator (compiles each policy's batch sizes)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="benchmarks/results/render_speed")
     args = p.parse_args(argv)
 
     before = VoxelGenerator(args.checkpoint, fast_render=False)
     after = VoxelGenerator(args.checkpoint)
+    compiled = VoxelGenerator(args.checkpoint, compile=True) if args.compiled else None
     result: dict = {
         "command": "python " + " ".join([sys.argv[0], *(argv if argv is not None else sys.argv[1:])]),
         "commit": git_commit(), "torch": torch.__version__, "cpu": platform.processor(),
         "machine": "shared CPU machine (2 cores, several helpers running at the same time)",
         "checkpoint": args.checkpoint, "image_size": after.image_size, "render": [], "stages": [], "profiles": {},
+        "compile": [],
     }
     for threads in args.threads:
         torch.set_num_threads(threads)
         for batch in args.batches:
             st = states(after, batch, args.seed)
             reps, inner = args.reps, (8 if batch == 1 else 2)
-            res = interleaved(render_fns(before, after, st), reps, inner=inner)
+            fns = render_fns(before, after, st, compiled)
+            for key, v in compile_times(fns).items():
+                result["compile"].append({"threads": threads, "batch": batch, "mode": key.split("/")[0], **v})
+            res = interleaved(fns, reps, inner=inner)
             for key, v in res.items():
                 mode, variant = key.split("/")
                 row = {"threads": threads, "batch": batch, "mode": mode, "variant": variant, "reps": reps * inner,
@@ -340,8 +387,7 @@ def main(argv: list[str] | None = None) -> int:
                     result["stages"].append({"threads": threads, "batch": batch, "path": path, "stage": stage,
                                              "ms_per_image_wall": 1e3 * v["wall_s"] / batch,
                                              "ms_per_image_cpu": 1e3 * v["cpu_s"] / batch})
-                fns = render_fns(before, after, st)
-                for variant in ("before", "after"):
+                for variant in ("before", "after") + (("after_compiled",) if compiled is not None else ()):
                     result["profiles"][f"render+backward/{variant}/batch{batch}"] = profile_table(
                         fns[f"render+backward/{variant}"], max(2, reps // 4))
     if args.policies:
@@ -349,7 +395,7 @@ def main(argv: list[str] | None = None) -> int:
         result["policy_threads"] = args.policy_threads
         result["policy_targets"] = args.policy_targets
         result["policies"] = policy_seconds(args.policies, before, after, args.policy_targets, args.policy_reps,
-                                            args.seed)
+                                            args.seed, compiled if args.policy_compiled else None)
     if args.allocator_rounds:
         result["allocator_rounds"] = args.allocator_rounds
         result["allocator"] = allocator_ab(args.checkpoint, args.batches, args.allocator_rounds)
@@ -369,8 +415,8 @@ def markdown(r: dict) -> str:
              f"Command: `{r['command']}`  ", f"Commit: `{r['commit']}`, torch {r['torch']}, {r['machine']}.  ",
              f"Checkpoint `{r['checkpoint']}`, {r['image_size']} px. Medians over interleaved repetitions; "
              "wall = wall-clock, cpu = process CPU time (sums threads).", "",
-             "| threads | batch | mode | before ms/img (wall / cpu) | after ms/img (wall / cpu) | speed-up (wall / cpu) | after, same z (wall / cpu) |",
-             "|---|---|---|---|---|---|---|"]
+             "| threads | batch | mode | before ms/img (wall / cpu) | after ms/img (wall / cpu) | speed-up (wall / cpu) | after, same z (wall / cpu) | compiled ms/img (wall / cpu) | compiled speed-up (wall / cpu) |",
+             "|---|---|---|---|---|---|---|---|---|"]
     rows = {(x["threads"], x["batch"], x["mode"], x["variant"]): x for x in r["render"]}
     for (t, b, m, v), x in rows.items():
         if v != "before":
@@ -378,10 +424,20 @@ def markdown(r: dict) -> str:
         a = rows[(t, b, m, "after")]
         same = rows.get((t, b, m, "after_same_z"))
         same_s = f"{same['ms_per_image_wall']:.3f} / {same['ms_per_image_cpu']:.3f}" if same else "-"
+        comp = rows.get((t, b, m, "after_compiled"))
+        comp_s = (f"{comp['ms_per_image_wall']:.3f} / {comp['ms_per_image_cpu']:.3f} | "
+                  f"{x['ms_per_image_wall'] / comp['ms_per_image_wall']:.2f}x / "
+                  f"{x['ms_per_image_cpu'] / comp['ms_per_image_cpu']:.2f}x") if comp else "- | -"
         lines.append(f"| {t} | {b} | {m} | {x['ms_per_image_wall']:.3f} / {x['ms_per_image_cpu']:.3f} | "
                      f"{a['ms_per_image_wall']:.3f} / {a['ms_per_image_cpu']:.3f} | "
                      f"{x['ms_per_image_wall'] / a['ms_per_image_wall']:.2f}x / "
-                     f"{x['ms_per_image_cpu'] / a['ms_per_image_cpu']:.2f}x | {same_s} |")
+                     f"{x['ms_per_image_cpu'] / a['ms_per_image_cpu']:.2f}x | {same_s} | {comp_s} |")
+    if r.get("compile"):
+        lines += ["", "## Compile time of `VoxelGenerator(compile=True)` (first call per batch size and grad mode; "
+                  "CPU includes inductor's compile workers; inductor's on-disk cache shortens a later process's compile)",
+                  "", "| threads | batch | mode | wall s | CPU s (incl. workers) |", "|---|---|---|---|---|"]
+        for c in r["compile"]:
+            lines.append(f"| {c['threads']} | {c['batch']} | {c['mode']} | {c['wall_s']:.1f} | {c['cpu_s_with_children']:.1f} |")
     lines += ["", "## Forward stages (no grad)", "", "| threads | batch | path | stage | ms/img wall | ms/img cpu |",
               "|---|---|---|---|---|---|"]
     for s in r["stages"]:
@@ -399,6 +455,18 @@ def markdown(r: dict) -> str:
                          f"{v['before_wall_s_per_image'] / v['after_wall_s_per_image']:.2f}x / "
                          f"{v['before_cpu_s_per_image'] / v['after_cpu_s_per_image']:.2f}x | "
                          f"{v['max_abs_final_state_difference']:.2e} |")
+        comp = {k: v for k, v in r["policies"].items() if "after_compiled_cpu_s_per_image" in v}
+        if comp:
+            lines += ["", "Compiled generator (`VoxelGenerator(compile=True)`), same run; first call = compiling its batch "
+                      "sizes + one navigate (untimed in the medians):", "",
+                      "| policy | compiled s/img (wall / cpu) | speed-up vs before (cpu) | vs after (cpu) | first call wall s / CPU s | max |final state difference| vs after |",
+                      "|---|---|---|---|---|---|"]
+            for name, v in comp.items():
+                lines.append(f"| {name} | {v['after_compiled_wall_s_per_image']:.3f} / {v['after_compiled_cpu_s_per_image']:.3f} | "
+                             f"{v['before_cpu_s_per_image'] / v['after_compiled_cpu_s_per_image']:.2f}x | "
+                             f"{v['after_cpu_s_per_image'] / v['after_compiled_cpu_s_per_image']:.2f}x | "
+                             f"{v['compiled_first_call_wall_s']:.1f} / {v['compiled_first_call_cpu_s_with_children']:.1f} | "
+                             f"{v['max_abs_final_state_difference_compiled_vs_after']:.2e} |")
     if r.get("allocator"):
         lines += ["", "## Child processes: the allocator setting (`fast_render.keep_freed_memory`, process-wide)", "",
                   "The same-process tables above run both paths under it (it is set when the fast generator is built), "

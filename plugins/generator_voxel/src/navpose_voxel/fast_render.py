@@ -378,44 +378,64 @@ class Trilinear(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, volume: Tensor, points: Tensor) -> Tensor:  # type: ignore[override]
-        b, d, h, w, c = volume.shape
-        p = points.shape[1]
-        consts = _consts((w, h, d), points.dtype, points.device)
-        off, strides = consts[3], consts[4]
-        lo, t, inside = _axes(points, (w, h, d))  # (B, P, 3) each
-        base = (lo * strides).sum(-1) + torch.arange(0, b * d * h * w, d * h * w, device=volume.device).view(b, 1)
-        a = torch.stack([1 - t, t], -1).view(-1, 3, 2)  # (B*P, axis (x, y, z), (1 - t, t))
-        ax, ay, az = a[:, 0].view(-1, 1, 1, 2), a[:, 1].view(-1, 1, 2, 1), a[:, 2].view(-1, 2, 1, 1)
-        weight = (az * ay * ax).view(-1, 8)  # corner order of _CORNERS
-        index = base.view(-1, 1) + off  # (B*P, 8)
-        out = F.embedding_bag(index, volume.reshape(-1, c), per_sample_weights=weight, mode="sum")
-        ctx.save_for_backward(volume, index, weight, a, inside.reshape(-1, 3))
-        ctx.sizes = (w, h, d)
-        return out.view(b, p, c)
+        out, index, weight, a, inside = trilinear_forward(volume, points)
+        ctx.save_for_backward(volume, index, weight, a, inside)
+        return out
 
     @staticmethod
     @once_differentiable
     def backward(ctx, g: Tensor):  # type: ignore[override]
         volume, index, weight, a, inside = ctx.saved_tensors
-        b, p, c = g.shape
-        n = b * p
-        gf = g.reshape(n, c)
-        gvol = gpts = None
-        bags = torch.arange(n, device=g.device).repeat_interleave(8)
-        if ctx.needs_input_grad[0]:
-            scatter = torch.sparse_coo_tensor(torch.stack([index.view(-1), bags]), weight.view(-1),
-                                              (volume[..., 0].numel(), n), check_invariants=False)
-            gvol = torch.sparse.mm(scatter, gf).view(volume.shape)
-        if ctx.needs_input_grad[1]:
-            offsets = torch.arange(0, 8 * n, 8, device=g.device)
-            dots = torch.ops.aten._embedding_bag_per_sample_weights_backward(
-                gf, volume.reshape(-1, c), index.view(-1), offsets, bags, 0, -1).view(n, 8, 1)  # mode sum
-            scale, sign = _consts(ctx.sizes, g.dtype, g.device)[2], _consts(ctx.sizes, g.dtype, g.device)[5]
-            ax, ay, az = a[:, 0].view(-1, 1, 1, 2), a[:, 1].view(-1, 1, 2, 1), a[:, 2].view(-1, 2, 1, 1)
-            dw = torch.stack([(az * ay * sign.view(1, 1, 1, 2)).view(n, 8), (az * sign.view(1, 1, 2, 1) * ax).view(n, 8),
-                              (sign.view(1, 2, 1, 1) * ay * ax).view(n, 8)], 1)  # d weight / d (tx, ty, tz)
-            gpts = (torch.bmm(dw, dots).view(n, 3) * scale * inside).view(b, p, 3)
-        return gvol, gpts
+        return trilinear_backward(g, volume, index, weight, a, inside, ctx.needs_input_grad[0], ctx.needs_input_grad[1])
+
+
+def trilinear_corners(volume: Tensor, points: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """:class:`Trilinear`'s corner rows and weights: (index (B*P, 8) long into ``volume.reshape(-1, C)``, weight
+    (B*P, 8), per-axis weights a (B*P, 3, 2) = (1 - t, t) for (x, y, z), gradient mask (B*P, 3))."""
+    b, d, h, w, c = volume.shape
+    consts = _consts((w, h, d), points.dtype, points.device)
+    off, strides = consts[3], consts[4]
+    lo, t, inside = _axes(points, (w, h, d))  # (B, P, 3) each
+    base = (lo * strides).sum(-1) + torch.arange(0, b * d * h * w, d * h * w, device=volume.device).view(b, 1)
+    a = torch.stack([1 - t, t], -1).view(-1, 3, 2)  # (B*P, axis (x, y, z), (1 - t, t))
+    ax, ay, az = a[:, 0].view(-1, 1, 1, 2), a[:, 1].view(-1, 1, 2, 1), a[:, 2].view(-1, 2, 1, 1)
+    weight = (az * ay * ax).view(-1, 8)  # corner order of _CORNERS
+    index = base.view(-1, 1) + off  # (B*P, 8)
+    return index, weight, a, inside.reshape(-1, 3)
+
+
+def trilinear_forward(volume: Tensor, points: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor]:
+    """:class:`Trilinear`'s forward without autograd: (out (B, P, C), then :func:`trilinear_corners`'s four)."""
+    b, p, c = points.shape[0], points.shape[1], volume.shape[-1]
+    index, weight, a, inside = trilinear_corners(volume, points)
+    out = F.embedding_bag(index, volume.reshape(-1, c), per_sample_weights=weight, mode="sum")
+    return out.view(b, p, c), index, weight, a, inside
+
+
+def trilinear_backward(g: Tensor, volume: Tensor, index: Tensor, weight: Tensor, a: Tensor, inside: Tensor,
+                       need_volume: bool = True, need_points: bool = True) -> tuple[Tensor | None, Tensor | None]:
+    """:class:`Trilinear`'s backward without autograd: (volume gradient or None, points gradient or None)."""
+    b, p, c = g.shape
+    n = b * p
+    gf = g.reshape(n, c)
+    gvol = gpts = None
+    d, h, w = volume.shape[1:4]
+    bags = torch.arange(n, device=g.device).repeat_interleave(8)
+    if need_volume:
+        scatter = torch.sparse_coo_tensor(torch.stack([index.view(-1), bags]), weight.view(-1),
+                                          (volume[..., 0].numel(), n), check_invariants=False)
+        gvol = torch.sparse.mm(scatter, gf).view(volume.shape)
+    if need_points:
+        offsets = torch.arange(0, 8 * n, 8, device=g.device)
+        dots = torch.ops.aten._embedding_bag_per_sample_weights_backward(
+            gf, volume.reshape(-1, c), index.view(-1), offsets, bags, 0, -1).view(n, 8, 1)  # mode sum
+        consts = _consts((w, h, d), g.dtype, g.device)
+        scale, sign = consts[2], consts[5]
+        ax, ay, az = a[:, 0].view(-1, 1, 1, 2), a[:, 1].view(-1, 1, 2, 1), a[:, 2].view(-1, 2, 1, 1)
+        dw = torch.stack([(az * ay * sign.view(1, 1, 1, 2)).view(n, 8), (az * sign.view(1, 1, 2, 1) * ax).view(n, 8),
+                          (sign.view(1, 2, 1, 1) * ay * ax).view(n, 8)], 1)  # d weight / d (tx, ty, tz)
+        gpts = (torch.bmm(dw, dots).view(n, 3) * scale * inside).view(b, p, 3)
+    return gvol, gpts
 
 
 class LastConv(torch.autograd.Function):
@@ -446,16 +466,22 @@ class LastConv(torch.autograd.Function):
         c, k = h.shape[-1], cols_weight.shape[1] // 9
         gh = gcols = None
         if ctx.needs_input_grad[0]:
-            g_cl = g.contiguous(memory_format=torch.channels_last)
-            if ONEDNN_LINEAR and g.device.type == "cpu" and g.dtype == torch.float32:  # F.conv2d takes ATen's slow conv at batch 1
-                gh = torch.ops.mkldnn._convolution_pointwise(g_cl, cols_weight.view(c, k, 3, 3), None, [1, 1], [1, 1], [1, 1],
-                                                             1, "none", [], "")
-            else:
-                gh = F.conv2d(g_cl, cols_weight.view(c, k, 3, 3), None, 1, 1)
-            gh = gh.permute(0, 2, 3, 1)
+            gh = last_conv_input_grad(g, cols_weight)
         if ctx.needs_input_grad[1]:
             gcols = h.reshape(-1, c).t() @ F.unfold(g, 3, padding=1).transpose(1, 2).reshape(-1, k * 9)
         return gh, gcols, None
+
+
+def last_conv_input_grad(g: Tensor, cols_weight: Tensor) -> Tensor:
+    """:class:`LastConv`'s input gradient: output gradient (B, K, H, W) -> (B, H, W, C) (a channels-last view)."""
+    c, k = cols_weight.shape[0], cols_weight.shape[1] // 9
+    g_cl = g.contiguous(memory_format=torch.channels_last)
+    if ONEDNN_LINEAR and g.device.type == "cpu" and g.dtype == torch.float32:  # F.conv2d takes ATen's slow conv at batch 1
+        gh = torch.ops.mkldnn._convolution_pointwise(g_cl, cols_weight.view(c, k, 3, 3), None, [1, 1], [1, 1], [1, 1],
+                                                     1, "none", [], "")
+    else:
+        gh = F.conv2d(g_cl, cols_weight.view(c, k, 3, 3), None, 1, 1)
+    return gh.permute(0, 2, 3, 1)
 
 
 class ProjLeaky(torch.autograd.Function):

@@ -9,12 +9,15 @@ Rendering runs :mod:`navpose_voxel.fast_render` (the same function as ``VoxelGen
 within float rounding, measured in ``benchmarks/render_speed.py``); ``fast_render=False`` selects the
 reference forward. The decoded volume of the last z is kept (one entry, :class:`VolumeCache`) and
 reused while z is unchanged and no gradient has to reach z or the weights. A fast render without grad runs in
-inference mode and returns a normal tensor (a clone).
+inference mode and returns a normal tensor (a clone). ``compile=True`` (or ``NAVPOSE_VOXEL_COMPILE=1``) renders through
+:mod:`navpose_voxel.compiled` (``torch.compile`` of the whole state -> image function; opt-in: tens of seconds of
+compiling per batch size; on the CPU in float32 only; any failure warns once and renders eagerly).
 """
 
 from __future__ import annotations
 
 import os
+import warnings
 from dataclasses import dataclass
 
 import torch
@@ -35,6 +38,13 @@ from navpose_voxel.networks import VoxelEncoder, VoxelGeneratorNet
 from navpose_voxel.priors import category_prior
 
 
+def compile_requested(compile: bool | None) -> bool:
+    """``compile`` as given, or (None) whether the environment variable ``NAVPOSE_VOXEL_COMPILE`` is ``1``."""
+    if compile is None:
+        return os.environ.get("NAVPOSE_VOXEL_COMPILE", "0").strip() == "1"
+    return bool(compile)
+
+
 #: Batches of at least twice this size render in chunks of this size (None: never). Measured on one thread
 #: (render+backward ms/img, shipped mug, same run): b32 5.03, b64 5.09, b128 5.58; forward b32 2.28, b64 2.32, b128 2.45;
 #: b128 render+backward in chunks of 64: 5.70 -> 5.49, b256 5.64 -> 5.41, forward b128 2.85 -> 2.74.
@@ -45,7 +55,7 @@ RENDER_CHUNK: int | None = 64
 class VolumeCache:
     """The decoded volume of one z (no autograd history) and what it is valid for.
 
-    Convention: ``key`` = (z shape, device, dtype, (data_ptr, version, device, dtype, shape) of every generator
+    Convention: ``key`` = (z shape, device, dtype, (data_ptr, version) of every generator
     weight); a hit also needs ``torch.equal(z, latent)``. One entry: memory is bounded by one volume.
     """
 
@@ -68,16 +78,21 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
         config: expected architecture (refused when the checkpoint's differs).
         fast_render: render with :mod:`navpose_voxel.fast_render` and the volume cache (default); False
             runs the reference ``VoxelGeneratorNet.forward`` (benchmarks, checks).
+        compile: render through :mod:`navpose_voxel.compiled` (``torch.compile``; fast path only); None (default)
+            reads the environment variable ``NAVPOSE_VOXEL_COMPILE`` (``1``: on). Off by default: each batch size's
+            first render compiles (~30-70 s here, a few seconds from inductor's disk cache).
     """
 
     def __init__(self, checkpoint: str = "mug", channel_order: str = "rgb", category: str | None = None,
-                 latent_dim: int | None = None, config: VoxelConfig | None = None, fast_render: bool = True) -> None:
+                 latent_dim: int | None = None, config: VoxelConfig | None = None, fast_render: bool = True,
+                 compile: bool | None = None) -> None:
         super().__init__()
         source = f"voxel checkpoint {str(checkpoint)!r}"
         ckpt = read_checkpoint(checkpoint if not isinstance(checkpoint, os.PathLike) else str(checkpoint))
         check_expectations(ckpt, source, config=config, category=category, latent_dim=latent_dim)
         self._setup(ckpt, check_channel_order(channel_order), category, source)
         self.fast_render = bool(fast_render)
+        self.compile_render = compile_requested(compile)
         if self.fast_render:
             keep_freed_memory()  # process-wide: no page faults for every large activation
 
@@ -94,6 +109,7 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
         nn.Module.__init__(self)
         self._setup(ckpt, check_channel_order(channel_order), category, "untrained voxel generator")
         self.fast_render = True
+        self.compile_render = compile_requested(None)
         keep_freed_memory()
         return self
 
@@ -115,6 +131,8 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
         self.eval()
         self._volume_cache: VolumeCache | None = None
         self._weights_cache: tuple[tuple, FastWeights] | None = None
+        self._compiled: tuple[tuple, object] | None = None
+        self._params: list[Tensor] | None = None
 
     def train(self, mode: bool = True) -> "VoxelGenerator":
         """The simulator stays in eval mode (no spectral-norm power iteration) whatever the caller asks."""
@@ -125,9 +143,16 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
         return super()._apply(fn, *args, **kwargs)
 
     def clear_cache(self) -> None:
-        """Drop the cached volume and derived weights (any change of z, weights, device or dtype also invalidates them)."""
+        """Drop the cached volume, derived weights and compiled render (any change of z, weights, device or dtype also
+        invalidates them)."""
         self._volume_cache = None
         self._weights_cache = None
+        self._compiled = None
+        self._params = None
+
+    def __getstate__(self) -> dict:
+        state = super().__getstate__()  # type: ignore[misc]
+        return {**state, "_compiled": None}  # a compiled function neither pickles nor needs copying
 
     def clear_volume_cache(self) -> None:
         """Drop the cached volume only (the next render decodes z again; the derived weights stay)."""
@@ -156,16 +181,24 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
         self._volume_cache = VolumeCache(vkey, latent, volume)
         return volume
 
+    def _weights_key(self) -> tuple | None:
+        """What the derived weights depend on (every generator weight's and the grid's data pointer and version: an
+        in-place change bumps the version, a move or ``.data`` swap the pointer); None while the weights need grad
+        (nothing derived may be kept). The tensor list is collected once (``_apply`` collects it again)."""
+        params = self._params
+        if params is None:
+            params = self._params = list(self.net_g.parameters()) + [self.net_g.grid]
+        if torch.is_grad_enabled() and any(p.requires_grad for p in params):
+            return None
+        return tuple((p.data_ptr(), p._version) for p in params)
+
     def _raw(self, inputs: OriginalInputs) -> Tensor:
         """The centred image in the generator's colour order (fast path or reference)."""
         dtype = self.net_g.shape_code.dtype
         z, angle = inputs.latent.to(dtype), inputs.angle_deg.to(dtype)
         if not self.fast_render:
             return self.net_g(z, angle)
-        params = list(self.net_g.parameters()) + [self.net_g.grid]
-        key: tuple | None = tuple((p.data_ptr(), p._version, p.device, p.dtype, p.shape) for p in params)
-        if torch.is_grad_enabled() and any(p.requires_grad for p in params):
-            key = None  # weights being trained: nothing derived from them may be kept
+        key = self._weights_key()
         weights = self._fast_weights(key)
         n = z.shape[0]
         if RENDER_CHUNK is None or n < 2 * RENDER_CHUNK:
@@ -192,6 +225,10 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
 
     def render(self, state: NavState) -> Tensor:
         self._check_state(state)
+        if self.compile_render and self.fast_render:
+            image = self._render_compiled(state)
+            if image is not None:
+                return image
         if self.fast_render and not torch.is_grad_enabled() and not torch.is_inference_mode_enabled():
             # no gradient asked: inference mode skips autograd's per-operator bookkeeping (batch 1, 1 thread: 2.57 ->
             # 2.46 ms); the image is cloned out of it, so the caller gets a normal tensor (usable in any later graph)
@@ -199,6 +236,39 @@ class VoxelGenerator(nn.Module, Generator, LatentEncoder):
                 image = self._render(state)
             return image.clone()
         return self._render(state)
+
+    def _render_compiled(self, state: NavState) -> Tensor | None:
+        """The image from :mod:`navpose_voxel.compiled`, or None where it does not apply (not CPU float32, weights that
+        need grad, inference mode) or failed (then it warns once and stays off for this generator)."""
+        from navpose_voxel import compiled
+
+        code = self.net_g.shape_code
+        if code.dtype != torch.float32 or code.device.type != "cpu" or torch.is_inference_mode_enabled():
+            return None
+        key = self._weights_key()
+        if key is None:
+            return None
+        try:
+            if self._compiled is None or self._compiled[0] != key:
+                fn = compiled.compile_render(self.net_g, self._fast_weights(key), self.image_offset, self.channel_order)
+                if fn is None:
+                    self.compile_render = False
+                    return None
+                self._compiled = (key, fn)
+            fn = self._compiled[1]
+            rot, tr, lat = (t.to(torch.float32) for t in (state.rotation, state.translation, state.latent))
+            n = rot.shape[0]
+            if RENDER_CHUNK is None or n < 2 * RENDER_CHUNK:
+                return fn(rot, tr, lat)  # type: ignore[operator]
+            parts = [slice(i, min(i + RENDER_CHUNK, n)) for i in range(0, n, RENDER_CHUNK)]
+            return torch.cat([fn(rot[p], tr[p], lat[p]) for p in parts])  # type: ignore[operator]
+        except Exception as err:  # noqa: BLE001 - any compiler failure: render eagerly
+            first = str(err).strip().splitlines()[0][:300] if str(err).strip() else ""
+            warnings.warn(f"VoxelGenerator: torch.compile of the render failed ({type(err).__name__}: {first}); "
+                          "rendering eagerly (the fast path) from now on", RuntimeWarning, stacklevel=3)
+            self.compile_render = False
+            self._compiled = None
+            return None
 
     def _render(self, state: NavState) -> Tensor:
         inputs = state_to_original(state, self.image_offset)
