@@ -1,22 +1,23 @@
 """Opt-in ``torch.compile`` of the voxel render (issue 21): state -> image as ONE inductor graph.
 
-The eager fast path (:mod:`navpose_voxel.fast_render`) runs ~700 operator calls per render and ~1,500 with the
-backward; at batch 1 the Python interpreter, the dispatcher and the autograd engine take about as much CPU time as the
-kernels (``benchmarks/results/render_profile.md``). Compiled, the state mapping, the style MLPs, AdaIN + LeakyReLU,
-the rotation points, the projection's bias + LeakyReLU, the final tanh and the 2D similarity warp become a few fused
-C++ loops (forward and backward, AOTAutograd), while the kernels inductor cannot do as well stay the fast path's own,
-called as opaque custom operators (``torch.library.custom_op``): the stride-2 transposed convolutions with oneDNN's
-pre-blocked weights (forward and input gradient), the oneDNN matrix products (projection, last conv's columns), the
-channels-last trilinear resampling (``fast_render.trilinear_forward`` / ``trilinear_backward``: ATen's border rule
-exactly) and the last conv's fold and input gradient.
+The eager fast path (:mod:`navpose_voxel.fast_render`) makes ~700 operator calls per render and ~1,500 with the
+backward; at batch 1 the interpreter, the dispatcher and the autograd engine cost about as much CPU time as the
+kernels (``benchmarks/results/render_profile.md``). Compiled, the state mapping, the style MLPs, AdaIN + LeakyReLU
+(:func:`adain_leaky`), the rotation points, the trilinear resampling (:func:`trilinear`: index arithmetic, 8-corner
+gather and its scatter-add backward), the col2im of the last conv, the final tanh and the 2D similarity warp become
+a few fused C++ loops, forward and backward (AOTAutograd). What inductor would do worse stays the fast path's own:
+three operators (``torch.library``, no autograd kernel; their derivatives are the autograd functions :class:`ConvUp`
+and :class:`LinearLeaky`, which dynamo traces): ``navpose_voxel::conv_up`` / ``conv_up_input_grad``, the stride-2
+transposed convs with oneDNN's pre-blocked weights (:func:`_packed`), and ``navpose_voxel::linear``, oneDNN's GEMM
+with the LeakyReLU as its post-op (projection, last conv's columns).
 
-Scope and safety: used only on the CPU in float32 with oneDNN, for weights without grad (the shipped simulator);
-anything else renders eagerly. Compiling takes tens of seconds per batch size and grad mode on a 2-core machine
-(inductor's on-disk cache makes a later process's compile a few seconds), so it is opt-in:
-``VoxelGenerator(compile=True)`` or ``NAVPOSE_VOXEL_COMPILE=1``. ``dynamic=False``: one graph per batch size
+Scope and safety: used only on the CPU in float32 with oneDNN, outside inference mode, for weights without grad
+(the shipped simulator); anything else renders eagerly. Compiling takes tens of seconds per batch size and grad
+mode on this 2-core machine (inductor's on-disk cache makes a later process's compile a few seconds), so it is
+opt-in: ``VoxelGenerator(compile=True)`` or ``NAVPOSE_VOXEL_COMPILE=1``. ``dynamic=False``: one graph per batch size
 (dynamo's cache limit bounds them; beyond it dynamo itself runs eagerly). If compiling fails (no C++ compiler, an
-unsupported torch), :func:`compile_render` returns None or the first call raises, the generator warns once and
-renders eagerly; images and gradients agree with the eager path within float rounding (tests).
+unsupported torch) :func:`compile_render` returns None or the first call raises; the generator then warns once and
+renders eagerly. Images and gradients agree with the reference within float rounding (``tests/test_compiled.py``).
 """
 
 from __future__ import annotations
@@ -38,18 +39,19 @@ _PACKED: "OrderedDict[tuple, tuple[Tensor, Tensor, Tensor]]" = OrderedDict()
 _PACKED_MAX = 32  # (weight, spatial size) entries kept; each holds its weight alive, so a pointer cannot be reused
 
 
-def _packed(weight: Tensor, x: Tensor) -> tuple[Tensor, Tensor]:
-    """oneDNN's blocked copies of a ConvTranspose(k=4, s=2, p=1) ``weight`` for input x (see ``fast_render._packed_weights``),
-    kept per (data pointer, version, shape, input spatial size); the entry keeps ``weight`` alive."""
-    key = (weight.data_ptr(), weight._version, tuple(weight.shape), weight.dtype, tuple(x.shape[1:]))
+def _packed(weight: Tensor, in_shape: tuple[int, ...]) -> tuple[Tensor, Tensor]:
+    """oneDNN's blocked copies of a ConvTranspose(k=4, s=2, p=1) ``weight`` for inputs of shape (B, *in_shape) (see
+    ``fast_render._packed_weights``), kept per (data pointer, version, shape, dtype, in_shape); the entry keeps ``weight``
+    alive."""
+    key = (weight.data_ptr(), weight._version, tuple(weight.shape), weight.dtype, tuple(in_shape))
     hit = _PACKED.get(key)
     if hit is None:
-        n = x.ndim - 2
+        n = len(in_shape) - 1
         ops = torch.ops.mkldnn
-        spatial = list(x.shape[1:-1])
+        spatial = list(in_shape[:-1])
         with torch.inference_mode(False), torch.no_grad():
             w = weight.detach()
-            fwd = ops._reorder_convolution_transpose_weight(w, [1] * n, [0] * n, [2] * n, [1] * n, 1, [1, x.shape[-1], *spatial])
+            fwd = ops._reorder_convolution_transpose_weight(w, [1] * n, [0] * n, [2] * n, [1] * n, 1, [1, in_shape[-1], *spatial])
             bwd = ops._reorder_convolution_weight(w, [1] * n, [2] * n, [1] * n, 1, [1, w.shape[1], *[2 * s for s in spatial]])
         hit = (weight, fwd, bwd)
         _PACKED[key] = hit
@@ -62,135 +64,98 @@ def _onednn(x: Tensor) -> bool:
     return fr.ONEDNN_LINEAR and x.device.type == "cpu" and x.dtype == torch.float32
 
 
-_OPS: dict[str, Callable] | None = None
+_LIB: "torch.library.Library | None" = None
 
 
-def ops() -> dict[str, Callable]:
-    """The custom operators (registered once per process, on first use)."""
-    global _OPS
-    if _OPS is not None:
-        return _OPS
-    from torch.library import custom_op
+def _conv_up(x: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
+    """Stride-2 4x4 transposed conv, channels-last (B, s.., Cin) -> contiguous (B, 2s.., Cout)."""
+    n = x.ndim - 2
+    if not _onednn(x):
+        conv = F.conv_transpose2d if n == 2 else F.conv_transpose3d
+        return conv(x.movedim(-1, 1), weight, bias, 2, 1).movedim(1, -1).contiguous()
+    fwd, _ = _packed(weight, x.shape[1:])
+    y = torch.ops.mkldnn._convolution_transpose_pointwise(x.contiguous().movedim(-1, 1), fwd, bias, [1] * n, [0] * n,
+                                                          [2] * n, [1] * n, 1, "none", [], "")
+    return y.movedim(1, -1).contiguous()
 
-    @custom_op("navpose_voxel::conv_up", mutates_args=())
-    def conv_up(x: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
-        """Stride-2 4x4 transposed conv, channels-last (B, s.., Cin) -> contiguous (B, 2s.., Cout)."""
-        n = x.ndim - 2
-        if not _onednn(x):
-            conv = F.conv_transpose2d if n == 2 else F.conv_transpose3d
-            return conv(x.movedim(-1, 1), weight, bias, 2, 1).movedim(1, -1).contiguous()
-        fwd, _ = _packed(weight, x)
-        y = torch.ops.mkldnn._convolution_transpose_pointwise(x.contiguous().movedim(-1, 1), fwd, bias, [1] * n, [0] * n,
-                                                              [2] * n, [1] * n, 1, "none", [], "")
-        return y.movedim(1, -1).contiguous()
 
-    @conv_up.register_fake
-    def _(x: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
-        return x.new_empty((x.shape[0], *[2 * s for s in x.shape[1:-1]], weight.shape[1]))
+def _conv_up_fake(x: Tensor, weight: Tensor, bias: Tensor) -> Tensor:
+    return x.new_empty((x.shape[0], *[2 * s for s in x.shape[1:-1]], weight.shape[1]))
 
-    @custom_op("navpose_voxel::conv_up_input_grad", mutates_args=())
-    def conv_up_input_grad(g: Tensor, weight: Tensor, x: Tensor) -> Tensor:
-        """The input gradient of :func:`conv_up` (the stride-2 conv of g); x only gives the shape."""
-        n = g.ndim - 2
-        if not _onednn(g):
-            conv = F.conv2d if n == 2 else F.conv3d
-            return conv(g.movedim(-1, 1), weight, None, 2, 1).movedim(1, -1).contiguous()
-        _, bwd = _packed(weight, x)
-        gx = torch.ops.mkldnn._convolution_pointwise(g.contiguous().movedim(-1, 1), bwd, None, [1] * n, [2] * n, [1] * n,
-                                                     1, "none", [], "")
-        return gx.movedim(1, -1).contiguous()
 
-    @conv_up_input_grad.register_fake
-    def _(g: Tensor, weight: Tensor, x: Tensor) -> Tensor:
-        return x.new_empty(x.shape)
+def _conv_up_input_grad(g: Tensor, weight: Tensor) -> Tensor:
+    """The input gradient of :func:`_conv_up`: the stride-2 conv of g (B, 2s.., Cout) -> (B, s.., Cin)."""
+    n = g.ndim - 2
+    if not _onednn(g):
+        conv = F.conv2d if n == 2 else F.conv3d
+        return conv(g.movedim(-1, 1), weight, None, 2, 1).movedim(1, -1).contiguous()
+    _, bwd = _packed(weight, (*[s // 2 for s in g.shape[1:-1]], weight.shape[0]))
+    gx = torch.ops.mkldnn._convolution_pointwise(g.contiguous().movedim(-1, 1), bwd, None, [1] * n, [2] * n, [1] * n,
+                                                 1, "none", [], "")
+    return gx.movedim(1, -1).contiguous()
 
-    def conv_up_setup(ctx, inputs, output) -> None:  # type: ignore[no-untyped-def]
-        ctx.save_for_backward(inputs[0], inputs[1])
 
-    def conv_up_backward(ctx, g: Tensor):  # type: ignore[no-untyped-def]
-        x, weight = ctx.saved_tensors
-        return conv_up_input_grad(g, weight, x), None, None
+def _conv_up_input_grad_fake(g: Tensor, weight: Tensor) -> Tensor:
+    return g.new_empty((g.shape[0], *[s // 2 for s in g.shape[1:-1]], weight.shape[0]))
 
-    conv_up.register_autograd(conv_up_backward, setup_context=conv_up_setup)
 
-    @custom_op("navpose_voxel::matmul_t", mutates_args=())
-    def matmul_t(x: Tensor, weight_t: Tensor, weight: Tensor) -> Tensor:
-        """x (M, K) @ weight (K, N), given as ``weight_t`` (N, K) contiguous and ``weight`` (its transpose, contiguous)."""
-        return fr.linear(x, weight_t)
+def _linear(x: Tensor, weight_t: Tensor, bias: Tensor | None, slope: float) -> Tensor:
+    """``fast_render.linear``: x (M, K) @ weight_t.T (+ bias), then LeakyReLU(slope) unless slope < 0 (oneDNN post-op)."""
+    return fr.linear(x, weight_t, bias, None if slope < 0 else slope)
 
-    @matmul_t.register_fake
-    def _(x: Tensor, weight_t: Tensor, weight: Tensor) -> Tensor:
-        return x.new_empty((x.shape[0], weight_t.shape[0]))
 
-    def matmul_setup(ctx, inputs, output) -> None:  # type: ignore[no-untyped-def]
-        ctx.save_for_backward(inputs[1], inputs[2])
+def _linear_fake(x: Tensor, weight_t: Tensor, bias: Tensor | None, slope: float) -> Tensor:
+    return x.new_empty((x.shape[0], weight_t.shape[0]))
 
-    def matmul_backward(ctx, g: Tensor):  # type: ignore[no-untyped-def]
-        weight_t, weight = ctx.saved_tensors
-        return matmul_t(g, weight, weight_t), None, None  # g @ weight.T
 
-    matmul_t.register_autograd(matmul_backward, setup_context=matmul_setup)
+def ops() -> "torch.library.Library":
+    """Register the operators (once per process): ``navpose_voxel::conv_up``, ``conv_up_input_grad`` and ``linear``,
+    plain (no autograd kernel: their derivatives are the autograd functions below, which dynamo traces)."""
+    global _LIB
+    if _LIB is None:
+        lib = torch.library.Library("navpose_voxel", "DEF")
+        for name, schema, impl, fake in (
+                ("conv_up", "conv_up(Tensor x, Tensor weight, Tensor bias) -> Tensor", _conv_up, _conv_up_fake),
+                ("conv_up_input_grad", "conv_up_input_grad(Tensor g, Tensor weight) -> Tensor", _conv_up_input_grad,
+                 _conv_up_input_grad_fake),
+                ("linear", "linear(Tensor x, Tensor weight_t, Tensor? bias, float slope) -> Tensor", _linear, _linear_fake)):
+            lib.define(schema)
+            lib.impl(name, impl, "CompositeExplicitAutograd")
+            torch.library.register_fake(f"navpose_voxel::{name}", fake, lib=lib)
+        _LIB = lib
+    return _LIB
 
-    @custom_op("navpose_voxel::trilinear", mutates_args=())
-    def trilinear(volume: Tensor, points: Tensor) -> Tensor:
-        """``fast_render.Trilinear``: channels-last volume (B, D, H, W, C), points (B, P, 3) -> (B, P, C)."""
-        return fr.trilinear_forward(volume.contiguous(), points)[0]
 
-    @trilinear.register_fake
-    def _(volume: Tensor, points: Tensor) -> Tensor:
-        return volume.new_empty((points.shape[0], points.shape[1], volume.shape[-1]))
+class ConvUp(torch.autograd.Function):
+    """``navpose_voxel::conv_up`` with its input gradient (weights without grad)."""
 
-    @custom_op("navpose_voxel::trilinear_grad", mutates_args=())
-    def trilinear_grad(g: Tensor, volume: Tensor, points: Tensor) -> tuple[Tensor, Tensor]:
-        """(volume gradient, points gradient) of :func:`trilinear` (``fast_render.trilinear_backward``)."""
-        volume = volume.contiguous()
-        index, weight, a, inside = fr.trilinear_corners(volume, points)
-        gvol, gpts = fr.trilinear_backward(g.contiguous(), volume, index, weight, a, inside)
-        return gvol, gpts  # type: ignore[return-value]
+    @staticmethod
+    def forward(ctx, x: Tensor, weight: Tensor, bias: Tensor) -> Tensor:  # type: ignore[override]
+        ctx.save_for_backward(weight)
+        return torch.ops.navpose_voxel.conv_up(x, weight, bias)
 
-    @trilinear_grad.register_fake
-    def _(g: Tensor, volume: Tensor, points: Tensor) -> tuple[Tensor, Tensor]:
-        return volume.new_empty(volume.shape), points.new_empty(points.shape)
+    @staticmethod
+    def backward(ctx, g: Tensor):  # type: ignore[override]
+        (weight,) = ctx.saved_tensors
+        return torch.ops.navpose_voxel.conv_up_input_grad(g.contiguous(), weight), None, None
 
-    def trilinear_setup(ctx, inputs, output) -> None:  # type: ignore[no-untyped-def]
-        ctx.save_for_backward(inputs[0], inputs[1])
 
-    def trilinear_backward(ctx, g: Tensor):  # type: ignore[no-untyped-def]
-        volume, points = ctx.saved_tensors
-        return trilinear_grad(g, volume, points)
+class LinearLeaky(torch.autograd.Function):
+    """``leaky_relu(x @ weight + bias, slope)`` (slope < 0: no LeakyReLU) by ``navpose_voxel::linear``: weight (K, N)
+    and ``weight_t`` its transpose (N, K), both contiguous; gradient to x only."""
 
-    trilinear.register_autograd(trilinear_backward, setup_context=trilinear_setup)
+    @staticmethod
+    def forward(ctx, x: Tensor, weight: Tensor, weight_t: Tensor, bias: Tensor | None, slope: float) -> Tensor:  # type: ignore[override]
+        y = torch.ops.navpose_voxel.linear(x, weight_t, bias, slope)
+        ctx.save_for_backward(weight, y)
+        ctx.slope = slope
+        return y
 
-    @custom_op("navpose_voxel::last_conv", mutates_args=())
-    def last_conv(h: Tensor, cols_weight: Tensor, cols_weight_t: Tensor) -> Tensor:
-        """``fast_render.LastConv``: channels-last h (B, H, W, C) -> (B, K, H, W), no bias."""
-        b, hh, ww, c = h.shape
-        cols = fr.linear(h.reshape(b * hh * ww, c), cols_weight_t).view(b, hh * ww, -1).transpose(1, 2)
-        return F.fold(cols, (hh, ww), 3, padding=1)
-
-    @last_conv.register_fake
-    def _(h: Tensor, cols_weight: Tensor, cols_weight_t: Tensor) -> Tensor:
-        return h.new_empty((h.shape[0], cols_weight.shape[1] // 9, h.shape[1], h.shape[2]))
-
-    @custom_op("navpose_voxel::last_conv_input_grad", mutates_args=())
-    def last_conv_input_grad(g: Tensor, cols_weight: Tensor) -> Tensor:
-        return fr.last_conv_input_grad(g, cols_weight).contiguous()
-
-    @last_conv_input_grad.register_fake
-    def _(g: Tensor, cols_weight: Tensor) -> Tensor:
-        return g.new_empty((g.shape[0], g.shape[2], g.shape[3], cols_weight.shape[0]))
-
-    def last_setup(ctx, inputs, output) -> None:  # type: ignore[no-untyped-def]
-        ctx.save_for_backward(inputs[1])
-
-    def last_backward(ctx, g: Tensor):  # type: ignore[no-untyped-def]
-        (cols_weight,) = ctx.saved_tensors
-        return last_conv_input_grad(g, cols_weight), None, None
-
-    last_conv.register_autograd(last_backward, setup_context=last_setup)
-
-    _OPS = {"conv_up": conv_up, "matmul_t": matmul_t, "trilinear": trilinear, "last_conv": last_conv}
-    return _OPS
+    @staticmethod
+    def backward(ctx, g: Tensor):  # type: ignore[override]
+        weight, y = ctx.saved_tensors
+        dy = g if ctx.slope < 0 else torch.ops.aten.leaky_relu_backward(g, y, ctx.slope, True)
+        return torch.ops.navpose_voxel.linear(dy.contiguous(), weight, None, -1.0), None, None, None, None
 
 
 def adain_leaky(h: Tensor, style: Tensor, slope: float = 0.2, eps: float = 1e-5) -> Tensor:
@@ -230,35 +195,26 @@ def trilinear(volume: Tensor, points: Tensor) -> Tensor:
     return out  # type: ignore[return-value]
 
 
-#: Whether the resampling and the last conv's fold are inductor's (plain operators) or the fast path's kernels as
-#: custom operators (measured in benchmarks/results/render_compile.md).
-TRILINEAR_IN_GRAPH = True
-LAST_CONV_IN_GRAPH = True
-
-
 def decode(w: fr.FastWeights, proj_bias: Tensor, last_bias: Tensor, z: Tensor, angle_deg: Tensor) -> Tensor:
     """``fast_render.fast_forward`` for the compiler: z (B, D), angle_deg (B, 3) -> (B, 3, S, S). Plain tensors only
     (no ``nn.Module``: a module's parameters would be collected on every call of the compiled function)."""
-    o = ops()
     s = fr.styles(w, z)
     c0 = w.code.shape[-1]
     shape = (z.shape[0], 1, 1, 1, c0)
     h = F.leaky_relu(s[0][:, :c0].reshape(shape) + w.code * s[0][:, c0:].reshape(shape), 0.2)
     for i, up in enumerate(w.up3d):
-        h = adain_leaky(o["conv_up"](h, up.weight, up.bias), s[1 + i])
+        h = adain_leaky(ConvUp.apply(h, up.weight, up.bias), s[1 + i])
     b, d, hh, ww, c = h.shape
     pts = (fr.rotation_matrix(angle_deg) @ w.grid.unsqueeze(0)).transpose(1, 2)  # (B, H*W*D, 3), rows (h, w, d)
-    rot = trilinear(h, pts) if TRILINEAR_IN_GRAPH else o["trilinear"](h, pts)
-    h = F.leaky_relu(o["matmul_t"](rot.reshape(b * hh * ww, d * c), w.proj_weight_t, w.proj_weight) + proj_bias, 0.2)
+    rot = trilinear(h, pts)
+    # channel-depth merge + 1x1 projection + LeakyReLU: one oneDNN GEMM with its post-op
+    h = LinearLeaky.apply(rot.reshape(b * hh * ww, d * c), w.proj_weight, w.proj_weight_t, proj_bias, 0.2)
     h = h.view(b, hh, ww, proj_bias.shape[0])
     for i, up in enumerate(w.up2d):
-        h = adain_leaky(o["conv_up"](h, up.weight, up.bias), s[3 + i])
-    if LAST_CONV_IN_GRAPH:
-        b, hh, ww, c = h.shape
-        cols = o["matmul_t"](h.reshape(b * hh * ww, c), w.last_weight_t, w.last_weight).view(b, hh * ww, -1).transpose(1, 2)
-        out = F.fold(cols, (hh, ww), 3, padding=1)
-    else:
-        out = o["last_conv"](h.contiguous(), w.last_weight, w.last_weight_t)
+        h = adain_leaky(ConvUp.apply(h, up.weight, up.bias), s[3 + i])
+    b, hh, ww, c = h.shape  # the last 3x3 transposed conv: every pixel's 27 contributions (one GEMM) + col2im
+    cols = LinearLeaky.apply(h.reshape(b * hh * ww, c), w.last_weight, w.last_weight_t, None, -1.0)
+    out = F.fold(cols.view(b, hh * ww, -1).transpose(1, 2), (hh, ww), 3, padding=1)
     return torch.tanh(out + last_bias.view(1, -1, 1, 1))
 
 
@@ -266,6 +222,7 @@ def render_function(net: VoxelGeneratorNet, w: fr.FastWeights, image_offset: tup
                     channel_order: ChannelOrder) -> Callable[[Tensor, Tensor, Tensor], Tensor]:
     """The uncompiled function (rotation, translation, latent) -> image that :func:`compile_render` compiles:
     ``VoxelGenerator._render`` of the fast path, for float32 state tensors."""
+    ops()
     proj_bias = net.proj[0].bias.detach()
     last_bias = getattr(net, f"enc_{3 + net.n_up2d}")[0].bias.detach()
 
@@ -282,8 +239,8 @@ OPTIONS: dict[str, object] = {}
 
 
 def available() -> bool:
-    """Whether this torch can try: ``torch.compile`` and ``torch.library.custom_op`` exist and oneDNN is there."""
-    return hasattr(torch, "compile") and hasattr(torch.library, "custom_op") and fr.ONEDNN_LINEAR
+    """Whether this torch can try: ``torch.compile`` and ``torch.library.register_fake`` exist and oneDNN is there."""
+    return hasattr(torch, "compile") and hasattr(torch.library, "register_fake") and fr.ONEDNN_LINEAR
 
 
 def compile_render(net: VoxelGeneratorNet, w: fr.FastWeights, image_offset: tuple[float, float],
