@@ -234,8 +234,10 @@ def render_function(net: VoxelGeneratorNet, w: fr.FastWeights, image_offset: tup
     return render
 
 
-#: inductor options of :func:`compile_render`.
-OPTIONS: dict[str, object] = {}
+#: inductor options of :func:`compile_render`. ``cpp_wrapper``: the generated code that calls the kernels is C++ instead
+#: of Python (batch 1, paired in-process ratios compiled / eager over two process pairs: render+backward 0.654, 0.643
+#: vs 0.678, 0.695 with the Python wrapper, render 0.642, 0.637 vs 0.639, 0.688; its cold compile is longer).
+OPTIONS: dict[str, object] = {"cpp_wrapper": True}
 
 
 def available() -> bool:
