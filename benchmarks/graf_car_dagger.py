@@ -43,11 +43,17 @@ QUICK_CACHE = "runs/experiments/policies/dagger_graf-car-80688e11-32px-z32_r4x10
 QUICK = {"rounds": 4, "samples_per_round": 1024, "initial_samples": 4096, "passes": 3}
 
 
-def dagger_kwargs(samples_per_round: int, initial_samples: int, passes: int, seed: int = 0) -> dict[str, Any]:
-    """exp_table1_car's DAgger hyper-parameters (``common.imitation_kwargs`` for the full circle) at a data size."""
+def dagger_kwargs(samples_per_round: int, initial_samples: int, passes: int, seed: int = 0,
+                  round_start_fraction: float = 0.0) -> dict[str, Any]:
+    """exp_table1_car's DAgger hyper-parameters (``common.imitation_kwargs`` for the full circle) at a data size;
+    ``round_start_fraction`` > 0 adds the start-sample recipe (the share of every on-policy round drawn at the
+    episode start, ``ImitationPolicy``; 0, the default, leaves the kwargs as before)."""
     args = argparse.Namespace(samples_per_round=samples_per_round, initial_samples=initial_samples, passes=passes,
                               full_azimuth=True)
-    return common.imitation_kwargs(args, "dagger", seed)
+    kw = common.imitation_kwargs(args, "dagger", seed)
+    if round_start_fraction:
+        kw["round_start_fraction"] = float(round_start_fraction)
+    return kw
 
 
 def load_car() -> Any:
@@ -110,7 +116,8 @@ def train(args: argparse.Namespace) -> None:
     torch.set_num_threads(args.threads)
     torch.manual_seed(args.seed)
     gen = load_car()
-    kwargs = dagger_kwargs(args.samples_per_round, args.initial_samples, args.passes, args.seed)
+    kwargs = dagger_kwargs(args.samples_per_round, args.initial_samples, args.passes, args.seed,
+                           args.round_start_fraction)
     torch.manual_seed(common.init_seed("dagger", args.seed))
     policy = common.build_policy(gen, "dagger", kwargs)
     if args.init_from is not None:  # warm start: continue a trained network with fresh DAgger rounds
@@ -508,6 +515,9 @@ def main() -> None:
             p.add_argument("--init-from", default=None,
                            help="network weights to start from (e.g. exp_table1_car's cached quick DAgger, "
                                 f"{QUICK_CACHE}.pt): the new rounds continue it")
+            p.add_argument("--round-start-fraction", type=float, default=0.0,
+                           help="share of every on-policy round's samples drawn at the episode start (the "
+                                "start-sample recipe of the mug's session 9; 0: the paper's DAgger)")
         if name == "evaluate":
             p.add_argument("--run", type=Path, default=ROOT / "runs" / "car_dagger_r8x2048")
             p.add_argument("--no-two-start", action="store_true")
