@@ -33,6 +33,7 @@ import hashlib
 import io
 import json
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -277,20 +278,26 @@ def ship(args: argparse.Namespace) -> None:
         else:
             sessions[-1] = dict(x)
     cpu = sum(x["cpu_s"] for x in sessions)
+    stage = getattr(args, "stage", "session9")
+    label = re.sub(r"^session(\d+)$", r"session \1", stage)
+    key = f"{stage}_continuation"
+    rsf = float(hp.get("round_start_fraction", 0.0))
+    what = " with recalibrated BatchNorm every round" + (
+        f" and {rsf:g} of every on-policy round drawn at the episode start" if rsf else "")
+    starts = f" ({int(round(rsf * hp['samples_per_round']))} of each at the episode start)" if rsf else ""
     wall = sum(x["wall_s"] for x in sessions)
     prov = {"policy": "dagger",
-            "command": [*old["command"], f"{record['command']}  (session 9: continues the shipped file with "
-                        f"recalibrated BatchNorm every round; round {r} of {record['rounds']} ships)"],
-            "commit": {**old["commit"], "session9_continuation": record["commit"], "shipped_by": git_commit()},
+            "command": [*old["command"], f"{record['command']}  ({label}: continues the shipped file{what}; "
+                        f"round {r} of {record['rounds']} ships)"],
+            "commit": {**old["commit"], key: record["commit"], "shipped_by": git_commit()},
             "generator": old["generator"],
             "labelled_samples": int(old["labelled_samples"]) + trained_on,
-            "labelled_samples_note": old["labelled_samples_note"] + f"; then {trained_on} in the session-9 continuation "
-                                     f"(a fresh aggregate: 2048 off-policy + {r - 1} on-policy rounds of 2048, seed "
-                                     f"{hp['seed']}, started from the shipped network)",
-            "train_seconds": {**old["train_seconds"], "session9_continuation_wall": wall,
-                              "session9_continuation_cpu": cpu},
+            "labelled_samples_note": old["labelled_samples_note"] + f"; then {trained_on} in the {label} continuation "
+                                     f"(a fresh aggregate: {hp['initial_samples']} off-policy + {r - 1} on-policy rounds of "
+                                     f"{hp['samples_per_round']}{starts}, seed {hp['seed']}, started from the shipped network)",
+            "train_seconds": {**old["train_seconds"], f"{key}_wall": wall, f"{key}_cpu": cpu},
             "seed": int(hp["seed"]),
-            "seeds": {"quick": 0, "continuation": 0, "session9_continuation": int(hp["seed"])},
+            "seeds": {**old.get("seeds", {"quick": 0, "continuation": 0}), key: int(hp["seed"])},
             "full_azimuth": True, "steps": 10, "step_decay": 0.6, "batchnorm_samples": int(hp.get("batchnorm_samples", 0)),
             "machine": "shared 2-core CPU machine (load 6-8 from other jobs), 1 torch thread, nice 5",
             "measured": {k: {"command": v["command"], "commit": v["commit"], "target_seeds": v["target_seeds"],
@@ -327,6 +334,7 @@ def main() -> None:
     sh.add_argument("--weights", required=True, help="roundN.pt or policy.pt of the run")
     sh.add_argument("--measured", type=Path, nargs="*", default=[])
     sh.add_argument("--out", type=Path, default=ROOT / "navpose_core" / "policies" / "checkpoints" / "dagger_car.ckpt")
+    sh.add_argument("--stage", default="session9", help="the provenance's name of this stage (sessionN)")
     for p in (r, c, sh):
         p.add_argument("--threads", type=int, default=1)
     args = ap.parse_args()

@@ -1,6 +1,6 @@
 """benchmarks/graf_car_eval.py and graf_car_dagger.py's training at toy size: the BatchNorm recalibration of the shipped
-car DAgger changes statistics only, network files load from a policy checkpoint too, and a training round's saved
-weights carry the statistics recalibrated with that round's final weights."""
+car DAgger changes statistics only, network files load from a policy checkpoint too, a training round's saved
+weights carry the statistics recalibrated with that round's final weights (start-sample option on) and ship with their stage's label."""
 
 from __future__ import annotations
 
@@ -59,7 +59,7 @@ def test_a_training_rounds_weights_hold_the_recalibrated_statistics(tmp_path):
     out = tmp_path / "run"
     subprocess.run([sys.executable, str(ROOT / "benchmarks" / "graf_car_dagger.py"), "train", "--init-from", str(SHIPPED),
                     "--rounds", "1", "--samples-per-round", "20", "--initial-samples", "32", "--passes", "1",
-                    "--seed", "1", "--out", str(out), "--threads", "1"], check=True, cwd=ROOT, capture_output=True)
+                    "--seed", "1", "--round-start-fraction", "0.25", "--out", str(out), "--threads", "1"], check=True, cwd=ROOT, capture_output=True)
     round1 = torch.load(out / "round1.pt", weights_only=True)
     final = torch.load(out / "policy.pt", weights_only=True)
     assert all(torch.equal(round1[k], final[k]) for k in final)
@@ -72,13 +72,24 @@ def test_a_training_rounds_weights_hold_the_recalibrated_statistics(tmp_path):
     out_ckpt = tmp_path / "dagger_car.ckpt"
     shutil.copy(SHIPPED, out_ckpt)
     shutil.copy(SHIPPED.with_suffix(".json"), out_ckpt.with_suffix(".json"))
-    ev.ship(argparse.Namespace(run=out, weights="round1.pt", measured=[], out=out_ckpt, threads=1))
+    ev.ship(argparse.Namespace(run=out, weights="round1.pt", measured=[], out=out_ckpt, threads=1, stage="session10"))
     shipped = torch.load(out_ckpt, map_location="cpu", weights_only=True)
     assert all(torch.equal(shipped["state_dict"][f"network.{k}"], v) for k, v in round1.items())
     assert shipped["imitation"]["goals"].shape[0] == 0 and shipped["hyper_parameters"]["seed"] == 1
+    assert shipped["hyper_parameters"]["round_start_fraction"] == 0.25  # the start-sample recipe is recorded
     import json
 
     prov = json.loads(out_ckpt.with_suffix(".json").read_text())
     before = json.loads(SHIPPED.with_suffix(".json").read_text())
     assert prov["labelled_samples"] == before["labelled_samples"] + 32 and prov["seed"] == 1
     assert prov["command"][:-1] == before["command"] and len(prov["command"]) == len(before["command"]) + 1
+    assert prov["seeds"]["session10_continuation"] == 1 and "session10_continuation_cpu" in prov["train_seconds"]
+    assert prov["seeds"]["session9_continuation"] == before["seeds"]["session9_continuation"]
+    assert "episode start" in prov["command"][-1] and "session 10" in prov["command"][-1]
+
+
+def test_dagger_kwargs_add_the_start_fraction_only_when_used():
+    dg = _load("graf_car_dagger")
+    plain = dg.dagger_kwargs(2048, 2048, 3, 2)
+    assert "round_start_fraction" not in plain  # the experiments' cache keys stay as before
+    assert dg.dagger_kwargs(2048, 2048, 3, 2, 0.3) == {**plain, "round_start_fraction": 0.3}
