@@ -307,7 +307,7 @@ def ship(args: argparse.Namespace) -> None:
                                                 for kind, s in by.items()} for n, by in v["summary"].items()}}
                          for k, v in measured.items()},
             "previous": {"file_sha256": hashlib.sha256(args.out.read_bytes()).hexdigest(),
-                         "measured": old["measured"]},
+                         "measured": old["measured"], **({"previous": old["previous"]} if "previous" in old else {})},
             "wall_time_s": float(old["wall_time_s"]) + wall}
     atomic_torch_save(ckpt, args.out)
     atomic_write_json(args.out.with_suffix(".json"), prov, sort_keys=False)
