@@ -141,10 +141,10 @@ def main(argv: list[str] | None = None) -> int:
     md = [f"# GD-32 on the first {k} learning-curve targets ({args.checkpoint}), paired with the curves", "",
           f"Command: `{command}`", "", f"Commit: `{commit}` (GD-32 rows computed at {', '.join(out['gd32_commits'])}).",
           "",
-          f"Targets: the first {k} of the learning curve's 200 fixed simulator targets (the mug's imitation prior "
-          f"without the full circle, target seed {lc.TARGET_SEED}); GD-32 = 32 starts x {GD_STEPS} Adam steps, the "
-          "lowest-loss cluster voted (`common.gd_policy(..., starts=32, full_azimuth=False)`, table1.py's mug "
-          "GD-32), one target per batch. Shared 2-core CPU, 1 torch thread.", "",
+          f"Targets: the first {k} of the learning curve's 200 fixed simulator targets (the {args.checkpoint}'s "
+          f"imitation prior without the full circle, target seed {lc.TARGET_SEED}); GD-32 = 32 starts x {GD_STEPS} Adam steps, the "
+          "lowest-loss cluster voted (`common.gd_policy(..., starts=32, full_azimuth=False)`, table1.py's GD-32 "
+          "for a voxel category), one target per batch. Shared 2-core CPU, 1 torch thread.", "",
           f"GD-32: Table 1 mean AP_rot {common.fmt_ap(gd, 'table1_mean_AP_rot')}, AP10 "
           f"{common.fmt_ap(gd, 'AP_rot10')}, AP30 {common.fmt_ap(gd, 'AP_rot30')}, AP60 {common.fmt_ap(gd, 'AP_rot60')}; "
           f"{gd['cpu_seconds_per_image']:.2f} CPU s / target ({gd['seconds_per_image']:.2f} s wall).", "",
