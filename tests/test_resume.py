@@ -47,8 +47,17 @@ def test_sigkill_mid_round_then_resume(tmp_path):
                 except Exception:
                     ck = None  # being replaced right now
                 if ck is not None and ck["imitation"]["round"] >= 2 and ck["global_step"] % 8 != 0:
-                    saved = ck
-                    break
+                    # freeze the run, then re-read: a newer checkpoint (an epoch boundary) may have replaced the
+                    # one just read while the machine was busy; kill only while the file on disk is mid-round
+                    os.kill(proc.pid, signal.SIGSTOP)
+                    try:
+                        ck = _load(last)
+                    except Exception:
+                        ck = None
+                    if ck is not None and ck["imitation"]["round"] >= 2 and ck["global_step"] % 8 != 0:
+                        saved = ck
+                        break
+                    os.kill(proc.pid, signal.SIGCONT)
             time.sleep(0.2)
         assert saved is not None, "no mid-round checkpoint appeared in time"
         os.kill(proc.pid, signal.SIGKILL)
@@ -58,6 +67,7 @@ def test_sigkill_mid_round_then_resume(tmp_path):
             proc.kill()
     # the last checkpoint on disk is complete and loadable
     ck = _load(last)
+    assert ck["global_step"] == saved["global_step"]  # the run was frozen: the file on disk is the one checked
     rnd = ck["imitation"]["round"]
     goals = ck["imitation"]["goals"]
     assert goals.shape[0] == 64 * (rnd + 1)
