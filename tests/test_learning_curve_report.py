@@ -114,3 +114,51 @@ def test_gd32_pairing_uses_the_first_k_targets_of_each_point(tmp_path):
     assert pair["rounds"] == 3 and pair["n"] == 2 and pair["variant"] == "start0.3"
     assert pair["value_on_k"] == pytest.approx(100 * (3 + 2) / 6)  # 5 deg: 3 hits, 20 deg: 2 of 3
     assert pair["difference"] == pytest.approx(pair["value_on_k"] - 100.0)
+
+
+def test_recipes_analysis_pairs_seeds_with_gd32_and_bins_the_misses(tmp_path):
+    import numpy as np
+
+    spec = importlib.util.spec_from_file_location("learning_curve_recipes_under_test",
+                                                  ROOT / "benchmarks" / "learning_curve_recipes.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    n = 40
+    low = [5.0] * 20 + [20.0] * 20  # the last 20 targets miss 10 deg
+    good = [5.0] * n
+
+    def run(seed, rounds_errors):
+        pts = []
+        for rd, err in rounds_errors:
+            v = 100.0 * float(module.hits(err).mean())
+            pts.append({"rounds": rd, "labelled_samples": 4096 + 1024 * rd, "cpu_s": 10.0 * rd, "n": n,
+                        "table1_mean_AP_rot": v, "table1_mean_AP_rot_ci95": [v - 2, v + 2], "AP_rot10": 0.0,
+                        "rot_err_deg": err})
+        return {"policy": "dagger", "seed": seed, "variant": "start0.3", "points": pts}
+
+    new = [run(0, [(3, low), (6, good), (9, good)]), run(1, [(3, low), (6, low)])]
+    gd32 = {"gd32": {"table1_mean_AP_rot": 100.0, "table1_mean_AP_rot_ci95": [100.0, 100.0]},
+            "gd32_rows": [{"target": i, "rot_err_deg": 1.0} for i in range(n)]}
+    features = {f: np.linspace(lo, hi, n) for f, (lo, hi) in
+                {"start_distance_deg": (0, 179), "abs_azimuth_deg": (0, 89), "elevation_deg": (0, 89),
+                 "abs_inplane_deg": (0, 49), "scale": (0.9, 1.19), "abs_translation": (0.0, 0.29),
+                 "latent_norm": (0.0, 2.0), "azimuth_deg": (-89, 89), "inplane_deg": (-49, 49)}.items()}
+    res = module.analyse(new, [], gd32, [(3, 6)], features, error_round=3)
+    assert [r["rounds"] for r in res["matched"]] == [3, 6]  # round 9: seed 0 only
+    r6 = res["matched"][1]
+    assert r6["per_seed"][0]["vs_gd32"]["difference"] == pytest.approx(0.0) and r6["per_seed"][0]["within_3"]
+    assert r6["per_seed"][1]["vs_gd32"]["difference"] == pytest.approx(-100.0 / 6)  # 20 of 40 lose one of 3
+    assert not r6["per_seed"][1]["within_3"]
+    assert r6["pooled"]["vs_gd32"]["difference"] == pytest.approx(-100.0 / 12)
+    assert [(e["seed"], e["rounds"]) for e in res["beyond_matched"]] == [(0, 9)]
+    (gain,) = res["gains"]
+    assert gain["seeds"] == [0, 1] and gain["pooled"]["difference"] == pytest.approx(100.0 / 12)
+    err = res["errors"]
+    assert err["rounds"] == 3 and err["miss10_targets_per_seed"] == [20, 20]
+    assert len(err["missed_by_every_seed"]) == 20 and err["gd32_miss_of_these"] == 0
+    el = err["bins"]["elevation_deg"]  # the misses are the high-elevation half
+    assert el[0]["miss10"] == pytest.approx(0.0) and el[-1]["miss10"] == pytest.approx(100.0)
+    md = "\n".join(module.markdown(res, "cmd", "c" * 40, ["a.json"]))
+    assert "Which goals fail at round 3" in md and "**w3**" in md
+    module.plot(res, new, [], tmp_path / "p.png", "t")
+    assert (tmp_path / "p.png").stat().st_size > 0
