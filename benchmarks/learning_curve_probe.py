@@ -105,6 +105,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", type=Path, default=RESULTS)
     p.add_argument("--tag", default="", help="suffix of the results files")
+    p.add_argument("--per-target", action="store_true",
+                   help="store every arm's per-target rotation errors and final rotations (az, el, in-plane, deg)")
+    p.add_argument("--options", default="", help="the curve's recipe variant, e.g. round_start_fraction=0.3 "
+                   "(the model's hyperparameters; the arms train on the fixed aggregate, no new rounds)")
     args = p.parse_args(argv)
     commit = git_commit()
     torch.set_num_threads(args.threads)
@@ -112,7 +116,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
     ckpt = args.ckpt or ROOT / "runs" / "learning_curve" / f"{args.policy}_{args.checkpoint}_s{args.seed}" / "last.ckpt"
-    policy, state = load_imitation_checkpoint(args.policy, args.checkpoint, ckpt, args.seed)
+    options = {k: float(v) for k, v in (kv.split("=") for kv in args.options.split(",") if kv)}
+    policy, state = load_imitation_checkpoint(args.policy, args.checkpoint, ckpt, args.seed, options)
     rounds = int(policy.aggregate.round)
     lrs = [float(x) for x in args.lrs.split(",")]
     saved_lr = float(state["optimizer_states"][0]["param_groups"][0]["lr"])
@@ -122,7 +127,8 @@ def main(argv: list[str] | None = None) -> int:
         "commit": commit, "checkpoint_file": str(ckpt.relative_to(ROOT)) if ckpt.is_relative_to(ROOT) else str(ckpt),
         "policy": args.policy, "generator": args.checkpoint, "seed": args.seed, "rounds": rounds,
         "aggregate_samples": len(policy.aggregate), "trained_lr": saved_lr, "passes": args.passes,
-        "bn_batches": args.bn_batches, "threads": args.threads, "load1_start": round(os.getloadavg()[0], 2),
+        "bn_batches": args.bn_batches, "threads": args.threads, "options": options,
+        "load1_start": round(os.getloadavg()[0], 2),
         "arms": {}}
     c = time.process_time()
     targets = FixedTargets(policy, args.eval_targets)
@@ -140,6 +146,10 @@ def main(argv: list[str] | None = None) -> int:
         result = navigate_batches(policy, targets.images, targets.truth, batch=50)
         results[name] = result
         out["arms"][name] = {**extra, "train_cpu_s": round(train_cpu, 1), **_summary(result)}
+        if args.per_target:  # final errors and rotations per target (deg): which goals fail, and in which angle
+            final = torch.rad2deg(result["final"][:, :3].double())
+            out["arms"][name]["rot_err_deg"] = [round(float(v), 3) for v in result["rot"]]
+            out["arms"][name]["final_rotation_deg"] = [[round(float(v), 2) for v in row] for row in final]
         s = out["arms"][name]
         print(f"[probe] {name}: Table 1 mean {s['table1_mean_AP_rot']:.1f} {s['table1_mean_AP_rot_ci95']}, "
               f"AP10 {s['AP_rot10']:.1f}, train CPU {train_cpu:.0f} s", flush=True)

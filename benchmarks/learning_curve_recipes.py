@@ -19,6 +19,7 @@ rendering) to describe the misses. Writes ``learning_curve_recipes_<checkpoint>.
   AP10 miss rate (error > 10 deg) and Table 1 mean per bin of the goal's rotation distance from the episode start
   (the prior's mean pose), |azimuth|, elevation, |in-plane|, scale, |translation| and |z|, pooled over seeds
   (bootstrap over the bin's targets), with GD-32's on the same bins; and the targets that every seed misses;
+* ``--aggregate``: what a checkpoint's aggregate holds per goal-elevation bin (share, episode-start share);
 * the plot: the new seeds (95 % bands), the old recipe's seeds, GD-32's level (band) and GD-32 - 3, against
   labelled samples and training CPU minutes; the miss rate against the goal's elevation and start distance.
 """
@@ -219,6 +220,37 @@ def error_analysis(new: list[dict[str, Any]], gd_err: list[float], features: dic
             "miss10_targets_per_seed": [int(v) for v in (errs > 10).sum(axis=1)]}
 
 
+def aggregate_composition(checkpoint: str, paths: list[Path]) -> list[dict[str, Any]]:
+    """Per curve checkpoint: its aggregate's labelled samples by the goal's elevation bin: share of the samples,
+    share of the bin's samples at the episode start (the prior's mean pose), median state-goal rotation (deg)."""
+    import torch
+
+    from navpose_core.geometry import state_rotation_error
+    from navpose_core.registry import build_plugin
+
+    prior = build_plugin("generator", "voxel", [f"checkpoint={checkpoint}"]).prior()
+    start = torch.tensor(prior.initial, dtype=torch.float32)
+    out = []
+    for path in paths:
+        data = torch.load(path, map_location="cpu", weights_only=True)["imitation"]
+        goals, states = data["goals"].float(), data["states"].float()
+        el = torch.rad2deg(goals[:, 1])
+        at_start = (states[:, :6] - start).abs().max(dim=1).values < 1e-6
+        dist = torch.rad2deg(state_rotation_error(states[:, :3], goals[:, :3], prior.symmetric))
+        rows = []
+        edges = BINS["elevation_deg"]
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            sel = (el >= lo) & ((el < hi) if hi != edges[-1] else (el <= hi))
+            if sel.any():
+                rows.append({"low": lo, "high": hi, "samples": int(sel.sum()),
+                             "share": 100 * float(sel.float().mean()),
+                             "at_start": 100 * float(at_start[sel].float().mean()),
+                             "median_state_goal_deg": float(dist[sel].median())})
+        out.append({"file": str(path), "round": int(data["round"]), "samples": int(goals.shape[0]),
+                    "at_start": 100 * float(at_start.float().mean()), "by_elevation": rows})
+    return out
+
+
 def _c(v: float, ci: list[float], sign: bool = False) -> str:
     f = "+.1f" if sign else ".1f"
     return f"{v:{f}} [{ci[0]:{f}}, {ci[1]:{f}}]"
@@ -303,6 +335,15 @@ def markdown(res: dict[str, Any], command: str, commit: str, sources: list[str])
                       f"{t['start_distance_deg']} | {t['azimuth_deg']} | {t['elevation_deg']} | {t['inplane_deg']} | "
                       f"{t['scale']} | {t['latent_norm']} |")
         md.append("")
+    for a in res.get("aggregates", []):
+        md += [f"Aggregate of `{a['file']}` (round {a['round']}, {a['samples']} samples, {a['at_start']:.1f} % at the "
+               "episode start) by the goal's elevation:", "",
+               "| elevation bin | samples | share % | at start % | median state-goal rotation deg |",
+               "|---|---:|---:|---:|---:|"]
+        for b in a["by_elevation"]:
+            md.append(f"| {b['low']:g}-{b['high']:g} | {b['samples']} | {b['share']:.1f} | {b['at_start']:.1f} | "
+                      f"{b['median_state_goal_deg']:.1f} |")
+        md.append("")
     return md
 
 
@@ -373,6 +414,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--gd32", type=Path, required=True)
     ap.add_argument("--gains", default="", help="comma-separated from:to round pairs")
     ap.add_argument("--error-round", type=int, default=None)
+    ap.add_argument("--aggregate", type=Path, nargs="*", default=[],
+                    help="curve checkpoints whose aggregate to describe by the goal's elevation")
     ap.add_argument("--no-features", action="store_true", help="skip the goal-property analysis (no generator)")
     ap.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results")
     args = ap.parse_args(argv)
@@ -383,6 +426,8 @@ def main(argv: list[str] | None = None) -> int:
     gains = [tuple(int(v) for v in s.split(":")) for s in args.gains.split(",") if s]
     features = None if args.no_features else goal_features(args.checkpoint, len(new[0]["points"][-1]["rot_err_deg"]))
     res = analyse(new, old, gd32, gains, features, args.error_round)
+    if args.aggregate:
+        res["aggregates"] = aggregate_composition(args.checkpoint, args.aggregate)
     command = "python benchmarks/learning_curve_recipes.py " + " ".join(
         str(a) for a in (sys.argv[1:] if argv is None else argv))
     commit = git_commit()
