@@ -19,6 +19,8 @@ rendering) to describe the misses. Writes ``learning_curve_recipes_<checkpoint>.
   AP10 miss rate (error > 10 deg) and Table 1 mean per bin of the goal's rotation distance from the episode start
   (the prior's mean pose), |azimuth|, elevation, |in-plane|, scale, |translation| and |z|, pooled over seeds
   (bootstrap over the bin's targets), with GD-32's on the same bins; and the targets that every seed misses;
+* ``--probe``: ``learning_curve_probe.py --per-target`` arms of several seeds pooled (e.g. 2 more passes at a low
+  learning rate on the final aggregate), and which angle the misses get wrong;
 * ``--aggregate``: what a checkpoint's aggregate holds per goal-elevation bin (share, episode-start share);
 * the plot: the new seeds (95 % bands), the old recipe's seeds, GD-32's level (band) and GD-32 - 3, against
   labelled samples and training CPU minutes; the miss rate against the goal's elevation and start distance.
@@ -251,6 +253,48 @@ def aggregate_composition(checkpoint: str, paths: list[Path]) -> list[dict[str, 
     return out
 
 
+def probe_summary(probes: list[dict[str, Any]], features: dict[str, np.ndarray] | None) -> dict[str, Any]:
+    """``learning_curve_probe.py --per-target`` results of several seeds' checkpoints: each arm pooled over the
+    seeds (hits averaged per target) and paired with ``as_is`` and the first lr arm (the control); and, for the
+    ``as_is`` arm, which rotation angle is off on the targets over 10 deg, per goal-elevation bin."""
+    arms = [a for a in probes[0]["arms"] if all(a in p["arms"] and "rot_err_deg" in p["arms"][a] for p in probes)]
+    control = next((a for a in arms if a.startswith("lr=")), None)
+    pooled = {a: np.mean([hits(p["arms"][a]["rot_err_deg"]) for p in probes], axis=0) for a in arms}
+    rows = []
+    for a in arms:
+        row: dict[str, Any] = {"arm": a, "value": 100 * float(pooled[a].mean()),
+                               "ci95": [100 * c for c in boot_mean(pooled[a])],
+                               "per_seed": [p["arms"][a]["table1_mean_AP_rot"] for p in probes],
+                               "train_cpu_s": [p["arms"][a]["train_cpu_s"] for p in probes]}
+        for ref in ("as_is", control):
+            if ref and ref != a:
+                row[f"vs_{ref}"] = paired(pooled[a], pooled[ref])
+        rows.append(row)
+    out: dict[str, Any] = {"seeds": [p["seed"] for p in probes], "rounds": [p["rounds"] for p in probes],
+                           "control": control, "arms": rows}
+    if features is not None and "as_is" in arms and "final_rotation_deg" in probes[0]["arms"]["as_is"]:
+        goal = np.stack([features["azimuth_deg"], features["elevation_deg"], features["inplane_deg"]], axis=1)
+        comp = []
+        edges = BINS["elevation_deg"]
+        for lo, hi in zip(edges[:-1], edges[1:]):
+            sel = (features["elevation_deg"] >= lo) & (features["elevation_deg"] <= hi if hi == edges[-1]
+                                                       else features["elevation_deg"] < hi)
+            d_all, n_miss = [], 0
+            for p in probes:
+                final = np.asarray(p["arms"]["as_is"]["final_rotation_deg"], dtype=float)
+                err = np.asarray(p["arms"]["as_is"]["rot_err_deg"], dtype=float)
+                m = sel[:len(err)] & (err > 10.0)
+                n_miss += int(m.sum())
+                d = (final[m] - goal[:len(err)][m] + 180.0) % 360.0 - 180.0
+                d_all.append(d)
+            d = np.concatenate(d_all) if d_all else np.zeros((0, 3))
+            comp.append({"low": lo, "high": hi, "misses": n_miss,
+                         **({"median_abs_deg": [float(v) for v in np.median(np.abs(d), axis=0)],
+                             "mean_signed_deg": [float(v) for v in d.mean(axis=0)]} if len(d) else {})})
+        out["miss_components_by_elevation"] = comp
+    return out
+
+
 def _c(v: float, ci: list[float], sign: bool = False) -> str:
     f = "+.1f" if sign else ".1f"
     return f"{v:{f}} [{ci[0]:{f}}, {ci[1]:{f}}]"
@@ -335,6 +379,33 @@ def markdown(res: dict[str, Any], command: str, commit: str, sources: list[str])
                       f"{t['start_distance_deg']} | {t['azimuth_deg']} | {t['elevation_deg']} | {t['inplane_deg']} | "
                       f"{t['scale']} | {t['latent_norm']} |")
         md.append("")
+    pr = res.get("probe")
+    if pr:
+        md += [f"## Probe: the round-{'/'.join(map(str, sorted(set(pr['rounds']))))} checkpoints of seeds "
+               f"{', '.join(map(str, pr['seeds']))} (`learning_curve_probe.py --per-target`), pooled over the seeds", "",
+               "Each arm's per-target hits averaged over the seeds, paired with `as_is` and with the control "
+               f"(`{pr['control']}`: the same passes at the curve's own rate); intervals over the targets.", "",
+               "| arm | pooled Table 1 mean | per seed | vs as_is | vs control | train CPU s per seed |",
+               "|---|---|---|---|---|---|"]
+        for r in pr["arms"]:
+            vs = [(_c(r[k]["difference"], r[k]["ci95"], True) if k in r else "–")
+                  for k in ("vs_as_is", f"vs_{pr['control']}")]
+            md.append(f"| {r['arm']} | {_c(r['value'], r['ci95'])} | {' / '.join(f'{v:.1f}' for v in r['per_seed'])} | "
+                      f"{vs[0]} | {vs[1]} | {' / '.join(f'{v:.0f}' for v in r['train_cpu_s'])} |")
+        md.append("")
+        comp = pr.get("miss_components_by_elevation")
+        if comp:
+            md += ["Where the `as_is` misses (> 10 deg) are off, by the goal's elevation: median |final - goal| "
+                   "of azimuth / elevation / in-plane (deg) and the mean signed offset, over the misses of all seeds.", "",
+                   "| elevation bin | misses | median abs az / el / ip | mean signed az / el / ip |", "|---|---:|---|---|"]
+            for b in comp:
+                if b["misses"]:
+                    md.append(f"| {b['low']:g}-{b['high']:g} | {b['misses']} | "
+                              f"{' / '.join(f'{v:.1f}' for v in b['median_abs_deg'])} | "
+                              f"{' / '.join(f'{v:+.1f}' for v in b['mean_signed_deg'])} |")
+                else:
+                    md.append(f"| {b['low']:g}-{b['high']:g} | 0 | | |")
+            md.append("")
     for a in res.get("aggregates", []):
         md += [f"Aggregate of `{a['file']}` (round {a['round']}, {a['samples']} samples, {a['at_start']:.1f} % at the "
                "episode start) by the goal's elevation:", "",
@@ -416,6 +487,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--error-round", type=int, default=None)
     ap.add_argument("--aggregate", type=Path, nargs="*", default=[],
                     help="curve checkpoints whose aggregate to describe by the goal's elevation")
+    ap.add_argument("--probe", type=Path, nargs="*", default=[],
+                    help="learning_curve_probe.py --per-target jsons (one per seed) to pool")
     ap.add_argument("--no-features", action="store_true", help="skip the goal-property analysis (no generator)")
     ap.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results")
     args = ap.parse_args(argv)
@@ -426,6 +499,8 @@ def main(argv: list[str] | None = None) -> int:
     gains = [tuple(int(v) for v in s.split(":")) for s in args.gains.split(",") if s]
     features = None if args.no_features else goal_features(args.checkpoint, len(new[0]["points"][-1]["rot_err_deg"]))
     res = analyse(new, old, gd32, gains, features, args.error_round)
+    if args.probe:
+        res["probe"] = probe_summary([json.loads(p.read_text()) for p in args.probe], features)
     if args.aggregate:
         res["aggregates"] = aggregate_composition(args.checkpoint, args.aggregate)
     command = "python benchmarks/learning_curve_recipes.py " + " ".join(

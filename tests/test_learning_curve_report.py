@@ -162,3 +162,36 @@ def test_recipes_analysis_pairs_seeds_with_gd32_and_bins_the_misses(tmp_path):
     assert "Which goals fail at round 3" in md and "**w3**" in md
     module.plot(res, new, [], tmp_path / "p.png", "t")
     assert (tmp_path / "p.png").stat().st_size > 0
+
+
+def test_recipes_probe_summary_pools_seeds_and_splits_the_misses_by_angle():
+    import numpy as np
+
+    spec = importlib.util.spec_from_file_location("learning_curve_recipes_probe_test",
+                                                  ROOT / "benchmarks" / "learning_curve_recipes.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    n = 10
+    el = np.array([5.0] * 5 + [45.0] * 5)
+    features = {"azimuth_deg": np.zeros(n), "elevation_deg": el, "inplane_deg": np.zeros(n)}
+    # as_is: the low-elevation half misses by 20 deg of azimuth; lr=0.0001 fixes it; the control does not
+    final = [[20.0, e, 0.0] if e < 15 else [0.0, e, 0.0] for e in el]
+    miss = [20.0] * 5 + [2.0] * 5
+
+    def probe(seed):
+        arm = {"table1_mean_AP_rot": 0.0, "train_cpu_s": 1.0}
+        return {"seed": seed, "rounds": 53, "arms": {
+            "as_is": {**arm, "rot_err_deg": miss, "final_rotation_deg": final},
+            "lr=0.001": {**arm, "rot_err_deg": miss, "final_rotation_deg": final},
+            "lr=0.0001": {**arm, "rot_err_deg": [2.0] * n, "final_rotation_deg": final}}}
+
+    pr = module.probe_summary([probe(0), probe(1)], features)
+    assert pr["control"] == "lr=0.001" and pr["seeds"] == [0, 1]
+    low = next(r for r in pr["arms"] if r["arm"] == "lr=0.0001")
+    assert low["vs_lr=0.001"]["difference"] == pytest.approx(100.0 / 6)  # 5 of 10 targets gain one of 3
+    comp = pr["miss_components_by_elevation"]
+    assert comp[0]["misses"] == 10 and comp[0]["median_abs_deg"] == pytest.approx([20.0, 0.0, 0.0])
+    assert sum(b["misses"] for b in comp[1:]) == 0
+    md = "\n".join(module.markdown({"seeds": [0, 1], "gd32": {"value": 1, "ci95": [1, 1], "n": n}, "matched": [],
+                                    "beyond_matched": [], "gains": [], "probe": pr}, "c", "x" * 40, []))
+    assert "Probe: the round-53 checkpoints of seeds 0, 1" in md
