@@ -10,13 +10,19 @@ import torch
 from navpose_core.policies.shipped import CHECKPOINTS, shipped_names
 
 CANDIDATES = sorted((CHECKPOINTS / "candidates").glob("*.ckpt"))
+# shipped files exported from a learning curve went through the candidates folder and keep its record
+EXPORTED = sorted(p for p in CHECKPOINTS.glob("*.ckpt") if "export" in json.loads(p.with_suffix(".json").read_text()))
 
 
 def test_a_candidate_is_not_a_shipped_name():
     assert "candidates" not in " ".join(shipped_names("dagger"))
 
 
-@pytest.mark.parametrize("path", CANDIDATES, ids=[p.stem for p in CANDIDATES])
+def test_the_exported_shipped_files_are_found():
+    assert {"dagger_mug", "dagger_laptop", "dagger_bottle"} <= {p.stem for p in EXPORTED}
+
+
+@pytest.mark.parametrize("path", CANDIDATES + EXPORTED, ids=[p.parent.name + "/" + p.stem for p in CANDIDATES + EXPORTED])
 def test_candidate_loads_safely_with_provenance(path):
     checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     assert checkpoint["imitation"]["goals"].shape[0] == 0 and path.stat().st_size < 5 * 2**20
