@@ -39,6 +39,22 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+
+def _train_times(a: dict, b: dict) -> tuple[float, float, str]:
+    """Training seconds of two policy records: CPU time when both record it (the machine's load differs between
+    trainings, so wall times are not comparable), else wall time."""
+    if a.get("train_cpu_seconds") and b.get("train_cpu_seconds"):
+        return float(a["train_cpu_seconds"]), float(b["train_cpu_seconds"]), "CPU s"
+    return float(a["train_seconds"]), float(b["train_seconds"]), "s wall"
+
+
+def _budget_text(m_da: dict, m_bc: dict) -> str:
+    """What the two imitation policies were trained on, from their records."""
+    da, bc = m_da.get("labelled_samples"), m_bc.get("labelled_samples")
+    if da and bc and int(da) != int(bc):
+        return f"DAgger was trained on {int(da)} labelled samples, BC on {int(bc)}: a budget difference, not only the recipe's"
+    return "both trained with the same number of samples, DAgger's on-policy rollouts add T renders per episode"
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = common.resolve(build_parser().parse_args(argv), QUICK, FULL)
     common.setup(args)
@@ -103,7 +119,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         size, source])
     if "rl" not in training:
         rows_tr.append(["rl (sac)", "not run", "–", "25", "–", "–", "–"])
-    tr_ratio = float(m_da["train_seconds"]) / float(m_bc["train_seconds"])
+    da_s, bc_s, unit = _train_times(m_da, m_bc)
+    tr_ratio = da_s / bc_s
 
     findings = [
         f"GD is slower at inference than the learned policies (paper): GD {gd_s:.3f} s vs DAgger "
@@ -118,15 +135,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"**{'held' if inference['bc']['seconds_per_image'] == min(v['seconds_per_image'] for v in inference.values()) else 'not held'}**.",
         f"The hybrid costs a fraction of GD-32 (paper 0.033 / 4.68 = 1/142): DAgger+GD / GD-32 = "
         f"1/{inference['gd32']['seconds_per_image'] / inference['dagger+gd10']['seconds_per_image']:.0f}.",
-        f"DAgger trains longer than BC (paper 6 h vs 2 h, x3): here {m_da['train_seconds']:.0f} s vs "
-        f"{m_bc['train_seconds']:.0f} s (x{tr_ratio:.1f}) -> **{'held' if tr_ratio > 1 else 'not held'}**; both "
-        "trained with the same number of samples, DAgger's on-policy rollouts add T renders per episode.",
+        f"DAgger trains longer than BC (paper 6 h vs 2 h, x3): here {da_s:.0f} vs {bc_s:.0f} {unit} "
+        f"(x{tr_ratio:.1f}) -> **{'held' if tr_ratio > 1 else 'not held'}**; {_budget_text(m_da, m_bc)}.",
     ]
     if "rl" in training:
-        rl_s = float(training["rl"]["train_seconds"])
+        da_rl_s, rl_s, rl_unit = _train_times(m_da, training["rl"])
         findings.append(f"IL trains faster than RL thanks to direct supervision (paper: RL 25 h vs IL_DA 6 h, x4.2): "
-                        f"SAC {rl_s:.0f} s vs DAgger {m_da['train_seconds']:.0f} s (x{rl_s / float(m_da['train_seconds']):.1f}) "
-                        f"-> **{'held' if rl_s > float(m_da['train_seconds']) else 'not held'}**; RL and DAgger cost "
+                        f"SAC {rl_s:.0f} vs DAgger {da_rl_s:.0f} {rl_unit} (x{rl_s / da_rl_s:.1f}) "
+                        f"-> **{'held' if rl_s > da_rl_s else 'not held'}** (DAgger "
+                        f"{m_da.get('labelled_samples') or '?'} labelled samples, SAC "
+                        f"{training['rl'].get('env_steps') or '?'} environment steps); RL and DAgger cost "
                         f"about the same at inference (paper 0.007 s each): {inference['rl']['seconds_per_image']:.4f} vs "
                         f"{inference['dagger']['seconds_per_image']:.4f} s.")
     md = [f"# Efficiency (paper Fig. 3b): {generator.category}", "", f"Command: `{command}`", "",
