@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -81,22 +80,7 @@ def main() -> None:
             if not f.exists():
                 f.write_text(json.dumps(row))
     gd32 = common.gd_policy(gen, starts=32, steps=int(settings.get("gd_steps", 50)), full_azimuth=True)
-    rows = []
-    for i in range(k):
-        f = cache / f"gd32_target{i:03d}.json"
-        if f.exists():
-            rows.append(json.loads(f.read_text()))
-            continue
-        r = common.navigate_batches(gd32, images[i:i + 1], truth[i:i + 1], None, 1)
-        row = {"target": i, "rot_err_deg": float(r["rot"][0]), "trans_err": float(r["trans"][0]),
-               "final": r["final"][0].tolist(), "wall_s": float(r["seconds_per_image"]),
-               "cpu_s": float(r["cpu_seconds_per_image"]), "commit": commit, "load": os.getloadavg()[0]}
-        tmp = f.with_suffix(".tmp")
-        tmp.write_text(json.dumps(row))
-        os.replace(tmp, f)
-        rows.append(row)
-        print(f"[gd32] target {i}: rot err {row['rot_err_deg']:.1f} deg, {row['cpu_s']:.1f} CPU s "
-              f"({row['wall_s']:.1f} s wall)", flush=True)
+    rows = common.navigate_each_cached(gd32, images[:k], truth[:k], cache, commit)
     g = {"rot": torch.tensor([r["rot_err_deg"] for r in rows], dtype=torch.float64),
          "trans": torch.tensor([r["trans_err"] for r in rows], dtype=torch.float64), "n": k,
          "seconds_per_image": sum(r["wall_s"] for r in rows) / k, "cpu_seconds_per_image": sum(r["cpu_s"] for r in rows) / k}

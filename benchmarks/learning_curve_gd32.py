@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import types
 from pathlib import Path
@@ -50,24 +49,7 @@ def run_gd32(checkpoint: str, k: int, cache: Path, commit: str, n_curve: int = 2
     # the curve's n_curve goals (one seeded draw; a draw of k goals is not its prefix), of which the first k
     targets = lc.FixedTargets(holder, n_curve)
     gd32 = common.gd_policy(gen, starts=32, steps=GD_STEPS, full_azimuth=False)
-    cache.mkdir(parents=True, exist_ok=True)
-    rows = []
-    for i in range(k):
-        f = cache / f"gd32_target{i:03d}.json"
-        if f.exists():
-            rows.append(json.loads(f.read_text()))
-            continue
-        r = common.navigate_batches(gd32, targets.images[i:i + 1], targets.truth[i:i + 1], None, 1)
-        row = {"target": i, "rot_err_deg": float(r["rot"][0]), "trans_err": float(r["trans"][0]),
-               "wall_s": float(r["seconds_per_image"]), "cpu_s": float(r["cpu_seconds_per_image"]),
-               "commit": commit, "load1": round(os.getloadavg()[0], 2)}
-        tmp = f.with_suffix(".tmp")
-        tmp.write_text(json.dumps(row))
-        os.replace(tmp, f)
-        rows.append(row)
-        print(f"[gd32] target {i}: rot err {row['rot_err_deg']:.1f} deg, {row['cpu_s']:.1f} CPU s "
-              f"({row['wall_s']:.1f} s wall)", flush=True)
-    return rows
+    return common.navigate_each_cached(gd32, targets.images[:k], targets.truth[:k], cache, commit)
 
 
 def pair_curves(rows: list[dict[str, Any]], checkpoint: str, results: Path) -> list[dict[str, Any]]:

@@ -546,6 +546,35 @@ def navigate_batches(policy: NavPolicyModule, images: Tensor, truth: Tensor, sta
             "cpu_seconds_per_image": cpu / max(1, images.shape[0]), "n": int(rot.numel()), "final": torch.cat(finals)}
 
 
+
+def navigate_each_cached(policy: NavPolicyModule, images: Tensor, truth: Tensor, cache: Path, commit: str,
+                         label: str = "gd32") -> list[dict[str, Any]]:
+    """Navigate every target image on its own (batch 1), each result cached as ``cache/<label>_targetNNN.json``
+    (written atomically): the same call continues an interrupted run and a longer ``images`` extends it.
+
+    For costly policies (GD-32): returns one row per target, ``{"target", "rot_err_deg", "trans_err", "final",
+    "wall_s", "cpu_s", "commit", "load1"}`` (rows read from the cache keep the keys they were written with).
+    """
+    import os
+
+    cache.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for i in range(images.shape[0]):
+        f = cache / f"{label}_target{i:03d}.json"
+        if f.exists():
+            rows.append(json.loads(f.read_text()))
+            continue
+        r = navigate_batches(policy, images[i:i + 1], truth[i:i + 1], None, 1)
+        row = {"target": i, "rot_err_deg": float(r["rot"][0]), "trans_err": float(r["trans"][0]),
+               "final": r["final"][0].tolist(), "wall_s": float(r["seconds_per_image"]),
+               "cpu_s": float(r["cpu_seconds_per_image"]), "commit": commit, "load1": round(os.getloadavg()[0], 2)}
+        atomic_write_json(f, row)
+        rows.append(row)
+        print(f"[{label}] target {i}: rot err {row['rot_err_deg']:.1f} deg, {row['cpu_s']:.1f} CPU s "
+              f"({row['wall_s']:.1f} s wall)", flush=True)
+    return rows
+
+
 def head(result: dict[str, Any], k: int) -> dict[str, Any]:
     """A :func:`navigate_batches` result on its first ``k`` targets (a prefix of the same goal tensor)."""
     k = min(k, int(result["n"]))

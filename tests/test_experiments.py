@@ -338,3 +338,21 @@ def test_shipped_policy_weights_for_the_graf_car_use_its_dagger_and_train_the_re
     assert meta["source"] == "shipped" and common.has_shipped(args, "dagger") and not common.has_shipped(args, "bc")
     text = common.shipped_recipe_text({"dagger": meta})
     assert "dagger_car.ckpt" in text and "graf_car_dagger.py train" in text and " then " in text
+
+
+def test_navigate_each_cached_resumes_from_its_cache_and_extends_it(tmp_path, tiny, monkeypatch):
+    from experiments import common
+
+    gd = common.gd_policy(tiny, starts=2, steps=2, full_azimuth=False)
+    goals = gd.prior.sample(3, tiny.latent_dim, generator=torch.Generator().manual_seed(0))
+    images, truth = common.render(tiny, goals), goals.pose
+    first = common.navigate_each_cached(gd, images[:2], truth[:2], tmp_path, "abc")
+    assert [r["target"] for r in first] == [0, 1] and len(list(tmp_path.glob("gd32_target*.json"))) == 2
+    assert all(len(r["final"]) == 6 and r["cpu_s"] >= 0 and r["commit"] == "abc" for r in first)
+
+    calls = []
+    real = common.navigate_batches
+    monkeypatch.setattr(common, "navigate_batches", lambda *a, **k: calls.append(1) or real(*a, **k))
+    again = common.navigate_each_cached(gd, images, truth, tmp_path, "def")
+    assert len(calls) == 1  # only the new third target is navigated; the first two come from the cache
+    assert again[:2] == first and again[2]["target"] == 2 and again[2]["commit"] == "def"

@@ -26,8 +26,8 @@ def test_an_exported_shipped_file_names_its_commands_and_is_not_overwritten(monk
 
     module = _module()
     record = json.loads((CHECKPOINTS / "dagger_mug.json").read_text())
-    if not record.get("export"):
-        pytest.skip("the shipped dagger_mug is this script's own (no export record)")
+    # since session 10 the shipped dagger_mug is a learning-curve export: its record says how it was made
+    assert record.get("export"), "dagger_mug.json has no export record: update this test if the file changed origin"
     commands = module.reproduce_commands(record)
     assert len(commands) == 2 and "benchmarks/learning_curve.py" in commands[0]
     assert "benchmarks/learning_curve_export.py" in commands[1]
